@@ -1,0 +1,37 @@
+# Two entry points (README): `make demo` and `make test`. Both create .venv when
+# it is missing and install the package non-editable, so the ament layout under
+# .venv (lib/blur_imu_ros/node, share/...) is the real one that `ros2 run` sees.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip
+STAMP := $(VENV)/.deps-installed
+SRC := $(shell find blur_imu_ros scripts config launch models resource -type f -not -name '*.pyc') setup.py setup.cfg package.xml
+
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+export ROS_LOG_DIR ?= $(CURDIR)/$(VENV)/ros_log
+export AMENT_PREFIX_PATH := $(abspath $(VENV))$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
+
+.PHONY: install test demo lint bench clean
+
+$(PY):
+	python3 -m venv $(VENV)
+
+$(STAMP): setup.py | $(PY)
+	$(PIP) install --quiet --upgrade pip setuptools wheel
+	$(PIP) install --quiet '.[test,train]'
+	touch $@
+
+$(VENV)/.pkg-installed: $(STAMP) $(SRC)
+	$(PIP) install --quiet --no-deps --no-build-isolation --force-reinstall .
+	touch $@
+
+install: $(VENV)/.pkg-installed
+
+test: install
+	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-87} $(VENV)/bin/pytest -q test
+
+lint: install
+	$(VENV)/bin/ruff check blur_imu_ros test bench
+
+clean:
+	rm -rf build *.egg-info $(VENV)
