@@ -24,7 +24,9 @@ class Intrinsics:
         values = {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy}
         bad = [k for k, v in values.items() if not math.isfinite(v)]
         if bad:
-            raise ValueError(f"intrinsics {', '.join(bad)} not finite ({values}); calibrate the camera or set fx, fy, cx, cy")
+            raise ValueError(
+                f"intrinsics {', '.join(bad)} not finite ({values}); calibrate the camera or set fx, fy, cx, cy"
+            )
         if self.fx <= 0 or self.fy <= 0:
             raise ValueError(
                 f"focal length fx={self.fx}, fy={self.fy} must be > 0: the camera is uncalibrated; set fx, fy, cx, cy"

@@ -1,0 +1,128 @@
+"""Training batches from rendered sample shards: random crops, flips and photometric jitter.
+
+Crops keep the full-resolution blur statistics (the flow is local) and vary the field of
+view and principal point; flips mirror the motion exactly; photometric jitter covers the
+exposure, gain and response curves of real cameras.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..synth.shards import read_shard
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+POOL_KEYS = ("image", "depth", "flow_fw", "valid", "intrinsics", "translation", "rotation")
+MIRROR_FLOW = np.array([[[-1.0]], [[1.0]]], np.float32)
+
+
+@dataclass
+class Batch:
+    """A training batch (torch tensors); flow px, depth m, intrinsics (B,4) at the crop."""
+
+    image: torch.Tensor  # (B,3,h,w) normalised
+    flow: torch.Tensor  # (B,2,h,w)
+    depth: torch.Tensor  # (B,h,w)
+    valid: torch.Tensor  # (B,h,w) bool
+    intrinsics: torch.Tensor  # (B,4) fx fy cx cy, px of the crop
+    motion: torch.Tensor  # (B,6) t (m), theta (rad) over the exposure
+
+
+class SamplePool:
+    """All samples of the shards in a folder, held in memory (uint8 / float16)."""
+
+    def __init__(self, folder: str | Path, max_samples: int = 12000) -> None:
+        self.folder = Path(folder)
+        self.max_samples = max_samples
+        self._loaded: set[Path] = set()
+        self.arrays: dict[str, np.ndarray] = {}
+        self.refresh()
+
+    def __len__(self) -> int:
+        return 0 if not self.arrays else len(self.arrays["image"])
+
+    def refresh(self) -> int:
+        """Load shards that appeared since the last call; returns how many samples were added."""
+        added = 0
+        for path in sorted(self.folder.glob("*.npz")):
+            if path in self._loaded or len(self) >= self.max_samples:
+                continue
+            try:
+                shard = read_shard(path)
+            except (OSError, ValueError, KeyError):
+                continue  # still being written: picked up next time
+            self._loaded.add(path)
+            keep = {k: shard[k] for k in POOL_KEYS}
+            if self.arrays:
+                self.arrays = {k: np.concatenate([self.arrays[k], v]) for k, v in keep.items()}
+            else:
+                self.arrays = keep
+            added += len(keep["image"])
+        return added
+
+    def batch(self, rng: np.random.Generator, size: int, crop: tuple[int, int] | None, augment: bool) -> Batch:
+        """Random samples, each randomly cropped (to ``crop`` = (h, w)) and augmented."""
+        idx = rng.integers(0, len(self), size)
+        a = self.arrays
+        full_h, full_w = a["image"].shape[1:3]
+        ch, cw = crop or (full_h, full_w)
+        images, flows, depths, valids, intr, motion = [], [], [], [], [], []
+        for i in idx:
+            y0 = int(rng.integers(0, full_h - ch + 1)) if augment else (full_h - ch) // 2
+            x0 = int(rng.integers(0, full_w - cw + 1)) if augment else (full_w - cw) // 2
+            sl = (slice(y0, y0 + ch), slice(x0, x0 + cw))
+            img = a["image"][i][sl]
+            flo = a["flow_fw"][i][:, sl[0], sl[1]].astype(np.float32)
+            dep = a["depth"][i][sl].astype(np.float32)
+            val = a["valid"][i][sl]
+            fx, fy, cx, cy = a["intrinsics"][i]
+            cx, cy = cx - x0, cy - y0
+            t = a["translation"][i].astype(np.float32).copy()
+            th = a["rotation"][i].astype(np.float32).copy()
+            if augment and rng.random() < 0.5:  # mirror x: flow u, t_x, th_y, th_z change sign
+                img, flo, dep, val = img[:, ::-1], flo[:, :, ::-1] * MIRROR_FLOW, dep[:, ::-1], val[:, ::-1]
+                cx = cw - 1 - cx
+                t[0], th[1], th[2] = -t[0], -th[1], -th[2]
+            images.append(np.ascontiguousarray(img))
+            flows.append(np.ascontiguousarray(flo))
+            depths.append(np.ascontiguousarray(dep))
+            valids.append(np.ascontiguousarray(val))
+            intr.append((fx, fy, cx, cy))
+            motion.append(np.concatenate([t, th]))
+        image = torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).float() / 255.0
+        if augment:
+            image = photometric_jitter(image, rng)
+        mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
+        std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
+        return Batch(
+            image=(image - mean) / std,
+            flow=torch.from_numpy(np.stack(flows)),
+            depth=torch.from_numpy(np.stack(depths)),
+            valid=torch.from_numpy(np.stack(valids)),
+            intrinsics=torch.tensor(np.array(intr, np.float32)),
+            motion=torch.from_numpy(np.stack(motion).astype(np.float32)),
+        )
+
+
+def photometric_jitter(image: torch.Tensor, rng: np.random.Generator) -> torch.Tensor:
+    """Gain, gamma, per-channel white balance, desaturation and noise on (B,3,H,W) in [0,1]."""
+    b = image.shape[0]
+
+    def uniform(lo: float, hi: float, *shape: int) -> torch.Tensor:
+        return torch.from_numpy(rng.uniform(lo, hi, (b, *shape)).astype(np.float32))
+
+    gamma = uniform(0.7, 1.4, 1, 1, 1)
+    gain = uniform(0.6, 1.5, 1, 1, 1)
+    balance = uniform(0.85, 1.15, 3, 1, 1)
+    out = (image.clamp(0, 1) ** gamma) * gain * balance
+    gray = out.mean(1, keepdim=True)
+    sat = uniform(0.0, 1.2, 1, 1, 1)
+    out = gray + (out - gray) * sat
+    noise = uniform(0.0, 0.03, 1, 1, 1)
+    out = out + noise * torch.from_numpy(rng.standard_normal(out.shape).astype(np.float32))
+    return out.clamp(0, 1)

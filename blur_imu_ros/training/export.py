@@ -1,0 +1,114 @@
+"""``blur-imu-export``: a BlurNet checkpoint -> ONNX under DESIGN.md's model contract.
+
+The export is checked against torch (max abs difference) and loaded by the project's own
+ModelRunner, so a file this writes is one the node accepts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import onnx
+import torch
+
+from ..model import ModelMetadata, ModelRunner
+from .data import IMAGENET_MEAN, IMAGENET_STD
+from .network import BlurNet, NetConfig
+
+INPUT_SIZE = (224, 320)
+
+
+def git_commit() -> str:
+    """The source tree's commit (or 'unknown' outside a git checkout)."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True,
+                             cwd=Path(__file__).resolve().parent)
+        return out.stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def export_onnx(
+    module: torch.nn.Module, output: str | Path, metadata: ModelMetadata, tolerance: float = 1e-4, seed: int = 0
+) -> float:
+    """Export ``module`` (image -> flow, depth) to ONNX with metadata; returns the max abs diff vs torch.
+
+    Raises RuntimeError when the ONNX outputs differ from torch by more than ``tolerance``.
+    """
+    output = Path(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    module.eval()
+    example = torch.from_numpy(
+        np.random.default_rng(seed).standard_normal((1, 3, metadata.input_height, metadata.input_width)).astype(
+            np.float32
+        )
+    )
+    tmp = output.with_suffix(".tmp.onnx")
+    with torch.no_grad():
+        torch.onnx.export(
+            module, (example,), str(tmp), input_names=["image"], output_names=["flow", "depth"],
+            opset_version=17, dynamo=False,
+        )
+        expected = [t.numpy() for t in module(example)]
+    model = onnx.load(str(tmp))
+    del model.metadata_props[:]
+    for key, value in metadata.to_props().items():
+        model.metadata_props.add(key=key, value=value)
+    onnx.checker.check_model(model)
+    onnx.save(model, str(output))
+    tmp.unlink()
+    runner = ModelRunner(output, num_threads=2)
+    flow, depth = runner.run(example.numpy())
+    diff = max(float(np.abs(flow - expected[0][0]).max()), float(np.abs(depth - expected[1][0, 0]).max()))
+    if diff > tolerance:
+        raise RuntimeError(f"ONNX export differs from torch by {diff:.2e} > {tolerance:.0e}")
+    return diff
+
+
+def load_checkpoint(path: str | Path) -> tuple[BlurNet, dict]:
+    """BlurNet with the weights of a training checkpoint, and the checkpoint's state dict."""
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    net = BlurNet(NetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in state["net_config"].items()}))
+    net.load_state_dict(state["model"])
+    return net.eval(), state
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="Export a BlurNet training checkpoint to ONNX (DESIGN.md contract).")
+    parser.add_argument("--checkpoint", required=True, help="training checkpoint (runs/train/last.pt)")
+    parser.add_argument("--output", required=True, help="ONNX file to write")
+    parser.add_argument("--training-data", default="blur_imu_ros.synth procedural rooms", help="provenance note")
+    args = parser.parse_args(argv)
+    if not Path(args.checkpoint).exists():
+        print(f"blur-imu-export: checkpoint {args.checkpoint} not found", file=sys.stderr)
+        return 2
+    net, state = load_checkpoint(args.checkpoint)
+    train_cfg = state.get("train_config", {})
+    metadata = ModelMetadata(
+        input_height=INPUT_SIZE[0],
+        input_width=INPUT_SIZE[1],
+        mean=IMAGENET_MEAN,
+        std=IMAGENET_STD,
+        output_stride=net.output_stride,
+        flow_sign="per_pixel",
+        provenance={
+            "architecture": f"BlurNet {net.config.to_dict()}",
+            "parameters": str(sum(p.numel() for p in net.parameters())),
+            "training_data": args.training_data,
+            "training_steps": str(state["step"]),
+            "training_seconds": f"{state.get('train_seconds', 0.0):.0f}",
+            "training_crop": str(train_cfg.get("crop", "")),
+            "commit": git_commit(),
+        },
+    )
+    diff = export_onnx(net, args.output, metadata)
+    print(f"wrote {args.output}: step {state['step']}, max |onnx - torch| = {diff:.2e}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,123 @@
+"""BlurNet: a compact encoder-decoder that reads local blur as classes, plus metric depth.
+
+Per cell of a stride-4 grid the flow head gives logits over blur orientation bins
+(0-180 deg, the blur's sign is unknowable) and over log-spaced blur length bins (px of the
+input image). The readout is part of the network (and so of the ONNX graph): orientation
+from the probability-weighted doubled-angle vector, length as the expected value, so the
+``flow`` output is a vector field in pixels whose per-pixel sign is arbitrary
+(``flow_sign: per_pixel`` in DESIGN.md). The depth head regresses log-depth (metres).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    """Architecture settings (stored in checkpoints and the ONNX provenance)."""
+
+    widths: tuple[int, ...] = (24, 32, 48, 64, 96, 128)  # stem (stride 2), then strides 4..32
+    orientation_bins: int = 16
+    length_bins: int = 14
+    min_length: float = 0.3  # px, centre of the first length bin (blur below this reads as none)
+    max_length: float = 80.0  # px, centre of the last length bin
+    min_depth: float = 0.1  # m, floor of the depth output
+
+    def length_centres(self) -> torch.Tensor:
+        """Blur length bin centres in px, log-spaced."""
+        return torch.logspace(math.log10(self.min_length), math.log10(self.max_length), self.length_bins)
+
+    def orientation_centres(self) -> torch.Tensor:
+        """Orientation bin centres in rad, in [0, pi)."""
+        return (torch.arange(self.orientation_bins) + 0.5) * (math.pi / self.orientation_bins)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _block(cin: int, cout: int, stride: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, 3, stride, 1, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.ReLU(inplace=True),
+        nn.Conv2d(cout, cout, 3, 1, 1, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.ReLU(inplace=True),
+    )
+
+
+class _Up(nn.Module):
+    def __init__(self, cin: int, cskip: int, cout: int) -> None:
+        super().__init__()
+        self.fuse = _block(cin + cskip, cout, 1)
+
+    def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
+        x = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False)
+        return self.fuse(torch.cat([x, skip], dim=1))
+
+
+class BlurNet(nn.Module):
+    """Shared encoder, a blur-class head and a log-depth head, all at stride 4."""
+
+    output_stride = 4
+
+    def __init__(self, config: NetConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or NetConfig()
+        w = self.config.widths
+        self.stem = _block(3, w[0], 2)  # /2
+        self.down = nn.ModuleList(_block(w[i], w[i + 1], 2) for i in range(len(w) - 1))  # /4 ... /64
+        self.context = nn.Sequential(nn.AdaptiveAvgPool2d(1), nn.Conv2d(w[-1], w[-1], 1), nn.ReLU(inplace=True))
+        self.up = nn.ModuleList(_Up(w[i + 1], w[i], w[i]) for i in reversed(range(1, len(w) - 1)))
+        head_in = w[1]
+        self.flow_head = nn.Sequential(
+            nn.Conv2d(head_in, head_in, 3, 1, 1), nn.ReLU(inplace=True),
+            nn.Conv2d(head_in, self.config.orientation_bins + self.config.length_bins, 1),
+        )
+        self.depth_head = nn.Sequential(
+            nn.Conv2d(head_in, head_in, 3, 1, 1), nn.ReLU(inplace=True), nn.Conv2d(head_in, 1, 1)
+        )
+        centres = self.config.orientation_centres()
+        self.register_buffer("cos2", torch.cos(2 * centres).view(1, -1, 1, 1), persistent=False)
+        self.register_buffer("sin2", torch.sin(2 * centres).view(1, -1, 1, 1), persistent=False)
+        self.register_buffer("lengths", self.config.length_centres().view(1, -1, 1, 1), persistent=False)
+
+    def features(self, image: torch.Tensor) -> torch.Tensor:
+        """Decoder features at stride 4, (B, widths[1], H/4, W/4)."""
+        skips = [self.stem(image)]
+        for layer in self.down:
+            skips.append(layer(skips[-1]))
+        x = skips[-1] + self.context(skips[-1])
+        for layer, skip in zip(self.up, reversed(skips[1:-1]), strict=True):
+            x = layer(x, skip)
+        return x
+
+    def forward_logits(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Orientation logits (B,Ko,h,w), length logits (B,Kl,h,w), log-depth (B,1,h,w)."""
+        x = self.features(image)
+        logits = self.flow_head(x)
+        k = self.config.orientation_bins
+        return logits[:, :k], logits[:, k:], self.depth_head(x)
+
+    def readout(self, orientation_logits: torch.Tensor, length_logits: torch.Tensor) -> torch.Tensor:
+        """Flow (B,2,h,w) in px from the class logits; per-pixel sign arbitrary."""
+        p = torch.softmax(orientation_logits, dim=1)
+        c = (p * self.cos2).sum(1, keepdim=True)
+        s = (p * self.sin2).sum(1, keepdim=True)
+        angle = 0.5 * torch.atan2(s, c)
+        length = (torch.softmax(length_logits, dim=1) * self.lengths).sum(1, keepdim=True)
+        return torch.cat([length * torch.cos(angle), length * torch.sin(angle)], dim=1)
+
+    def depth_from_log(self, log_depth: torch.Tensor) -> torch.Tensor:
+        return torch.exp(log_depth).clamp_min(self.config.min_depth)
+
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The ONNX contract: flow (B,2,H/4,W/4) px, depth (B,1,H/4,W/4) m."""
+        orientation, length, log_depth = self.forward_logits(image)
+        return self.readout(orientation, length), self.depth_from_log(log_depth)

@@ -1,0 +1,268 @@
+"""``blur-imu-train``: train BlurNet on rendered blur; resumable, logs to CSV.
+
+Stage 1: blur-class cross-entropy (orientation, length), L1 log-depth and a sign-invariant
+end-point error on the read-out flow. Stage 2 (from ``pose_start_step``): adds a loss on
+the motion solved through the differentiable least squares (torch_solver), each pixel's
+flow oriented by the ground-truth motion as the paper's h_p reorientation does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import math
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+
+from .data import SamplePool
+from .losses import blur_losses, pool_to_grid, sign_invariant_epe
+from .network import BlurNet, NetConfig
+from .torch_solver import solve_motion
+
+
+@dataclass
+class TrainConfig:
+    """Training settings (YAML keys of the same names)."""
+
+    train_dir: str = "runs/data/train"
+    val_dir: str = "runs/data/val"
+    out_dir: str = "runs/train"
+    steps: int = 40000
+    batch_size: int = 12
+    crop: tuple[int, int] = (128, 160)
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    warmup_steps: int = 300
+    threads: int = 2
+    seed: int = 0
+    weight_orientation: float = 1.0
+    weight_length: float = 1.0
+    weight_depth: float = 1.0
+    weight_epe: float = 0.05
+    pose_start_step: int = 6000
+    weight_pose: float = 0.05
+    log_every: int = 50
+    val_every: int = 1000
+    checkpoint_minutes: float = 3.0
+    refresh_every: int = 500
+    max_pool: int = 12000
+    net: NetConfig = field(default_factory=NetConfig)
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> TrainConfig:
+        raw = yaml.safe_load(Path(path).read_text()) or {}
+        net = NetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.pop("net", {}).items()})
+        unknown = set(raw) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise ValueError(f"unknown training settings {sorted(unknown)} in {path}")
+        if "crop" in raw:
+            raw["crop"] = tuple(raw["crop"])
+        return cls(net=net, **raw)
+
+
+def learning_rate(cfg: TrainConfig, step: int) -> float:
+    """Linear warm-up, then cosine decay to 5 % at ``steps``."""
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    progress = min(1.0, (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps))
+    return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress)))
+
+
+def grid_intrinsics(intrinsics: torch.Tensor, stride: int) -> torch.Tensor:
+    """(B,4) intrinsics at the input -> at the stride-s output grid (pixel centres kept)."""
+    fx, fy, cx, cy = intrinsics.unbind(1)
+    return torch.stack([fx / stride, fy / stride, (cx + 0.5) / stride - 0.5, (cy + 0.5) / stride - 0.5], 1)
+
+
+def pose_loss(motion_pred: torch.Tensor, motion_gt: torch.Tensor, focal: torch.Tensor) -> torch.Tensor:
+    """L1 on the motion in equivalent pixels: rotation * f, translation * f / 1 m."""
+    err = (motion_pred - motion_gt).abs() * focal.view(-1, 1)
+    return err.mean()
+
+
+class Trainer:
+    """Holds the network, optimiser and data; one call of :meth:`run` trains to ``steps``."""
+
+    def __init__(self, cfg: TrainConfig) -> None:
+        self.cfg = cfg
+        torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        self.out = Path(cfg.out_dir)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.net = BlurNet(cfg.net)
+        self.opt = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.step = 0
+        self.rng = np.random.default_rng(cfg.seed)
+        self.started = time.time()
+        self.elapsed_before = 0.0
+        self._stop = False
+        self.resume()
+        self.pool = SamplePool(cfg.train_dir, cfg.max_pool)
+        self.val = SamplePool(cfg.val_dir, 256) if Path(cfg.val_dir).exists() else None
+
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.out / "last.pt"
+
+    def resume(self) -> None:
+        if not self.checkpoint_path.exists():
+            return
+        state = torch.load(self.checkpoint_path, map_location="cpu", weights_only=False)
+        self.net.load_state_dict(state["model"])
+        self.opt.load_state_dict(state["optimizer"])
+        self.step = int(state["step"])
+        self.elapsed_before = float(state.get("train_seconds", 0.0))
+        self.rng = np.random.default_rng([self.cfg.seed, self.step])
+        print(f"resumed from {self.checkpoint_path} at step {self.step}", flush=True)
+
+    def save(self) -> None:
+        state = {
+            "model": self.net.state_dict(),
+            "optimizer": self.opt.state_dict(),
+            "step": self.step,
+            "net_config": self.cfg.net.to_dict(),
+            "train_config": dataclasses.asdict(self.cfg),
+            "train_seconds": self.train_seconds,
+        }
+        tmp = self.checkpoint_path.with_suffix(".tmp")
+        torch.save(state, tmp)
+        os.replace(tmp, self.checkpoint_path)
+
+    @property
+    def train_seconds(self) -> float:
+        return self.elapsed_before + time.time() - self.started
+
+    def _log(self, name: str, row: dict) -> None:
+        path = self.out / name
+        new = not path.exists()
+        with path.open("a", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=list(row))
+            if new:
+                writer.writeheader()
+            writer.writerow(row)
+
+    def train_step(self) -> dict[str, float]:
+        cfg = self.cfg
+        self.net.train()
+        for group in self.opt.param_groups:
+            group["lr"] = learning_rate(cfg, self.step)
+        batch = self.pool.batch(self.rng, cfg.batch_size, cfg.crop, augment=True)
+        orientation, length, log_depth = self.net.forward_logits(batch.image)
+        flow_pred = self.net.readout(orientation, length)
+        stride = self.net.output_stride
+        flow_gt, depth_gt, valid_fraction = pool_to_grid(batch.flow, batch.depth, batch.valid, stride)
+        parts = blur_losses(orientation, length, log_depth, flow_pred, flow_gt, depth_gt, valid_fraction, cfg.net)
+        loss = (
+            cfg.weight_orientation * parts["orientation"]
+            + cfg.weight_length * parts["length"]
+            + cfg.weight_depth * parts["depth"]
+            + cfg.weight_epe * parts["epe"]
+        )
+        if self.step >= cfg.pose_start_step:
+            weights = (valid_fraction > 0.75).float()
+            depth_pred = self.net.depth_from_log(log_depth)[:, 0]
+            motion = solve_motion(
+                flow_pred / stride, depth_pred, grid_intrinsics(batch.intrinsics, stride), weights, batch.motion
+            )
+            parts["pose"] = pose_loss(motion, batch.motion, batch.intrinsics[:, 0])
+            loss = loss + cfg.weight_pose * parts["pose"]
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.net.parameters(), 5.0)
+        self.opt.step()
+        self.step += 1
+        return {k: float(v.detach()) for k, v in parts.items()} | {"loss": float(loss.detach())}
+
+    @torch.no_grad()
+    def validate(self) -> dict[str, float]:
+        """Full-frame validation: sign-invariant EPE (px), depth AbsRel, rotation error ratio."""
+        assert self.val is not None
+        self.net.eval()
+        rng = np.random.default_rng(12345)
+        batch = self.val.batch(rng, min(len(self.val), 48), None, augment=False)
+        flows, depths = [], []
+        for i in range(0, len(batch.image), 8):
+            f, d = self.net(batch.image[i : i + 8])
+            flows.append(f)
+            depths.append(d[:, 0])
+        flow_pred, depth_pred = torch.cat(flows), torch.cat(depths)
+        stride = self.net.output_stride
+        flow_gt, depth_gt, valid_fraction = pool_to_grid(batch.flow, batch.depth, batch.valid, stride)
+        mask = valid_fraction > 0.75
+        epe = float(sign_invariant_epe(flow_pred, flow_gt)[mask].mean())
+        zero_epe = float(flow_gt.norm(dim=1)[mask].mean())
+        absrel = float(((depth_pred - depth_gt).abs() / depth_gt.clamp_min(1e-3))[mask].mean())
+        motion = solve_motion(
+            flow_pred / stride, depth_pred, grid_intrinsics(batch.intrinsics, stride), mask.float(), batch.motion
+        )
+        rot_err = (motion[:, 3:] - batch.motion[:, 3:]).pow(2).mean().sqrt()
+        rot_zero = batch.motion[:, 3:].pow(2).mean().sqrt()
+        ratio = float(rot_err / rot_zero)
+        return {"val_epe": epe, "val_epe_zero": zero_epe, "val_absrel": absrel, "val_rot_ratio_gt_sign": ratio}
+
+    def request_stop(self, *_: object) -> None:
+        self._stop = True
+
+    def run(self) -> None:
+        cfg = self.cfg
+        if len(self.pool) == 0:
+            raise SystemExit(f"no training shards in {cfg.train_dir}: render some with `blur-imu-synth samples`")
+        signal.signal(signal.SIGTERM, self.request_stop)
+        signal.signal(signal.SIGINT, self.request_stop)
+        last_save = time.time()
+        sums: dict[str, float] = {}
+        window_start = time.time()
+        while self.step < cfg.steps and not self._stop:
+            parts = self.train_step()
+            for k, v in parts.items():
+                sums[k] = sums.get(k, 0.0) + v
+            if self.step % cfg.log_every == 0:
+                n = cfg.log_every
+                row = {"step": self.step, "seconds": round(self.train_seconds, 1), "lr": learning_rate(cfg, self.step)}
+                row |= {k: round(v / n, 5) for k, v in sums.items()}
+                row["it_per_s"] = round(n / (time.time() - window_start), 3)
+                row["pool"] = len(self.pool)
+                self._log("train_log.csv", row)
+                print(" ".join(f"{k}={v}" for k, v in row.items()), flush=True)
+                sums, window_start = {}, time.time()
+            if self.val is not None and self.step % cfg.val_every == 0:
+                row = {"step": self.step, "seconds": round(self.train_seconds, 1)} | {
+                    k: round(v, 5) for k, v in self.validate().items()
+                }
+                self._log("val_log.csv", row)
+                print("VAL", row, flush=True)
+            if self.step % cfg.refresh_every == 0:
+                self.pool.refresh()
+            if time.time() - last_save > 60 * cfg.checkpoint_minutes:
+                self.save()
+                last_save = time.time()
+        self.save()
+        print(f"stopped at step {self.step}; checkpoint {self.checkpoint_path}", flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="Train the blur flow/depth network (resumes from OUT/last.pt).")
+    parser.add_argument("--config", default=None, help="YAML with TrainConfig keys (e.g. config/train.yaml)")
+    parser.add_argument("--steps", type=int, default=None, help="train up to this step (overrides the config)")
+    parser.add_argument("--out", default=None, help="output folder (overrides out_dir)")
+    args = parser.parse_args(argv)
+    cfg = TrainConfig.from_yaml(args.config) if args.config else TrainConfig()
+    if args.steps is not None:
+        cfg.steps = args.steps
+    if args.out is not None:
+        cfg.out_dir = args.out
+    Trainer(cfg).run()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
