@@ -78,6 +78,7 @@ class Sample:
     angular_velocity: np.ndarray  # (3,) rad/s at mid-exposure, optical frame
     linear_velocity: np.ndarray  # (3,) m/s at mid-exposure, optical frame
     num_subframes: int = 1
+    depth_last: np.ndarray | None = None  # (H,W) float32 m, z-depth at the last sub-frame (flow_bw's grid)
 
 
 @dataclass
@@ -250,6 +251,7 @@ def sample_from_exposure(
         angular_velocity=omega[0],
         linear_velocity=vel[0],
         num_subframes=exp.num_subframes,
+        depth_last=exp.depth_last,
     )
 
 

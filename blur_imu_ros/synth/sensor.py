@@ -19,7 +19,7 @@ class SensorConfig:
     """Ranges that random sensors are drawn from."""
 
     brightness: tuple[float, float] = (0.04, 0.45)  # mean linear value after auto exposure (log-uniform)
-    full_well: tuple[float, float] = (150.0, 30000.0)  # electrons at linear 1.0 (log-uniform): low = dim light
+    full_well: tuple[float, float] = (400.0, 40000.0)  # electrons at linear 1.0 (log-uniform): low = dim light
     read_noise: tuple[float, float] = (0.0003, 0.01)  # std in linear units (log-uniform)
     white_balance: float = 0.12  # max relative per-channel gain error
     optical_blur: tuple[float, float] = (0.0, 0.8)  # Gaussian PSF sigma, px
