@@ -36,7 +36,8 @@ from .textures import texture_atlas
 
 DEPTH_Q = 6553.5  # inverse-depth quantisation: q = DEPTH_Q / depth (m)
 CODECS = {
-    "png": (".png", []),  # lossless, ~150-200 KB per noisy 224x320 frame
+    # lossless, ~100-200 KB per noisy 224x320 frame (OpenCV 5 defaults to the RLE strategy: set zlib's default)
+    "png": (".png", [cv2.IMWRITE_PNG_COMPRESSION, 6, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_DEFAULT]),
     "webp": (".webp", [cv2.IMWRITE_WEBP_QUALITY, 101]),  # 101: lossless, ~15 % smaller, slow to encode
     # near-lossless (PSNR ~45 dB, below the simulated sensor noise), ~30-60 KB: the default
     "jpeg": (".jpg", [cv2.IMWRITE_JPEG_QUALITY, 95, cv2.IMWRITE_JPEG_SAMPLING_FACTOR,
