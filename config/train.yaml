@@ -2,16 +2,17 @@
 train_dir: runs/data/train
 val_dir: runs/data/val
 out_dir: runs/train
-steps: 40000
+steps: 16000
 batch_size: 12
 crop: [128, 160]
 lr: 0.002
 warmup_steps: 300
-threads: 2
-pose_start_step: 6000
+threads: 1
+pose_start_step: 5000
 weight_pose: 0.05
 val_every: 1000
 checkpoint_minutes: 3
+max_pool: 8000
 net:
   widths: [24, 32, 48, 64, 96, 128]
   orientation_bins: 16

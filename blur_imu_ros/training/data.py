@@ -13,11 +13,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..synth.shards import read_shard
+from ..synth.shards import Shard
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
-POOL_KEYS = ("image", "depth", "flow_fw", "valid", "intrinsics", "translation", "rotation")
 MIRROR_FLOW = np.array([[[-1.0]], [[1.0]]], np.float32)
 
 
@@ -49,20 +48,30 @@ class SamplePool:
     def refresh(self) -> int:
         """Load shards that appeared since the last call; returns how many samples were added."""
         added = 0
-        for path in sorted(self.folder.glob("*.npz")):
-            if path in self._loaded or len(self) >= self.max_samples:
+        for path in sorted(self.folder.glob("shard_*.npz")):
+            if path in self._loaded or path.name.endswith(".tmp.npz") or len(self) >= self.max_samples:
                 continue
             try:
-                shard = read_shard(path)
+                shard = Shard(path)
             except (OSError, ValueError, KeyError):
                 continue  # still being written: picked up next time
             self._loaded.add(path)
-            keep = {k: shard[k] for k in POOL_KEYS}
+            samples = [shard[i] for i in range(len(shard))]
+            keep = {
+                "image": np.stack([s.image for s in samples]),
+                "depth": np.stack([s.depth for s in samples]).astype(np.float16),
+                "flow_fw": np.stack([np.nan_to_num(s.flow_fw) for s in samples]).astype(np.float16),
+                "valid": np.stack([s.valid for s in samples]),
+                "intrinsics": np.array([[s.intrinsics.fx, s.intrinsics.fy, s.intrinsics.cx, s.intrinsics.cy]
+                                        for s in samples], np.float32),
+                "translation": np.stack([s.translation for s in samples]).astype(np.float32),
+                "rotation": np.stack([s.rotation for s in samples]).astype(np.float32),
+            }
             if self.arrays:
                 self.arrays = {k: np.concatenate([self.arrays[k], v]) for k, v in keep.items()}
             else:
                 self.arrays = keep
-            added += len(keep["image"])
+            added += len(samples)
         return added
 
     def batch(self, rng: np.random.Generator, size: int, crop: tuple[int, int] | None, augment: bool) -> Batch:

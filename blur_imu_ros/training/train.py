@@ -36,7 +36,7 @@ class TrainConfig:
     train_dir: str = "runs/data/train"
     val_dir: str = "runs/data/val"
     out_dir: str = "runs/train"
-    steps: int = 40000
+    steps: int = 16000
     batch_size: int = 12
     crop: tuple[int, int] = (128, 160)
     lr: float = 2e-3
@@ -48,13 +48,13 @@ class TrainConfig:
     weight_length: float = 1.0
     weight_depth: float = 1.0
     weight_epe: float = 0.05
-    pose_start_step: int = 6000
+    pose_start_step: int = 5000
     weight_pose: float = 0.05
     log_every: int = 50
     val_every: int = 1000
     checkpoint_minutes: float = 3.0
     refresh_every: int = 500
-    max_pool: int = 12000
+    max_pool: int = 8000
     net: NetConfig = field(default_factory=NetConfig)
 
     @classmethod
