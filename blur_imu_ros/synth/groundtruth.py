@@ -46,7 +46,8 @@ def flow_and_validity(
     u, v = _pixel_grid(h, w)
     ub = (u + flow[0]).astype(np.float32)
     vb = (v + flow[1]).astype(np.float32)
-    inside = in_front & (ub >= 0) & (ub <= w - 1) & (vb >= 0) & (vb <= h - 1)
+    eps = 1e-3  # px: round-off must not push border pixels out
+    inside = in_front & (ub >= -eps) & (ub <= w - 1 + eps) & (vb >= -eps) & (vb <= h - 1 + eps)
     seen = cv2.remap(depth_b.astype(np.float32), ub, vb, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
     visible = z_in_b <= seen * (1 + OCCLUSION_TOLERANCE) + 1e-4
     return flow, inside & visible

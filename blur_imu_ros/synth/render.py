@@ -209,6 +209,11 @@ def exposure_trajectory(
 
 def render_training_sample(seed: int, config: SynthConfig | None = None) -> Sample:
     """One random blurred training frame with ground truth; deterministic per seed."""
+    return render_training_exposure(seed, config)[0]
+
+
+def render_training_exposure(seed: int, config: SynthConfig | None = None) -> tuple[Sample, Exposure]:
+    """render_training_sample, also returning the linear-light Exposure (sharp first/last sub-frames)."""
     cfg = config or SynthConfig()
     cfg.validate()
     rng = np.random.default_rng(seed)
@@ -223,7 +228,7 @@ def render_training_sample(seed: int, config: SynthConfig | None = None) -> Samp
     traj = exposure_trajectory(r0, p0, omega_c, vel_c, tau)
     exp = render_exposure(scene, traj, 0.0, tau, intr, cfg.height, cfg.width, atlas, cfg.max_step_px,
                           cfg.max_subframes)
-    return sample_from_exposure(exp, traj, tau, intr, Sensor.random(rng, cfg.sensor), rng)
+    return sample_from_exposure(exp, traj, tau, intr, Sensor.random(rng, cfg.sensor), rng), exp
 
 
 def sample_from_exposure(
