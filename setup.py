@@ -44,6 +44,7 @@ setup(
             "blur-imu-synth = blur_imu_ros.synth.cli:main",
             "blur-imu-train = blur_imu_ros.training.train:main",
             "blur-imu-export = blur_imu_ros.training.export:main",
+            "blur-imu-validate = blur_imu_ros.training.validate:main",
             "blur-imu-export-official = blur_imu_ros.training.official:main",
             "blur-imu-bench = blur_imu_ros.bench:main",
         ],

@@ -1,0 +1,212 @@
+"""``blur-imu-validate``: the model card's figures on rendered validation sequences.
+
+Sequences are rendered with seeds from ``VALIDATION_FIRST_SEED`` on, which no training set
+uses (training shards draw their seeds from ``SeedSequence([dataset_seed, i])``). Each
+sequence runs through the same :class:`~blur_imu_ros.pipeline.VisualImu` as the node,
+three-frame direction check included, once with the ONNX model and once with the oracle
+(ground-truth flow and depth in place of the network: the limit of the method).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..evaluation import AxisMetrics, axis_metrics
+from ..model import ModelMetadata, ModelRunner, default_model_path
+from ..pipeline import Estimate, PipelineConfig, VisualImu
+from ..synth.render import SynthConfig
+from ..synth.sequence import Sequence, render_sequence
+
+VALIDATION_FIRST_SEED = 700_000
+PRESET_CYCLE = ("mixed", "rotation", "translation", "mixed")
+SIGN_MIN_ANGULAR = 1.0  # rad/s: sign accuracy counts frames whose dominant |w| component exceeds this
+
+
+class RecordingModel:
+    """A model wrapper that keeps the raw outputs of every run (flow px, depth m)."""
+
+    def __init__(self, model: ModelRunner) -> None:
+        self.model = model
+        self.metadata = model.metadata
+        self.outputs: list[tuple[np.ndarray, np.ndarray]] = []
+        self.seconds: list[float] = []
+
+    def run(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t0 = time.perf_counter()
+        out = self.model.run(image)
+        self.seconds.append(time.perf_counter() - t0)
+        self.outputs.append(out)
+        return out
+
+
+class OracleModel:
+    """Ground-truth flow (first -> last sub-frame) and depth of the queued frames, in order."""
+
+    def __init__(self, height: int, width: int) -> None:
+        self.metadata = ModelMetadata(height, width, (0.5, 0.5, 0.5), (0.25, 0.25, 0.25), 1, flow_sign="consistent")
+        self.queue: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def run(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        flow, depth = self.queue.pop(0)
+        return np.nan_to_num(flow).astype(np.float32), depth.astype(np.float32)
+
+
+def validation_sequences(count: int, frames: int, height: int = 224, width: int = 320) -> list[Sequence]:
+    """``count`` sequences of ``frames`` frames at 30 Hz, presets cycling through PRESET_CYCLE."""
+    cfg = SynthConfig(height=height, width=width)
+    return [
+        render_sequence(VALIDATION_FIRST_SEED + k, cfg, frames, 30.0, PRESET_CYCLE[k % len(PRESET_CYCLE)])
+        for k in range(count)
+    ]
+
+
+def run_pipeline(sequence: Sequence, model, config: PipelineConfig | None = None) -> list[Estimate]:
+    """All estimates of one sequence through VisualImu (push every frame, then finish)."""
+    cfg = config or PipelineConfig()
+    cfg.exposure_time = sequence.exposure_time
+    vimu = VisualImu(config=cfg, model=model)
+    out: list[Estimate] = []
+    for frame in sequence.frames:
+        if isinstance(model, OracleModel):
+            model.queue.append((frame.sample.flow_fw, frame.sample.depth))
+        out += vimu.push(frame.sample.image, frame.stamp_ns * 1e-9, sequence.intrinsics)
+    return out + vimu.finish()
+
+
+def pooled(array: np.ndarray, stride: int) -> np.ndarray:
+    """Mean over stride x stride cells of (..., H, W)."""
+    h, w = array.shape[-2] // stride, array.shape[-1] // stride
+    a = array[..., : h * stride, : w * stride]
+    return a.reshape(*a.shape[:-2], h, stride, w, stride).mean(axis=(-3, -1))
+
+
+@dataclass
+class FlowDepthErrors:
+    epe: float  # px, sign-invariant end-point error on the output grid, valid cells
+    epe_zero: float  # px, the same for a zero prediction (mean GT blur length)
+    depth_absrel: float
+
+
+def flow_depth_errors(recorded: RecordingModel, sequences: list[Sequence]) -> FlowDepthErrors:
+    """Network outputs against GT pooled to the output grid (sequences rendered at the model size)."""
+    stride = recorded.metadata.output_stride
+    epe, zero, absrel = [], [], []
+    outputs = iter(recorded.outputs)
+    for seq in sequences:
+        for frame in seq.frames:
+            flow, depth = next(outputs)
+            s = frame.sample
+            valid = pooled(s.valid.astype(float), stride) > 0.99
+            gt = pooled(np.nan_to_num(s.flow_fw), stride)
+            d_gt = pooled(s.depth, stride)
+            err = np.minimum(np.linalg.norm(flow - gt, axis=0), np.linalg.norm(flow + gt, axis=0))
+            epe.append(err[valid])
+            zero.append(np.linalg.norm(gt, axis=0)[valid])
+            absrel.append((np.abs(depth - d_gt) / d_gt)[valid])
+    return FlowDepthErrors(*(float(np.mean(np.concatenate(x))) for x in (epe, zero, absrel)))
+
+
+@dataclass
+class VelocityErrors:
+    angular: AxisMetrics
+    linear: AxisMetrics
+    estimates: int
+    frames: int
+
+
+def velocity_errors(estimates: list[list[Estimate]], sequences: list[Sequence]) -> VelocityErrors:
+    """Per-axis errors of the estimates against the GT velocities at mid-exposure."""
+    est_w, est_v, gt_w, gt_v = [], [], [], []
+    for ests, seq in zip(estimates, sequences, strict=True):
+        for e in ests:
+            s = seq.frames[e.frame_index].sample
+            est_w.append(e.angular_velocity)
+            est_v.append(e.linear_velocity)
+            gt_w.append(s.angular_velocity)
+            gt_v.append(s.linear_velocity)
+    return VelocityErrors(
+        axis_metrics(np.array(est_w), np.array(gt_w), SIGN_MIN_ANGULAR),
+        axis_metrics(np.array(est_v), np.array(gt_v), 0.2),
+        len(est_w),
+        sum(len(s.frames) for s in sequences),
+    )
+
+
+def validate(model_path: str | Path, count: int, frames: int, threads: int = 2) -> dict:
+    """Model and oracle figures on ``count`` validation sequences; a JSON-ready dict."""
+    t0 = time.perf_counter()
+    sequences = validation_sequences(count, frames)
+    render_s = time.perf_counter() - t0
+    recorded = RecordingModel(ModelRunner(model_path, num_threads=threads))
+    model_est = [run_pipeline(seq, recorded) for seq in sequences]
+    oracle_est = [run_pipeline(seq, OracleModel(seq.height, seq.width)) for seq in sequences]
+    fd = flow_depth_errors(recorded, sequences)
+    result = {"model": str(model_path), "sequences": count, "frames_per_sequence": frames,
+              "first_seed": VALIDATION_FIRST_SEED, "presets": [s.preset for s in sequences],
+              "exposures_s": [round(s.exposure_time, 4) for s in sequences], "render_seconds": round(render_s, 1),
+              "inference_ms_median": 1000 * float(np.median(recorded.seconds)),
+              "flow_epe_px": fd.epe, "flow_epe_zero_px": fd.epe_zero, "depth_absrel": fd.depth_absrel}
+    for name, ests in (("model", model_est), ("oracle", oracle_est)):
+        v = velocity_errors(ests, sequences)
+        result[name + "_velocity"] = {
+            "estimates": v.estimates, "frames": v.frames,
+            "angular": v.angular.to_dict(), "linear": v.linear.to_dict(),
+        }
+    return result
+
+
+def markdown_table(result: dict) -> str:
+    """The validation table of the model card."""
+    def row(name: str, key: str) -> str:
+        v = result[key]
+        w, lin = v["angular"], v["linear"]
+        sign = "n/a" if w["sign_accuracy"] is None else f"{100 * w['sign_accuracy']:.1f} % (n={w['sign_compared']})"
+        fmt = lambda xs: " / ".join(f"{x:.3f}" for x in xs)  # noqa: E731
+        return (f"| {name} | {fmt(w['rmse'])} | {fmt(w['rmse_ratio'])} | {fmt(lin['rmse'])} | "
+                f"{fmt(lin['rmse_ratio'])} | {sign} |")
+
+    zero_w = " / ".join(f"{x:.3f}" for x in result["model_velocity"]["angular"]["rmse_zero_velocity"])
+    zero_v = " / ".join(f"{x:.3f}" for x in result["model_velocity"]["linear"]["rmse_zero_velocity"])
+    lines = [
+        f"Validation: {result['sequences']} sequences x {result['frames_per_sequence']} frames at 30 Hz, "
+        f"seeds {result['first_seed']}.., presets {', '.join(result['presets'])}.",
+        "",
+        f"- flow end-point error (sign-invariant, output grid): **{result['flow_epe_px']:.2f} px** "
+        f"(zero prediction: {result['flow_epe_zero_px']:.2f} px)",
+        f"- depth AbsRel: **{result['depth_absrel']:.3f}**",
+        f"- zero-velocity RMSE: w x/y/z {zero_w} rad/s, v x/y/z {zero_v} m/s",
+        f"- inference: {result['inference_ms_median']:.1f} ms median (onnxruntime, CPU)",
+        "",
+        "| | w RMSE x/y/z (rad/s) | w ratio to zero-velocity | v RMSE x/y/z (m/s) | v ratio "
+        "| sign accuracy, dominant w > 1 rad/s |",
+        "|---|---|---|---|---|---|",
+        row("this model", "model_velocity"),
+        row("oracle (GT flow + depth)", "oracle_velocity"),
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="Validate a flow/depth ONNX model on rendered sequences.")
+    parser.add_argument("--model", default=str(default_model_path()))
+    parser.add_argument("--sequences", type=int, default=8)
+    parser.add_argument("--frames", type=int, default=20)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--json", default=None, help="write the figures to this JSON file")
+    args = parser.parse_args(argv)
+    result = validate(args.model, args.sequences, args.frames, args.threads)
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2))
+    print(markdown_table(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
