@@ -40,9 +40,15 @@ def test_warping_last_sharp_subframe_by_gt_flow_reproduces_first(seed):
     h, w = sample.depth.shape
     v, u = np.mgrid[0:h, 0:w].astype(np.float32)
     warped = cv2.remap(last, u + sample.flow_fw[0], v + sample.flow_fw[1], cv2.INTER_LINEAR)
-    err = np.abs(warped - first).mean(axis=2)[sample.valid]
-    assert sample.valid.mean() > 0.5
-    assert err.mean() < 2.0, f"seed {seed}: mean abs error {err.mean():.2f} gray levels"
+    # Sub-frames are point-sampled: a pixel on a silhouette or crease flips between two surfaces under
+    # sub-pixel motion, so those are left out. Inverse depth is affine in pixel coordinates on a
+    # plane, so its Laplacian marks them.
+    inv = 1.0 / sample.depth.astype(np.float64)
+    edge = np.abs(cv2.Laplacian(inv, cv2.CV_64F)) > 1e-3 * inv
+    check = sample.valid & ~cv2.dilate(edge.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    err = np.abs(warped - first).mean(axis=2)[check]
+    assert check.mean() > 0.5
+    assert err.mean() < 2.0, f"seed {seed}: mean abs error {err.mean():.2f} gray levels on {check.mean():.0%}"
 
 
 @pytest.mark.parametrize("seed", SEEDS)

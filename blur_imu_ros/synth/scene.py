@@ -92,6 +92,7 @@ class SceneConfig:
     num_objects: tuple[int, int] = (2, 9)
     min_clearance: float = 0.3  # m, camera to any surface
     near_object_probability: float = 0.35  # put an object 0.35-1.5 m in front of the camera
+    view_into_room_probability: float = 0.7  # place the camera so that it looks across the room
 
 
 def _upright_camera(rng: np.random.Generator, tilt_deg: float) -> np.ndarray:
@@ -147,16 +148,22 @@ def random_scene(
 ) -> tuple[Scene, np.ndarray]:
     """A random scene and a camera position that stays >= min_clearance from every surface
     while the camera moves within motion_radius (m) of it. Returns (scene, camera position)."""
-    sx, sy = rng.uniform(*cfg.room_size, size=2)
-    sz = rng.uniform(*cfg.room_height)
-    room = Box(np.array([0.0, 0.0, sz / 2]), np.eye(3), np.array([sx / 2, sy / 2, sz / 2]), inside=True)
     keep_out = cfg.min_clearance + motion_radius
+    fit = 2 * keep_out + 0.6  # rooms grow to hold the camera's whole path
+    sx, sy = np.maximum(rng.uniform(*cfg.room_size, size=2), fit)
+    sz = max(rng.uniform(*cfg.room_height), fit)
+    room = Box(np.array([0.0, 0.0, sz / 2]), np.eye(3), np.array([sx / 2, sy / 2, sz / 2]), inside=True)
     margin = room.half - keep_out - 0.05
-    if np.any(margin <= 0):
-        raise ValueError(f"room {2 * room.half} m too small for a camera moving {motion_radius} m; enlarge room_size")
-    cam = room.centre + rng.uniform(-1, 1, size=3) * margin
-    cam[2] = rng.uniform(max(keep_out, 0.3), min(2.0, sz - keep_out))
     forward = camera_rotation[:, 2]
+    cam = room.centre + rng.uniform(-1, 1, size=3) * margin
+    horizontal = np.array([forward[0], forward[1], 0.0])
+    if rng.random() < cfg.view_into_room_probability and np.linalg.norm(horizontal) > 0.1:
+        # stand in the back part of the room as seen along the view direction, so it looks into the room
+        horizontal /= np.linalg.norm(horizontal)
+        cam = room.centre + rng.uniform(-0.4, 0.4, size=3) * margin - horizontal * rng.uniform(0.2, 0.9) * margin
+        cam = np.clip(cam, room.centre - margin, room.centre + margin)
+    low = max(keep_out, 0.3)
+    cam[2] = rng.uniform(low, max(min(2.0, sz - keep_out), low + 0.05))
     boxes = [room]
     spheres: list[Sphere] = []
     n_obj = int(rng.integers(cfg.num_objects[0], cfg.num_objects[1] + 1))

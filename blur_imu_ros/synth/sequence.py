@@ -35,7 +35,7 @@ class MotionPreset:
 
 PRESETS = {
     "rotation": MotionPreset(angular=3.0, linear=0.03),
-    "translation": MotionPreset(angular=0.1, linear=1.2),
+    "translation": MotionPreset(angular=0.1, linear=1.2, frequency=(0.4, 1.5)),
     "static": MotionPreset(angular=0.01, linear=0.003, frequency=(0.5, 3.0)),
     "mixed": MotionPreset(angular=1.5, linear=0.5),
 }
@@ -74,12 +74,15 @@ def _sinusoids(rng: np.random.Generator, peak_speed: float, freq: tuple[float, f
     return SinusoidSum(np.zeros(3), amp * rng.choice([-1.0, 1.0], (k, 3)), f, phase)
 
 
-def sequence_motion(rng: np.random.Generator, preset: MotionPreset) -> tuple[SinusoidSum, SinusoidSum, float]:
+def sequence_motion(
+    rng: np.random.Generator, preset: MotionPreset, duration: float
+) -> tuple[SinusoidSum, SinusoidSum, float]:
     """Body angular velocity (rad/s) and world position offsets (m) for `preset`, and the largest
-    distance (m) the camera gets from its start point."""
+    distance (m) the camera gets from its start point within `duration` (s)."""
     omega = _sinusoids(rng, preset.angular, preset.frequency, position=False)
     pos = _sinusoids(rng, preset.linear, preset.frequency, position=True)
-    radius = float(np.linalg.norm(np.sum(np.abs(pos.amp), axis=0)) * 2)
+    t = np.linspace(0.0, duration, max(2, int(duration * 200)))
+    radius = float(np.max(np.linalg.norm(pos.value(t) - pos.value(t[:1]), axis=1)))
     return omega, pos, radius
 
 
@@ -117,11 +120,11 @@ def render_sequence(
     intr.validate()
     r0 = random_camera_orientation(rng)
     motion = PRESETS[preset]
-    omega, offsets, radius = sequence_motion(rng, motion)
+    duration = num_frames / fps + tau
+    omega, offsets, radius = sequence_motion(rng, motion, duration)
     scene, p_start = random_scene(rng, cfg.scene, atlas.num_tiles, r0, radius)
     offset0 = offsets.value(np.zeros(1))[0]
     position = replace(offsets, offset=p_start - offset0)
-    duration = num_frames / fps + tau
     traj = Trajectory(
         r0, p_start, omega.value, duration, 1e-3, world_position=position.value, world_velocity=position.derivative
     )
