@@ -1,0 +1,158 @@
+"""Checks on the node's inputs before a frame enters the pipeline: intrinsics, image size and stamps.
+
+Each problem is an :class:`InputError` with a short ``reason`` key (the diagnostics counter) and a message
+that says what to do. ROS-free: the node passes plain values out of its messages.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from ..intrinsics import Intrinsics
+from .parameters import FallbackIntrinsics
+
+# reason keys of rejected frames (diagnostics counters)
+TOO_LARGE = "too_large"
+ENCODING = "unsupported_encoding"
+EMPTY = "empty_image"
+DATA_SIZE = "data_size"
+DECODE = "decode_failed"
+CAMERA_INFO_SIZE = "camera_info_size"
+BAD_INTRINSICS = "bad_intrinsics"
+NO_INTRINSICS = "no_intrinsics"
+STAMP_REPEAT = "stamp_repeated"
+STAMP_BACK = "stamp_backwards"
+BAD_IMAGE = "bad_image"
+MODEL_OUTPUT = "model_output"  # NaN / Inf (or otherwise unusable) flow or depth
+INFERENCE = "inference_error"  # onnxruntime failed on the frame
+REASONS = (TOO_LARGE, ENCODING, EMPTY, DATA_SIZE, DECODE, CAMERA_INFO_SIZE, BAD_INTRINSICS, NO_INTRINSICS,
+           STAMP_REPEAT, STAMP_BACK, BAD_IMAGE, MODEL_OUTPUT, INFERENCE)
+
+
+class InputError(ValueError):
+    """A frame the node skips; ``reason`` is one of REASONS."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+def check_pixel_count(width: int, height: int, limit: int) -> None:
+    """InputError(TOO_LARGE) when width*height exceeds ``max_image_pixels``."""
+    if width * height > limit:
+        raise InputError(
+            TOO_LARGE,
+            f"image of {width}x{height} = {width * height} pixels exceeds max_image_pixels={limit}; "
+            "lower the camera resolution (or binning) or raise max_image_pixels",
+        )
+
+
+@dataclass(frozen=True)
+class CameraInfo:
+    """What the node keeps of the latest sensor_msgs/CameraInfo."""
+
+    k: tuple[float, ...]
+    width: int
+    height: int
+
+    @property
+    def calibrated(self) -> bool:
+        return len(self.k) == 9 and self.k[0] != 0
+
+
+class IntrinsicsSource:
+    """Intrinsics for each image: the latest calibrated camera_info of the image's size, else fx fy cx cy.
+
+    ``notices`` collects one-time messages (camera_info uncalibrated) for the node to log once.
+    """
+
+    def __init__(self, camera_info_topic: str = "camera_info") -> None:
+        self.topic = camera_info_topic
+        self.latest: CameraInfo | None = None
+        self._told_uncalibrated = False
+
+    def update(self, k: Sequence[float], width: int, height: int) -> str | None:
+        """Store a camera_info; returns a message to log once when it is uncalibrated (K[0] == 0)."""
+        self.latest = CameraInfo(tuple(float(v) for v in k), int(width), int(height))
+        if self.latest.calibrated or self._told_uncalibrated:
+            return None
+        self._told_uncalibrated = True
+        return (f"camera_info on {self.topic} has K[0] == 0: the camera is uncalibrated; using the fx, fy, cx, cy "
+                "parameters instead (calibrate the camera for better estimates)")
+
+    def for_image(self, width: int, height: int, fallback: FallbackIntrinsics) -> Intrinsics:
+        """Validated intrinsics (px) for a width x height image; InputError when there are none usable."""
+        info = self.latest
+        if info is not None and info.calibrated:
+            if info.width and info.height and (info.width, info.height) != (width, height):
+                raise InputError(
+                    CAMERA_INFO_SIZE,
+                    f"image is {width}x{height} but camera_info on {self.topic} is {info.width}x{info.height}; "
+                    "remap camera_info to the one of this image stream (or publish camera_info for this resolution)",
+                )
+            intrinsics = Intrinsics(info.k[0], info.k[4], info.k[2], info.k[5])
+        elif fallback.is_set:
+            intrinsics = fallback.at(width, height)
+        else:
+            cause = "is uncalibrated (K[0] == 0)" if info is not None else "has not arrived"
+            raise InputError(
+                NO_INTRINSICS,
+                f"no intrinsics for the {width}x{height} image: camera_info on {self.topic} {cause} and the fx, fy "
+                "parameters are not set; publish a calibrated camera_info or set fx, fy, cx, cy (no output until then)",
+            )
+        try:
+            intrinsics.validate()
+        except ValueError as exc:
+            raise InputError(BAD_INTRINSICS, str(exc)) from None
+        if not (-width <= intrinsics.cx <= 2 * width and -height <= intrinsics.cy <= 2 * height):
+            raise InputError(
+                BAD_INTRINSICS,
+                f"principal point cx={intrinsics.cx}, cy={intrinsics.cy} is far outside the {width}x{height} image; "
+                "check the calibration (K = [fx 0 cx; 0 fy cy; 0 0 1], pixels)",
+            )
+        return intrinsics
+
+
+@dataclass(frozen=True)
+class StampVerdict:
+    """Outcome of the stamp check of an acceptable frame; ``new_stream`` is the reason a stream starts, or ''."""
+
+    new_stream: str
+
+
+class StampGuard:
+    """Orders frames by header stamp against the last accepted one.
+
+    A repeated stamp, or one that goes back by up to ``max_frame_gap`` (out of order), is rejected; a jump
+    back further than that (a clock reset, a bag played again) or a gap longer than ``max_frame_gap`` starts
+    a new stream.
+    """
+
+    def __init__(self) -> None:
+        self.last: float | None = None
+
+    def check(self, stamp: float, max_frame_gap: float) -> StampVerdict:
+        """Classify ``stamp`` (s); raises InputError for a repeated or backwards stamp. Does not store it."""
+        if self.last is None:
+            return StampVerdict("")
+        dt = stamp - self.last
+        if dt == 0:
+            raise InputError(STAMP_REPEAT, f"image stamp {stamp:.9f} s repeats the previous image's; dropped as a "
+                             "duplicate (does the camera driver stamp each frame?)")
+        if dt > max_frame_gap:
+            return StampVerdict(f"gap of {dt:.3f} s between image stamps exceeds max_frame_gap {max_frame_gap} s")
+        if dt < -max_frame_gap:
+            return StampVerdict(f"image stamp jumped back by {-dt:.3f} s (clock reset or bag restarted)")
+        if dt < 0:
+            raise InputError(STAMP_BACK, f"image stamp {stamp:.9f} s is {-dt * 1e3:.3f} ms older than the previous "
+                             "image's; dropped as out of order")
+        return StampVerdict("")
+
+    def accept(self, stamp: float) -> None:
+        self.last = stamp
+
+
+__all__ = [
+    "REASONS", "CameraInfo", "InputError", "IntrinsicsSource", "StampGuard", "StampVerdict", "check_pixel_count",
+]

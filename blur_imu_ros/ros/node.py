@@ -1,0 +1,373 @@
+"""The rclpy node ``blur_imu_node``: camera images in, REP 145 IMU / twist estimates out (DESIGN.md "Node").
+
+Threads: the executor thread runs the subscriptions (decode, checks and :meth:`VisualImu.prepare`, all
+cheap), the parameter callback and the diagnostics timer; one worker thread (:mod:`.worker`) runs the
+network on the newest frame and publishes. Start it with ``ros2 run blur_imu_ros node`` or
+``blur-imu-node`` (``--ros-args --params-file config/params.yaml``).
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import TwistStamped, TwistWithCovarianceStamped
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidParameterTypeException, ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
+from std_msgs.msg import Header
+
+from ..decoding import SUPPORTED_ENCODINGS, ImageDecodeError, decode_compressed, decode_image, encode_image
+from ..messages import build_messages, rclpy_types, stamp_parts
+from ..model import ModelError, ModelRunner, default_model_path
+from ..pipeline import Estimate, FlowDepthModel, VisualImu
+from . import inputs
+from .debug_images import OutputTap, depth_image_fields, flow_to_rgb
+from .diagnostics import NodeMonitor, Throttle
+from .inputs import InputError, IntrinsicsSource, StampGuard, check_pixel_count
+from .parameters import NODE_NAME, PARAMETERS, READ_ONLY, SPECS, NodeSettings, ParamSpec, settings_from
+from .worker import InferenceWorker, Submission
+
+LOG_THROTTLE_S = 5.0
+OUTPUT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class StartupError(RuntimeError):
+    """The node cannot start (bad parameter, unusable model); the message says what to fix."""
+
+
+def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    descriptor = ParameterDescriptor(name=spec.name, description=spec.description, read_only=spec.read_only)
+    if spec.choices:
+        descriptor.additional_constraints = "one of: " + ", ".join(spec.choices)
+    if spec.limits is not None:
+        lo, hi = spec.limits
+        if isinstance(spec.default, int) and not isinstance(spec.default, bool):
+            descriptor.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+        else:
+            descriptor.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
+    return descriptor
+
+
+def _plain(value: Any) -> Any:
+    """A parameter value as plain Python (arrays as lists)."""
+    return value if isinstance(value, str | bool | int | float) else list(value)
+
+
+def _seconds(stamp: Any) -> float:
+    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+
+
+class _LogBridge(logging.Handler):
+    """Forwards the core's Python logging (logger 'blur_imu_ros') to the node's ROS logger, throttled."""
+
+    def __init__(self, node: BlurImuNode) -> None:
+        super().__init__(logging.INFO)
+        self.node = node
+
+    def emit(self, record: logging.LogRecord) -> None:
+        text = record.getMessage().removeprefix("blur_imu_ros: ")
+        if record.exc_info and record.exc_info[1] is not None:
+            text += f" ({type(record.exc_info[1]).__name__}: {record.exc_info[1]})"
+        severity = "error" if record.levelno >= logging.ERROR else "warn" if record.levelno >= logging.WARNING \
+            else "info"
+        self.node.log_throttled(f"core:{record.msg}", text, severity)
+
+
+class BlurImuNode(Node):
+    """Visual IMU node. ``model`` replaces the ONNX model (tests); other keywords go to rclpy's Node."""
+
+    def __init__(self, *, model: FlowDepthModel | None = None, **node_kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        self._throttle = Throttle(LOG_THROTTLE_S)
+        self._told: set[str] = set()
+        self.worker: InferenceWorker | None = None
+        self._bridge: _LogBridge | None = None
+        try:
+            self._values = self._declare_parameters()
+            try:
+                self.settings: NodeSettings = settings_from(self._values)
+            except ValueError as exc:
+                raise StartupError(f"invalid parameter: {exc}") from None
+            if model is None:
+                model = self._load_model(self.settings)
+        except StartupError:
+            self.destroy_node()
+            raise
+        s = self.settings
+        self.tap = OutputTap(model)
+        self.vimu = VisualImu(config=s.config, model=self.tap)
+        self.monitor = NodeMonitor()
+        self._types = rclpy_types()
+        self._stamps = StampGuard()
+
+        self._imu_pub = self.create_publisher(Imu, "imu/data_raw", OUTPUT_QOS)
+        self._twist_pub = self.create_publisher(TwistStamped, "twist", OUTPUT_QOS)
+        self._twist_cov_pub = self.create_publisher(TwistWithCovarianceStamped, "twist_with_covariance", OUTPUT_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", OUTPUT_QOS)
+        self._flow_pub = self._depth_pub = None
+        if s.publish_debug:
+            self._create_debug_publishers()
+
+        reliable = s.qos_reliability == "reliable"
+        input_qos = QoSProfile(
+            history=qos_profile_sensor_data.history,
+            depth=qos_profile_sensor_data.depth,
+            durability=qos_profile_sensor_data.durability,
+            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        )
+        info_sub = self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, input_qos)
+        self._intrinsics = IntrinsicsSource(info_sub.topic_name)
+        if s.image_transport == "compressed":
+            self._image_sub = self.create_subscription(CompressedImage, "image/compressed", self._on_compressed,
+                                                       input_qos)
+        else:
+            self._image_sub = self.create_subscription(Image, "image", self._on_image, input_qos)
+
+        self._bridge = _LogBridge(self)
+        core_log = logging.getLogger("blur_imu_ros")
+        core_log.addHandler(self._bridge)
+        core_log.setLevel(logging.INFO)
+        core_log.propagate = False
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.worker = InferenceWorker(self.vimu, self)
+        self.worker.start()
+        self.create_timer(s.diagnostic_period, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        meta = model.metadata
+        self.get_logger().info(
+            f"ready: {self._image_sub.topic_name} ({s.image_transport}, {s.qos_reliability}) -> imu/data_raw, twist, "
+            f"twist_with_covariance; network input {meta.input_height}x{meta.input_width}, exposure_time "
+            f"{s.config.exposure_time} s ({s.config.exposure_stamp}), disambiguation {s.config.disambiguation}"
+        )
+
+    # ------------------------------------------------------------ start-up
+    def _declare_parameters(self) -> dict[str, Any]:
+        values: dict[str, Any] = {}
+        for spec in PARAMETERS:
+            try:
+                param = self.declare_parameter(spec.name, spec.default, _descriptor(spec))
+            except InvalidParameterTypeException as exc:
+                hint = " (write doubles with a decimal point, e.g. 500.0)" if isinstance(spec.default, float) else ""
+                raise StartupError(f"parameter {spec.name}: {exc}{hint}") from None
+            except ParameterException as exc:
+                raise StartupError(f"parameter {spec.name}: {exc} ({spec.description})") from None
+            values[spec.name] = _plain(param.value)
+        return values
+
+    def _load_model(self, s: NodeSettings) -> FlowDepthModel:
+        path = s.model_path or str(default_model_path())
+        try:
+            runner = ModelRunner(path, s.providers, s.num_threads)
+        except (ModelError, OSError) as exc:
+            raise StartupError(f"{exc}") from None
+        self.get_logger().info(f"model {path} on {', '.join(runner.providers_in_use)}")
+        return runner
+
+    def _create_debug_publishers(self) -> None:
+        if self._flow_pub is None:
+            self._flow_pub = self.create_publisher(Image, "debug/flow", OUTPUT_QOS)
+            self._depth_pub = self.create_publisher(Image, "debug/depth", OUTPUT_QOS)
+
+    # ------------------------------------------------------------- logging
+    def log_throttled(self, key: str, text: str, severity: str = "warn") -> None:
+        """Log ``text`` at most once per LOG_THROTTLE_S for ``key``, saying how many were held back."""
+        held = self._throttle.allow(key)
+        if held is None:
+            return
+        if held:
+            text += f" [{held} more like this in the last {LOG_THROTTLE_S:.0f} s]"
+        logger = self.get_logger()
+        # one call site per severity: rclpy refuses a severity change at the same call site
+        if severity == "error":
+            logger.error(text)
+        elif severity == "warn":
+            logger.warning(text)
+        else:
+            logger.info(text)
+
+    def _tell_once(self, key: str, text: str) -> None:
+        if key not in self._told:
+            self._told.add(key)
+            self.get_logger().warning(text)
+
+    def _reject(self, error: InputError) -> None:
+        self.monitor.rejected_frame(error.reason, str(error))
+        self.log_throttled(error.reason, f"skipped frame ({error.reason}): {error}")
+
+    # -------------------------------------------------------------- inputs
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        notice = self._intrinsics.update(list(msg.k), msg.width, msg.height)
+        if notice:
+            self.get_logger().warning(notice)
+
+    def _on_image(self, msg: Image) -> None:
+        self.monitor.image_received()
+        try:
+            check_pixel_count(msg.width, msg.height, self.settings.max_image_pixels)
+            try:
+                rgb = decode_image(msg)
+            except ImageDecodeError as exc:
+                reason = (inputs.ENCODING if msg.encoding not in SUPPORTED_ENCODINGS
+                          else inputs.EMPTY if msg.width == 0 or msg.height == 0 else inputs.DATA_SIZE)
+                raise InputError(reason, str(exc)) from None
+            self._accept(rgb, msg.header)
+        except InputError as exc:
+            self._reject(exc)
+
+    def _on_compressed(self, msg: CompressedImage) -> None:
+        self.monitor.image_received()
+        limit = self.settings.max_image_pixels
+        try:
+            if len(msg.data) > 3 * limit:
+                raise InputError(inputs.TOO_LARGE, f"compressed image of {len(msg.data)} bytes is larger than an "
+                                 f"uncompressed image of max_image_pixels={limit}; raise max_image_pixels")
+            try:
+                rgb = decode_compressed(msg)
+            except ImageDecodeError as exc:
+                raise InputError(inputs.EMPTY if len(msg.data) == 0 else inputs.DECODE, str(exc)) from None
+            check_pixel_count(rgb.shape[1], rgb.shape[0], limit)
+            self._accept(rgb, msg.header)
+        except InputError as exc:
+            self._reject(exc)
+
+    def _accept(self, rgb: Any, header: Header) -> None:
+        """Checks, prepare and hand over one decoded (H,W,3) RGB image; InputError when it is skipped."""
+        s = self.settings
+        stamp = _seconds(header.stamp)
+        verdict = self._stamps.check(stamp, s.config.max_frame_gap)
+        height, width = rgb.shape[:2]
+        intrinsics = self._intrinsics.for_image(width, height, s.fallback)
+        try:
+            frame = self.vimu.prepare(rgb, stamp, intrinsics)
+        except ValueError as exc:
+            raise InputError(inputs.BAD_IMAGE, str(exc)) from None
+        self._stamps.accept(stamp)
+        if verdict.new_stream:
+            self.monitor.stream_reset(verdict.new_stream)
+            self.log_throttled("new_stream", f"{verdict.new_stream}; starting a new stream")
+        frame_id = s.frame_id or header.frame_id
+        if not frame_id:
+            self._tell_once("frame_id", "images carry no frame_id and the frame_id parameter is empty: the outputs "
+                            "have no frame; set frame_id to the camera's optical frame")
+        self.worker.submit(Submission(frame, frame_id, verdict.new_stream))
+
+    # ------------------------------------------- worker results (worker thread)
+    def estimates(self, results: list[tuple[Estimate, Submission]]) -> None:
+        rotation = self.settings.rotation
+        for estimate, submission in results:
+            msgs = build_messages(self._types, estimate, submission.frame_id, rotation)
+            self._imu_pub.publish(msgs.imu)
+            self._twist_pub.publish(msgs.twist)
+            self._twist_cov_pub.publish(msgs.twist_with_covariance)
+            latency = self.get_clock().now().nanoseconds * 1e-9 - estimate.image_stamp
+            self.monitor.estimate(latency, estimate.ambiguous, estimate.residual_rms)
+
+    def inferred(self, submission: Submission) -> None:
+        self.monitor.inference(self.worker.stats.last_inference_s)
+        outputs = self.tap.last()
+        if not self.settings.publish_debug or outputs is None or self._flow_pub is None:
+            return
+        flow, depth = outputs
+        sec, nanosec = stamp_parts(submission.frame.stamp)
+        header = Header(stamp=self._types.Time(sec=sec, nanosec=nanosec), frame_id=submission.frame_id)
+        self._flow_pub.publish(Image(header=header, **encode_image(flow_to_rgb(flow), "rgb8")))
+        self._depth_pub.publish(Image(header=header, **depth_image_fields(depth)))
+
+    def failed(self, submission: Submission, error: Exception) -> None:
+        reason = inputs.MODEL_OUTPUT if isinstance(error, ValueError) else inputs.INFERENCE
+        self._reject(InputError(reason, f"frame stamped {submission.frame.stamp:.6f} s: {error}"))
+
+    def dropped(self, submission: Submission) -> None:
+        self.monitor.dropped_frame()
+
+    def stream_ended(self, reason: str) -> None:
+        self.log_throttled("stream_end", f"{reason}: published the last estimate of the stream", "info")
+
+    # ---------------------------------------------------------- parameters
+    def _on_set_parameters(self, params: Sequence[Parameter]) -> SetParametersResult:
+        changes = {p.name: _plain(p.value) for p in params if p.name in SPECS}
+        if not changes:
+            return SetParametersResult(successful=True)
+        fixed = sorted(set(changes) & READ_ONLY)
+        if fixed:
+            return SetParametersResult(successful=False, reason=f"{', '.join(fixed)} can only be set at start-up")
+        values = {**self._values, **changes}
+        try:
+            settings = settings_from(values)
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self._values = values
+        self.settings = settings
+        if settings.config != self.vimu.config:
+            self.worker.apply_config(settings.config)
+        if settings.publish_debug:
+            self._create_debug_publishers()
+        self.get_logger().info("parameters set: " + ", ".join(f"{k}={v}" for k, v in changes.items()))
+        return SetParametersResult(successful=True)
+
+    # --------------------------------------------------------- diagnostics
+    def _publish_diagnostics(self) -> None:
+        s = self.settings
+        info = self._intrinsics.latest
+        source = ("camera_info" if info is not None and info.calibrated
+                  else "fx/fy/cx/cy parameters" if s.fallback.is_set else "none")
+        extra = [
+            ("backlog (frames)", str(self.worker.backlog)),
+            ("exposure time (s)", f"{s.config.exposure_time}"),
+            ("disambiguation", s.config.disambiguation),
+            ("intrinsics", source),
+            ("input topic", self._image_sub.topic_name),
+        ]
+        report = self.monitor.report(s.image_timeout, extra)
+        now = self.get_clock().now().to_msg()
+        status = DiagnosticStatus(
+            level=bytes([report.level]),
+            name=f"{self.get_fully_qualified_name().lstrip('/')}: visual IMU",
+            message=report.message,
+            hardware_id=s.frame_id or self._image_sub.topic_name,
+            values=[KeyValue(key=k, value=v) for k, v in report.values],
+        )
+        self._diag_pub.publish(DiagnosticArray(header=Header(stamp=now), status=[status]))
+
+    def destroy_node(self) -> None:
+        if self.worker is not None:
+            self.worker.stop()
+        if self._bridge is not None:
+            logging.getLogger("blur_imu_ros").removeHandler(self._bridge)
+            self._bridge = None
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``blur-imu-node`` and ``lib/blur_imu_ros/node``; returns the exit status."""
+    rclpy.init(args=args)
+    try:
+        node = BlurImuNode()
+    except StartupError as exc:
+        rclpy.logging.get_logger(NODE_NAME).fatal(f"cannot start: {exc}")
+        rclpy.try_shutdown()
+        return 1
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        executor.shutdown()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

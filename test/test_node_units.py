@@ -1,0 +1,442 @@
+"""The node's ROS-free parts: worker scheduling, parameters, input checks, diagnostics, debug images, launch file."""
+
+from __future__ import annotations
+
+import ast
+import math
+import sys
+import threading
+import types
+from dataclasses import fields, replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from node_harness import INTRINSICS, OMEGA, TAU, VELOCITY, KnownMotionModel, texture, wait_until
+
+from blur_imu_ros.intrinsics import Intrinsics
+from blur_imu_ros.pipeline import PipelineConfig, VisualImu
+from blur_imu_ros.ros import inputs
+from blur_imu_ros.ros.debug_images import OutputTap, depth_image_fields, flow_to_rgb
+from blur_imu_ros.ros.diagnostics import ERROR, OK, WARN, NodeMonitor, Throttle
+from blur_imu_ros.ros.inputs import InputError, IntrinsicsSource, StampGuard, check_pixel_count
+from blur_imu_ros.ros.parameters import (
+    CONFIG_FIELDS,
+    NODE_NAME,
+    PARAMETERS,
+    FallbackIntrinsics,
+    defaults,
+    settings_from,
+)
+from blur_imu_ros.ros.worker import InferenceWorker, Submission
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+# ------------------------------------------------------------------ worker
+class RecordingImu(VisualImu):
+    """VisualImu that records which frames enter the ring buffer, from which thread."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.pushed: list[int] = []
+        self.push_threads: set[int] = set()
+
+    def push_frame(self, frame):
+        self.pushed.append(frame.index)
+        self.push_threads.add(threading.get_ident())
+        return super().push_frame(frame)
+
+
+class Sink:
+    def __init__(self) -> None:
+        self.events: list[tuple[str, int]] = []
+        self.received = []  # Estimates in publication order
+        self.errors: list[Exception] = []
+        self.ended: list[str] = []
+
+    def estimates(self, results) -> None:
+        for est, sub in results:
+            assert sub.frame.index == est.frame_index
+            self.events.append(("estimate", est.frame_index))
+            self.received.append(est)
+
+    def inferred(self, sub) -> None:
+        self.events.append(("inferred", sub.frame.index))
+
+    def failed(self, sub, error) -> None:
+        self.events.append(("failed", sub.frame.index))
+        self.errors.append(error)
+
+    def dropped(self, sub) -> None:
+        self.events.append(("dropped", sub.frame.index))
+
+    def stream_ended(self, reason: str) -> None:
+        self.ended.append(reason)
+
+    def of(self, kind: str) -> list[int]:
+        return [i for k, i in self.events if k == kind]
+
+
+class Rig:
+    """A worker around a RecordingImu with a KnownMotionModel."""
+
+    def __init__(self, **config) -> None:
+        self.model = KnownMotionModel()
+        self.vimu = RecordingImu(config=PipelineConfig(exposure_time=TAU, max_frame_gap=0.3, **config),
+                                 model=self.model)
+        self.sink = Sink()
+        self.worker = InferenceWorker(self.vimu, self.sink)
+        self.worker.start()
+
+    def submit(self, i: int, new_stream: str = "", wait: bool = False) -> None:
+        """Submit test frame i (stamps 33 ms apart); with ``wait``, until its inference finished."""
+        frame = self.vimu.prepare(texture(i), 100.0 + 0.033 * i, INTRINSICS)
+        self.worker.submit(Submission(frame, "cam", new_stream))
+        if wait:
+            assert wait_until(lambda: i in self.sink.of("inferred"), 5)
+
+
+@pytest.fixture
+def rig():
+    made: list[Rig] = []
+
+    def build(**config) -> Rig:
+        made.append(Rig(**config))
+        return made[-1]
+
+    yield build
+    for r in made:
+        r.worker.stop()
+
+
+def _velocity(est) -> np.ndarray:
+    return np.concatenate([est.linear_velocity, est.angular_velocity])
+
+
+def _matches_known_motion(est) -> bool:
+    truth = np.concatenate([VELOCITY, OMEGA])
+    v = _velocity(est)
+    return bool(min(np.abs(v - truth).max(), np.abs(v + truth).max()) < 1e-3)
+
+
+def test_worker_infers_the_newest_frame_and_pushes_skipped_ones_in_arrival_order(rig) -> None:
+    r = rig()
+    r.model.gate = threading.Event()
+    r.submit(0)
+    assert r.model.entered.wait(5)
+    for i in (1, 2, 3):  # arrive while frame 0 is inferred: 1 and 2 are superseded
+        r.submit(i)
+    r.model.gate.set()
+    assert wait_until(lambda: r.model.calls == 2, 5)
+    r.model.gate.set()
+    assert wait_until(lambda: len(r.sink.received) == 2, 5)  # frame 3's after the stream went idle
+    assert r.sink.of("dropped") == [1, 2]
+    assert r.sink.of("inferred") == [0, 3]
+    assert r.vimu.pushed == [0, 1, 2, 3]
+    assert r.vimu.push_threads == {r.worker._thread.ident}
+    assert [e.frame_index for e in r.sink.received] == [0, 3]
+    assert r.vimu.stats.frames_without_motion == 2
+    assert r.worker.stats.max_pick_lag == 0 and r.worker.stats.dropped == 2 and r.worker.stats.peak_backlog == 3
+    assert all(_matches_known_motion(e) for e in r.sink.received)
+    assert r.sink.ended and "max_frame_gap" in r.sink.ended[0]
+    assert r.worker.backlog == 0
+
+
+def test_three_frame_estimate_leaves_when_the_next_frame_arrives_not_after_its_inference(rig) -> None:
+    r = rig()
+    r.submit(0, wait=True)
+    r.model.gate = threading.Event()  # frame 1's inference blocks
+    r.model.entered.clear()
+    r.submit(1)
+    assert r.model.entered.wait(5)
+    assert wait_until(lambda: r.sink.of("estimate") == [0], 5)
+    assert r.model.calls == 2 and r.sink.of("inferred") == [0]  # frame 1 still being inferred
+    r.model.gate.set()
+    assert wait_until(lambda: r.sink.of("estimate") == [0, 1], 5)
+
+
+def test_previous_only_mode_pushes_each_frame_after_its_inference(rig) -> None:
+    r = rig(disambiguation="previous_only")
+    for i in range(3):
+        r.submit(i)
+        assert wait_until(lambda i=i: r.sink.of("estimate") == list(range(i + 1)), 5)
+    assert [k for k, _ in r.sink.events] == ["inferred", "estimate"] * 3
+    assert r.vimu.pushed == [0, 1, 2]
+    assert all(_matches_known_motion(e) for e in r.sink.received)
+
+
+def test_worker_survives_a_model_that_returns_nan(rig) -> None:
+    r = rig(disambiguation="previous_only")
+    r.submit(0)
+    assert wait_until(lambda: r.sink.of("estimate") == [0], 5)
+    r.model.nan_next = True
+    r.submit(1)
+    assert wait_until(lambda: r.sink.of("failed") == [1], 5)
+    assert "NaN" in str(r.sink.errors[0])
+    r.submit(2)
+    assert wait_until(lambda: r.sink.of("estimate") == [0, 2], 5)
+    assert r.vimu.pushed == [0, 1, 2] and r.worker.stats.failed == 1
+
+
+def test_new_stream_submission_resolves_the_pending_frame_first(rig) -> None:
+    r = rig()
+    r.submit(0, wait=True)
+    r.submit(1, wait=True)
+    r.submit(2, new_stream="gap")
+    assert wait_until(lambda: r.sink.of("estimate")[:2] == [0, 1], 5)
+    assert r.vimu.stats.resets == 0  # the node's reset, not the pipeline's: no stamp problem reached it
+    assert wait_until(lambda: r.sink.of("estimate") == [0, 1, 2], 5)
+    first_of_new_stream = r.sink.received[2]
+    assert math.isnan(first_of_new_stream.direction.error_backward)  # no previous neighbour
+
+
+def test_apply_config_takes_effect_on_the_next_frame(rig) -> None:
+    r = rig(disambiguation="previous_only")
+    r.submit(0, wait=True)
+    assert wait_until(lambda: len(r.sink.received) == 1, 5)
+    r.worker.apply_config(replace(r.vimu.config, exposure_time=2 * TAU))
+    r.submit(1)
+    assert wait_until(lambda: len(r.sink.received) == 2, 5)
+    first, second = r.sink.received
+    np.testing.assert_allclose(np.abs(_velocity(second)), np.abs(_velocity(first)) / 2, rtol=1e-9)
+    assert second.stamp == pytest.approx(100.033 + TAU, abs=1e-9)  # mid-exposure with the new tau
+
+
+def test_changing_disambiguation_mode_starts_a_new_stream(rig) -> None:
+    r = rig()
+    r.submit(0, wait=True)
+    r.submit(1, wait=True)
+    assert wait_until(lambda: r.sink.of("estimate") == [0], 5)
+    r.worker.apply_config(replace(r.vimu.config, disambiguation="previous_only"))
+    r.submit(2)
+    assert wait_until(lambda: r.sink.of("estimate") == [0, 2], 5)  # frame 1 waited for a next neighbour: lost
+    r.submit(3)
+    assert wait_until(lambda: r.sink.of("estimate") == [0, 2, 3], 5)
+
+
+# -------------------------------------------------------------- parameters
+def test_params_yaml_lists_every_parameter_with_its_default() -> None:
+    data = yaml.safe_load((ROOT / "config/params.yaml").read_text())
+    assert list(data) == [NODE_NAME]
+    assert data[NODE_NAME]["ros__parameters"] == defaults()
+    settings_from(data[NODE_NAME]["ros__parameters"])
+
+
+def test_every_estimator_setting_is_a_parameter_and_defaults_match_the_pipeline() -> None:
+    assert set(CONFIG_FIELDS) == {f.name for f in fields(PipelineConfig)}
+    assert settings_from(defaults()).config == PipelineConfig()
+    assert all(spec.description for spec in PARAMETERS)
+    design = (ROOT.parent / "shared/DESIGN.md") if (ROOT.parent / "shared/DESIGN.md").is_file() else None
+    names = {s.name for s in PARAMETERS}
+    for name in ("model_path", "providers", "num_threads", "exposure_time", "exposure_stamp", "fx", "fy", "cx", "cy",
+                 "disambiguation", "max_frame_gap", "border_crop", "sample_stride", "robust_loss", "frame_id",
+                 "output_frame_rotation", "image_transport", "qos_reliability", "publish_debug"):
+        assert name in names, name
+        if design is not None:
+            assert f"`{name}`" in design.read_text() or name in ("fx", "fy", "cx", "cy")
+
+
+@pytest.mark.parametrize(
+    ("name", "value", "message"),
+    [
+        ("exposure_time", 0.0, "exposure_time"),
+        ("exposure_time", 2.0, "exposure_time"),
+        ("disambiguation", "both", "disambiguation"),
+        ("sample_stride", 0, "sample_stride"),
+        ("border_crop", 0.5, "border_crop"),
+        ("output_frame_rotation", [1.0, 2.0], "output_frame_rotation"),
+        ("output_frame_rotation", [1.0, 0, 0, 0, 1, 0, 0, 0, -1], "not a rotation"),
+        ("image_transport", "theora", "image_transport"),
+        ("providers", [], "providers"),
+    ],
+)
+def test_settings_reject_bad_values_naming_the_parameter(name, value, message) -> None:
+    values = defaults()
+    values[name] = value
+    with pytest.raises(ValueError, match=message):
+        settings_from(values)
+
+
+def test_fallback_intrinsics_default_to_the_image_centre() -> None:
+    assert FallbackIntrinsics(500.0, 400.0, -1.0, -1.0).at(640, 480) == Intrinsics(500.0, 400.0, 319.5, 239.5)
+    assert FallbackIntrinsics(500.0, 400.0, 300.0, 200.0).at(640, 480) == Intrinsics(500.0, 400.0, 300.0, 200.0)
+    assert not FallbackIntrinsics(0.0, 0.0, -1.0, -1.0).is_set
+
+
+# ------------------------------------------------------------------ inputs
+UNSET = FallbackIntrinsics(0.0, 0.0, -1.0, -1.0)
+K = [100.0, 0.0, 63.5, 0.0, 100.0, 47.5, 0.0, 0.0, 1.0]
+
+
+def test_intrinsics_come_from_camera_info_of_the_same_size() -> None:
+    source = IntrinsicsSource("/cam/camera_info")
+    with pytest.raises(InputError) as err:
+        source.for_image(128, 96, UNSET)
+    assert err.value.reason == inputs.NO_INTRINSICS and "has not arrived" in str(err.value)
+    assert source.for_image(128, 96, FallbackIntrinsics(90.0, 90.0, -1.0, -1.0)) == Intrinsics(90, 90, 63.5, 47.5)
+    assert source.update(K, 128, 96) is None
+    assert source.for_image(128, 96, FallbackIntrinsics(90.0, 90.0, -1.0, -1.0)) == Intrinsics(100, 100, 63.5, 47.5)
+    with pytest.raises(InputError) as err:
+        source.for_image(640, 480, UNSET)
+    assert err.value.reason == inputs.CAMERA_INFO_SIZE and "640x480" in str(err.value) and "128x96" in str(err.value)
+
+
+def test_uncalibrated_camera_info_falls_back_to_parameters_and_says_so_once() -> None:
+    source = IntrinsicsSource("/cam/camera_info")
+    notice = source.update([0.0] * 9, 128, 96)
+    assert notice is not None and "uncalibrated" in notice and "fx, fy, cx, cy" in notice
+    assert source.update([0.0] * 9, 128, 96) is None
+    assert source.for_image(128, 96, FallbackIntrinsics(80.0, 80.0, 60.0, 40.0)) == Intrinsics(80, 80, 60, 40)
+    with pytest.raises(InputError, match="uncalibrated") as err:
+        source.for_image(128, 96, UNSET)
+    assert err.value.reason == inputs.NO_INTRINSICS
+
+
+@pytest.mark.parametrize("k", [[math.nan, 0, 63.5, 0, 100, 47.5, 0, 0, 1], [100, 0, 63.5, 0, -5, 47.5, 0, 0, 1],
+                               [100, 0, 1e6, 0, 100, 47.5, 0, 0, 1]])
+def test_camera_info_with_unusable_intrinsics_is_rejected(k) -> None:
+    source = IntrinsicsSource()
+    source.update(k, 128, 96)
+    with pytest.raises(InputError) as err:
+        source.for_image(128, 96, UNSET)
+    assert err.value.reason == inputs.BAD_INTRINSICS
+
+
+def test_stamp_guard_rejects_repeats_and_small_steps_back_and_restarts_on_jumps() -> None:
+    guard = StampGuard()
+    assert guard.check(10.0, 0.5).new_stream == ""
+    guard.accept(10.0)
+    with pytest.raises(InputError) as err:
+        guard.check(10.0, 0.5)
+    assert err.value.reason == inputs.STAMP_REPEAT
+    with pytest.raises(InputError) as err:
+        guard.check(9.99, 0.5)
+    assert err.value.reason == inputs.STAMP_BACK and "10.000 ms older" in str(err.value)
+    assert guard.check(10.033, 0.5).new_stream == ""
+    assert "exceeds max_frame_gap" in guard.check(11.0, 0.5).new_stream
+    assert "jumped back" in guard.check(2.0, 0.5).new_stream
+    assert guard.last == 10.0  # checks do not move it; accept does
+
+
+def test_pixel_limit() -> None:
+    check_pixel_count(100, 100, 10_000)
+    with pytest.raises(InputError, match="max_image_pixels=9999") as err:
+        check_pixel_count(100, 100, 9_999)
+    assert err.value.reason == inputs.TOO_LARGE
+
+
+# ------------------------------------------------------------- diagnostics
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_monitor_reports_error_without_images_warn_on_drops_and_rates() -> None:
+    clock = FakeClock()
+    monitor = NodeMonitor(clock)
+    clock.t = 3.0
+    report = monitor.report(image_timeout=2.0)
+    assert report.level == ERROR and "no image received yet" in report.message
+    for _ in range(30):
+        monitor.image_received()
+    for _ in range(20):
+        monitor.estimate(latency=0.040, ambiguous=False, residual_rms=0.5)
+    for _ in range(10):
+        monitor.dropped_frame()
+    clock.t = 4.0
+    report = monitor.report(image_timeout=2.0)
+    values = dict(report.values)
+    assert report.level == WARN and "10 frames dropped" in report.message
+    assert values["input rate (Hz)"] == "30.00" and values["output rate (Hz)"] == "20.00"
+    assert values["latency p50 (ms)"] == "40.0" and values["dropped frames"] == "10"
+    monitor.image_received()
+    monitor.estimate(latency=0.030, ambiguous=False, residual_rms=0.5)
+    clock.t = 5.0
+    report = monitor.report(image_timeout=2.0)
+    assert report.level == OK and report.message == "estimating at 1.0 Hz"
+    monitor.rejected_frame("stamp_repeated", "image stamp repeats")
+    clock.t = 8.0
+    report = monitor.report(image_timeout=2.0)
+    values = dict(report.values)
+    assert report.level == ERROR and "no image for 4.0 s" in report.message and "1 stamp_repeated" in report.message
+    assert values["rejected: stamp_repeated"] == "1" and values["last error"].startswith("stamp_repeated")
+    assert values["frames received"] == "31" and values["estimates published"] == "21"
+
+
+def test_throttle_holds_back_repeats_per_key_and_counts_them() -> None:
+    clock = FakeClock()
+    throttle = Throttle(5.0, clock)
+    assert throttle.allow("a") == 0
+    assert throttle.allow("a") is None
+    assert throttle.allow("b") == 0
+    clock.t = 2.0
+    assert throttle.allow("a") is None
+    clock.t = 5.5
+    assert throttle.allow("a") == 2
+
+
+# ------------------------------------------------------------ debug images
+def test_flow_colours_encode_direction_and_magnitude() -> None:
+    flow = np.zeros((2, 2, 3), np.float32)
+    flow[0, 0, 0] = 4.0  # +u: hue 0 (red), full brightness
+    flow[1, 0, 1] = 2.0  # +v: hue 90 deg, half brightness
+    flow[:, 1, 2] = np.nan  # no flow: black
+    rgb = flow_to_rgb(flow)
+    assert rgb.shape == (2, 3, 3) and rgb.dtype == np.uint8
+    assert tuple(rgb[0, 0]) == (255, 0, 0)
+    r, g, b = (int(c) for c in rgb[0, 1])
+    assert g > r and g > b and 120 <= g <= 135  # yellow-green hue at half brightness
+    assert tuple(rgb[1, 2]) == (0, 0, 0)
+    assert tuple(rgb[1, 0]) == (0, 0, 0)  # zero flow
+
+
+def test_depth_image_is_32fc1_metres_and_tap_keeps_the_last_outputs() -> None:
+    model = KnownMotionModel()
+    tap = OutputTap(model)
+    assert tap.last() is None and tap.metadata is model.metadata
+    flow, depth = tap.run(np.zeros((1, 3, 48, 64), np.float32))
+    fields_ = depth_image_fields(depth)
+    assert fields_["encoding"] == "32FC1" and fields_["step"] == 4 * depth.shape[1]
+    np.testing.assert_array_equal(np.frombuffer(fields_["data"], "<f4").reshape(depth.shape), depth)
+    assert tap.last()[0] is flow
+
+
+# ------------------------------------------------------------- launch file
+def test_launch_file_starts_the_node_with_params_file_and_remappings(monkeypatch) -> None:
+    source = (ROOT / "launch/visual_imu.launch.py").read_text()
+    ast.parse(source)
+    created = {}
+
+    def record(kind):
+        def make(*args, **kwargs):
+            created.setdefault(kind, []).append((args, kwargs))
+            return (kind, args, kwargs)
+        return make
+
+    stubs = {
+        "launch": types.SimpleNamespace(LaunchDescription=record("LaunchDescription")),
+        "launch.actions": types.SimpleNamespace(DeclareLaunchArgument=record("DeclareLaunchArgument")),
+        "launch.substitutions": types.SimpleNamespace(LaunchConfiguration=lambda name: f"$({name})"),
+        "launch_ros.actions": types.SimpleNamespace(Node=record("Node")),
+        "ament_index_python.packages": types.SimpleNamespace(get_package_share_directory=lambda p: f"/share/{p}"),
+    }
+    for name, module in stubs.items():
+        monkeypatch.setitem(sys.modules, name, module)
+    namespace: dict = {}
+    exec(compile(source, "visual_imu.launch.py", "exec"), namespace)
+    namespace["generate_launch_description"]()
+    (_, node), = created["Node"]
+    assert node["package"] == "blur_imu_ros" and node["executable"] == "node" and node["name"] == NODE_NAME
+    assert node["parameters"][0] == "$(params_file)"
+    assert node["parameters"][1] == {"use_sim_time": "$(use_sim_time)"}
+    remapped = dict(node["remappings"])
+    assert set(remapped) == {"image", "image/compressed", "camera_info", "imu/data_raw", "twist",
+                             "twist_with_covariance"}
+    args = {a[0]: kw["default_value"] for a, kw in created["DeclareLaunchArgument"]}
+    assert args["params_file"] == "/share/blur_imu_ros/config/params.yaml"
+    assert args["image"] == "/camera/image_raw" and args["camera_info"] == "/camera/camera_info"
