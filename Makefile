@@ -30,6 +30,10 @@ install: $(VENV)/.pkg-installed
 test: install
 	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-87} $(VENV)/bin/pytest -q test
 
+# The node itself, fed the bundled sample bag over DDS (localhost only, demo domain 73 unless set).
+demo: install
+	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-73} $(PY) -m blur_imu_ros.demo --bag samples/demo --report out/demo
+
 lint: install
 	$(VENV)/bin/ruff check blur_imu_ros test bench
 

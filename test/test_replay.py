@@ -1,0 +1,416 @@
+"""blur-imu-replay on small synthetic bags: outputs, bag formats, determinism, refusals, damage, Ctrl-C.
+
+The bags here are built by the test (a moving random texture, camera_info, gyro and twist ground truth)
+and replayed with a small ONNX graph (test/onnx_graphs.pooling_model) whose flow and depth follow the
+image, so every frame gives a different estimate. Accuracy on recorded bags with the shipped model is
+in test_replay_bags.py.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+import signal
+from pathlib import Path
+
+import numpy as np
+import onnx_graphs
+import pytest
+from rosbags.convert.converter import convert
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag2 import StoragePlugin, Writer
+
+from blur_imu_ros.bagio import EXPOSURE_TIME_KEY, jazzy_typestore
+from blur_imu_ros.decoding import encode_image
+from blur_imu_ros.model import ModelRunner
+from blur_imu_ros.replay import CSV_COLUMNS, OUTPUT_TOPICS, ReplayOptions, main, replay
+
+FRAMES = 40
+RATE = 30.0
+H, W = 120, 160
+T0 = 100.0
+IMAGE = "/camera/image_raw"
+
+
+def _header(types, t: float, frame_id: str = "camera_optical"):
+    sec = int(np.floor(t))
+    return types["std_msgs/msg/Header"](
+        stamp=types["builtin_interfaces/msg/Time"](sec=sec, nanosec=round((t - sec) * 1e9)), frame_id=frame_id
+    )
+
+
+def write_bag(path: Path, *, exposure: str | None = "0.01", storage: str = "sqlite3") -> Path:
+    """A rosbag2 with FRAMES moving-texture images (rgb8), camera_info, /ground_truth/imu and /ground_truth/twist."""
+    store = jazzy_typestore()
+    t = store.types
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    writer = Writer(path, version=9, storage_plugin=plugin)
+    if exposure is not None:
+        writer.set_custom_data(EXPOSURE_TIME_KEY, exposure)
+    writer.open()
+    conns = {
+        topic: writer.add_connection(topic, msgtype, typestore=store)
+        for topic, msgtype in (
+            ("/camera/camera_info", "sensor_msgs/msg/CameraInfo"),
+            (IMAGE, "sensor_msgs/msg/Image"),
+            ("/ground_truth/imu", "sensor_msgs/msg/Imu"),
+            ("/ground_truth/twist", "geometry_msgs/msg/TwistStamped"),
+        )
+    }
+    rng = np.random.default_rng(7)
+    texture = (rng.random((H + 2 * FRAMES, W + 4 * FRAMES, 3)) * 255).astype(np.uint8)
+    vec = t["geometry_msgs/msg/Vector3"]
+    messages = []
+    for k in range(FRAMES):
+        stamp = T0 + k / RATE
+        rgb = np.ascontiguousarray(texture[2 * k : 2 * k + H, 4 * k : 4 * k + W])
+        fields = encode_image(rgb, "rgb8")
+        image = t["sensor_msgs/msg/Image"](header=_header(t, stamp), height=H, width=W, encoding="rgb8",
+                                           is_bigendian=0, step=fields["step"],
+                                           data=np.frombuffer(fields["data"], np.uint8))
+        info = t["sensor_msgs/msg/CameraInfo"](
+            header=_header(t, stamp), height=H, width=W, distortion_model="plumb_bob", d=np.zeros(5),
+            k=np.array([120.0, 0, 79.5, 0, 120.0, 59.5, 0, 0, 1]), r=np.eye(3).reshape(9), p=np.zeros(12),
+            binning_x=0, binning_y=0,
+            roi=t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
+        )
+        messages += [(stamp, "/camera/camera_info", info), (stamp, IMAGE, image)]
+    for k in range(int(FRAMES / RATE * 200) + 10):  # 200 Hz gyro, 100 Hz twist
+        stamp = T0 - 0.02 + k / 200
+        w = [np.sin(3 * stamp), 0.5 * np.cos(2 * stamp), 0.2]
+        imu = t["sensor_msgs/msg/Imu"](
+            header=_header(t, stamp, "imu"), orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+            orientation_covariance=np.zeros(9), angular_velocity=vec(x=w[0], y=w[1], z=w[2]),
+            angular_velocity_covariance=np.zeros(9), linear_acceleration=vec(x=0.0, y=0.0, z=0.0),
+            linear_acceleration_covariance=np.zeros(9),
+        )
+        messages.append((stamp, "/ground_truth/imu", imu))
+        if k % 2 == 0:
+            twist = t["geometry_msgs/msg/TwistStamped"](
+                header=_header(t, stamp, "imu"),
+                twist=t["geometry_msgs/msg/Twist"](linear=vec(x=0.3, y=-0.1 * stamp, z=0.05),
+                                                   angular=vec(x=w[0], y=w[1], z=w[2])),
+            )
+            messages.append((stamp, "/ground_truth/twist", twist))
+    for stamp, topic, msg in sorted(messages, key=lambda m: m[0]):
+        conn = conns[topic]
+        writer.write(conn, round(stamp * 1e9), store.serialize_cdr(msg, conn.msgtype))
+    writer.close()
+    return path
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("replay")
+
+
+@pytest.fixture(scope="module")
+def model_path(work: Path) -> Path:
+    return onnx_graphs.save(onnx_graphs.pooling_model(48, 64, 4), work / "pooling.onnx")
+
+
+@pytest.fixture(scope="module")
+def bag(work: Path) -> Path:
+    return write_bag(work / "seq")
+
+
+@pytest.fixture(scope="module")
+def reference(work: Path, bag: Path, model_path: Path) -> Path:
+    """CSV of the sqlite3 bag, the reference the variants are compared with."""
+    out = work / "reference.csv"
+    assert main([str(bag), "--image-topic", IMAGE, "--model", str(model_path), "--csv", str(out), "--no-progress"]) == 0
+    return out
+
+
+def run(bag: Path, model: Path, *extra: str) -> int:
+    return main([str(bag), "--image-topic", IMAGE, "--model", str(model), "--no-progress", *extra])
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def read_bag(path: Path) -> dict[str, list[tuple[int, object, bytes]]]:
+    """topic -> [(recording time ns, message, raw bytes)] of a bag."""
+    out: dict[str, list] = {}
+    with AnyReader([path], default_typestore=jazzy_typestore()) as reader:
+        for conn, ns, raw in reader.messages():
+            out.setdefault(conn.topic, []).append((ns, reader.deserialize(raw, conn.msgtype), bytes(raw)))
+    return out
+
+
+def tree_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    for p in sorted(path.rglob("*")) if path.is_dir() else [path]:
+        if p.is_file():
+            h.update(p.name.encode())
+            h.update(p.read_bytes())
+            h.update(str(p.stat().st_mtime_ns).encode())
+    return h.hexdigest()
+
+
+# ------------------------------------------------------------------ outputs
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_output_bag_holds_exactly_the_csv_estimates(work: Path, bag: Path, model_path: Path, storage: str) -> None:
+    out, table = work / f"out_{storage}", work / f"out_{storage}.csv"
+    assert run(bag, model_path, "--output", str(out), "--storage", storage, "--csv", str(table)) == 0
+    rows = read_csv(table)
+    assert list(rows[0]) == list(CSV_COLUMNS)
+    assert len(rows) == FRAMES  # three_frame mode resolves every frame, the last one at the end
+    topics = read_bag(out)
+    assert sorted(topics) == sorted(t for t, _ in OUTPUT_TOPICS.values())
+    for topic, _ in OUTPUT_TOPICS.values():
+        assert len(topics[topic]) == len(rows)
+    for row, (ns, imu, _), (_, twist, _), (_, twc, _) in zip(
+        rows, topics["/imu/data_raw"], topics["/twist"], topics["/twist_with_covariance"], strict=True
+    ):
+        stamp_ns = round(float(row["stamp"]) * 1e9)
+        angular = [float(row[f"angular_{a}"]) for a in "xyz"]
+        linear = [float(row[f"linear_{a}"]) for a in "xyz"]
+        for msg in (imu, twist, twc):
+            assert msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec == stamp_ns == ns
+            assert msg.header.frame_id == "camera_optical"
+        assert [imu.angular_velocity.x, imu.angular_velocity.y, imu.angular_velocity.z] == angular
+        for t in (twist.twist, twc.twist.twist):
+            assert [t.angular.x, t.angular.y, t.angular.z] == angular
+            assert [t.linear.x, t.linear.y, t.linear.z] == linear
+        variances = [float(row[f"var_linear_{a}"]) for a in "xyz"] + [float(row[f"var_angular_{a}"]) for a in "xyz"]
+        assert np.diag(twc.twist.covariance.reshape(6, 6)).tolist() == variances
+        assert imu.angular_velocity_covariance.reshape(3, 3).diagonal().tolist() == variances[3:]
+        assert imu.orientation_covariance[0] == -1 and imu.linear_acceleration_covariance[0] == -1
+    assert len({r["angular_x"] for r in rows}) == FRAMES  # every frame its own estimate
+
+
+def test_replaying_twice_gives_identical_output(work: Path, bag: Path, model_path: Path) -> None:
+    outputs = []
+    for k in range(2):
+        out, table, rep = work / f"twice_{k}", work / f"twice_{k}.csv", work / f"twice_{k}_report"
+        assert run(bag, model_path, "--output", str(out), "--csv", str(table), "--report", str(rep),
+                   "--gt-imu-topic", "/ground_truth/imu") == 0
+        metrics = json.loads((rep / "metrics.json").read_text())
+        for volatile in ("timing", "fps"):
+            metrics.pop(volatile)
+        bag_content = {t: [(ns, raw) for ns, _, raw in m] for t, m in read_bag(out).items()}
+        outputs.append((table.read_bytes(), bag_content, metrics))
+    assert outputs[0][0] == outputs[1][0]
+    assert outputs[0][1] == outputs[1][1]
+    assert outputs[0][2] == outputs[1][2]
+
+
+@pytest.mark.parametrize("variant", ["mcap", "ros1", "bare_db3", "bare_mcap"])
+def test_bag_formats_give_the_same_estimates_as_sqlite3(
+    work: Path, bag: Path, model_path: Path, reference: Path, variant: str
+) -> None:
+    args = ["--exposure-time", "0.01"]  # rosbags' convert does not carry custom_data over
+    if variant in ("mcap", "bare_mcap"):
+        source = work / "seq_mcap"
+        if not source.exists():
+            convert([bag], source, "mcap", 9, None, "file", None, None, [], [], [], [])
+        source = next(source.glob("*.mcap")) if variant == "bare_mcap" else source
+    elif variant == "ros1":
+        source = work / "seq.bag"
+        if not source.exists():
+            convert([bag], source, "sqlite3", 9, None, "file", None, None, [], [], [], [])
+    else:
+        source, args = next(bag.glob("*.db3")), []  # custom_data from the metadata.yaml beside it
+    out = work / f"variant_{variant}.csv"
+    assert run(source, model_path, "--csv", str(out), *args) == 0
+    assert out.read_bytes() == reference.read_bytes()
+
+
+def test_copy_input_adds_every_input_topic_unchanged(work: Path, bag: Path, model_path: Path) -> None:
+    out = work / "copied"
+    assert run(bag, model_path, "--output", str(out), "--copy-input", "--storage", "mcap") == 0
+    original, copied = read_bag(bag), read_bag(out)
+    assert set(copied) == set(original) | {t for t, _ in OUTPUT_TOPICS.values()}
+    for topic, msgs in original.items():
+        assert [(ns, raw) for ns, _, raw in copied[topic]] == [(ns, raw) for ns, _, raw in msgs]
+
+
+def test_params_file_rotates_outputs_and_overrides_frame_id(work: Path, bag: Path, model_path: Path,
+                                                            reference: Path) -> None:
+    params = work / "params.yaml"
+    params.write_text("blur_imu_node:\n  ros__parameters:\n    output_frame_rotation: [0.0, 0.0, 1.0, 0.0]\n"
+                      "    frame_id: base_link\n")
+    out, table = work / "rotated", work / "rotated.csv"
+    assert run(bag, model_path, "--params", str(params), "--output", str(out), "--csv", str(table)) == 0
+    base, rotated = read_csv(reference), read_csv(table)
+    sign = {"x": -1.0, "y": -1.0, "z": 1.0}  # 180 degrees about z
+    for b, r in zip(base, rotated, strict=True):
+        for a in "xyz":
+            assert float(r[f"angular_{a}"]) == pytest.approx(sign[a] * float(b[f"angular_{a}"]), abs=1e-12)
+            assert float(r[f"linear_{a}"]) == pytest.approx(sign[a] * float(b[f"linear_{a}"]), abs=1e-12)
+    assert {m.header.frame_id for _, m, _ in read_bag(out)["/twist"]} == {"base_link"}
+
+
+def test_start_and_duration_cut_the_bag(work: Path, bag: Path, model_path: Path) -> None:
+    rep = work / "cut_report"
+    assert run(bag, model_path, "--start", "0.5", "--duration", "0.5", "--report", str(rep)) == 0
+    metrics = json.loads((rep / "metrics.json").read_text())
+    assert metrics["frames_in"] == 15  # frames 15..29 of a 30 Hz bag starting at its first message
+    assert metrics["estimates_out"] == 15
+
+
+def test_report_has_the_design_keys_plots_and_accuracy(work: Path, bag: Path, model_path: Path) -> None:
+    rep = work / "report"
+    assert run(bag, model_path, "--report", str(rep), "--gt-imu-topic", "/ground_truth/imu",
+               "--gt-twist-topic", "/ground_truth/twist") == 0
+    metrics = json.loads((rep / "metrics.json").read_text())
+    for key in ("frames_in", "estimates_out", "fps", "rmse_angular", "rmse_linear", "rmse_angular_zero_velocity",
+                "rmse_linear_zero_velocity", "sign_accuracy"):
+        assert key in metrics
+    assert metrics["frames_in"] == FRAMES and metrics["status"] == "complete"
+    assert metrics["compared_angular"] == FRAMES and metrics["compared_linear"] == FRAMES
+    # the gyro's zero-velocity RMSE is the RMS of the sampled signal at the estimate stamps
+    t = T0 + np.arange(FRAMES) / RATE + 0.005
+    expected = np.sqrt(np.mean(np.stack([np.sin(3 * t), 0.5 * np.cos(2 * t), np.full(FRAMES, 0.2)], 1) ** 2, 0))
+    np.testing.assert_allclose(metrics["rmse_angular_zero_velocity"], expected, rtol=2e-3)
+    assert metrics["rmse_linear_zero_velocity"][0] == pytest.approx(0.3)
+    for name in ("timeseries.png", "error_cdf.png"):
+        assert (rep / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "| \u03c9 (rad/s) |" in (rep / "summary.md").read_text()
+
+
+# ------------------------------------------------------------------ refusals and errors
+def test_existing_output_is_refused_without_overwrite(work: Path, bag: Path, model_path: Path, capsys) -> None:
+    out, table = work / "exists", work / "exists.csv"
+    assert run(bag, model_path, "--output", str(out), "--csv", str(table)) == 0
+    before = tree_digest(out), tree_digest(table)
+    capsys.readouterr()
+    assert run(bag, model_path, "--output", str(out)) == 1
+    assert run(bag, model_path, "--csv", str(table)) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all("exists; pass --overwrite" in line for line in err)
+    assert (tree_digest(out), tree_digest(table)) == before
+    assert run(bag, model_path, "--output", str(out), "--csv", str(table), "--overwrite") == 0
+    assert len(read_bag(out)["/twist"]) == FRAMES
+
+
+def test_overwrite_never_removes_a_folder_that_is_not_a_bag(work: Path, bag: Path, model_path: Path, capsys) -> None:
+    folder = work / "precious"
+    folder.mkdir()
+    (folder / "notes.txt").write_text("keep me")
+    assert run(bag, model_path, "--output", str(folder), "--overwrite") == 1
+    assert "is not a ROS 2 bag directory" in capsys.readouterr().err
+    assert (folder / "notes.txt").read_text() == "keep me"
+
+
+def test_output_named_bag_and_output_inside_the_input_are_refused(work: Path, bag: Path, model_path: Path,
+                                                                 capsys) -> None:
+    assert run(bag, model_path, "--output", str(work / "out.bag")) == 1
+    assert run(bag, model_path, "--output", str(bag / "inside")) == 1
+    err = capsys.readouterr().err
+    assert "reads as a ROS 1 bag" in err and "would overwrite the input" in err
+
+
+def test_the_input_bag_is_never_modified(work: Path, model_path: Path) -> None:
+    source = write_bag(work / "untouched")
+    before = tree_digest(source)
+    assert run(source, model_path, "--output", str(work / "untouched_out"), "--copy-input",
+               "--csv", str(work / "untouched.csv"), "--report", str(work / "untouched_report")) == 0
+    assert tree_digest(source) == before
+
+
+def test_missing_topic_lists_the_available_topics_and_types(bag: Path, model_path: Path, capsys) -> None:
+    assert main([str(bag), "--image-topic", "/camera/color", "--model", str(model_path)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "image topic /camera/color is not in" in err[0]
+    assert "/camera/image_raw [sensor_msgs/msg/Image, 40 msgs]" in err[0]
+    assert "/ground_truth/twist [geometry_msgs/msg/TwistStamped" in err[0]
+
+
+def test_a_topic_of_the_wrong_type_is_named(bag: Path, model_path: Path, capsys) -> None:
+    assert run(bag, model_path, "--gt-twist-topic", "/ground_truth/imu") == 1
+    err = capsys.readouterr().err
+    assert "--gt-twist-topic topic /ground_truth/imu has type sensor_msgs/msg/Imu, expected" in err
+
+
+def test_exposure_time_comes_from_sequence_yaml_or_is_required(work: Path, model_path: Path, capsys) -> None:
+    source = write_bag(work / "no_exposure", exposure=None)
+    assert run(source, model_path) == 1
+    assert "pass --exposure-time SECONDS" in capsys.readouterr().err
+    rep = work / "no_exposure_report"
+    assert run(source, model_path, "--exposure-time", "0.02", "--report", str(rep)) == 0
+    assert json.loads((rep / "metrics.json").read_text())["exposure_time"] == 0.02
+    (source / "sequence.yaml").write_text("camera:\n  exposure_time: 0.004\n")
+    assert run(source, model_path, "--report", str(rep), "--overwrite") == 0
+    assert json.loads((rep / "metrics.json").read_text())["exposure_time"] == 0.004
+
+
+def test_truncated_sqlite_bag_keeps_what_was_read_and_says_where_it_failed(
+    work: Path, bag: Path, model_path: Path, capsys
+) -> None:
+    damaged = work / "truncated"
+    damaged.mkdir()
+    (damaged / "metadata.yaml").write_bytes((bag / "metadata.yaml").read_bytes())
+    db = next(bag.glob("*.db3"))
+    data = db.read_bytes()
+    (damaged / db.name).write_bytes(data[: len(data) // 2])
+    out, rep = work / "truncated_out", work / "truncated_report"
+    assert run(damaged, model_path, "--output", str(out), "--report", str(rep)) == 1
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"{damaged} is damaged after message" in err and "database disk image is malformed" in err
+    metrics = json.loads((rep / "metrics.json").read_text())
+    assert metrics["status"] == "failed" and "damaged after message" in metrics["error"]
+    assert 5 < metrics["frames_in"] < FRAMES
+    assert len(read_bag(out)["/twist"]) == metrics["estimates_out"] == metrics["frames_in"]
+
+
+def test_truncated_mcap_bag_keeps_the_complete_chunks(work: Path, model_path: Path, capsys) -> None:
+    source = write_bag(work / "seq_chunks", storage="mcap")  # ~2.4 MB: three 1 MB chunks
+    damaged = work / "truncated_mcap"
+    damaged.mkdir()
+    mcap = next(source.glob("*.mcap"))
+    data = mcap.read_bytes()
+    (damaged / mcap.name).write_bytes(data[: int(len(data) * 0.8)])
+    (damaged / "metadata.yaml").write_bytes((source / "metadata.yaml").read_bytes())
+    table = work / "truncated_mcap.csv"
+    assert run(damaged, model_path, "--csv", str(table)) == 1
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "is damaged after message" in err and "File end magic is invalid" in err
+    rows = read_csv(table)
+    assert 5 < len(rows) < FRAMES
+
+
+def test_a_file_that_is_not_a_bag_gives_one_clear_line(work: Path, model_path: Path, capsys) -> None:
+    junk = work / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all" * 100)
+    assert run(junk, model_path) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("blur-imu-replay: error: cannot open mcap file")
+    assert run(work / "missing_bag", model_path) == 1
+    assert "does not exist" in capsys.readouterr().err
+
+
+class _InterruptAfter:
+    """The pooling model, sending this process SIGINT (Ctrl-C) during its n-th inference."""
+
+    def __init__(self, path: Path, n: int) -> None:
+        self.runner = ModelRunner(path)
+        self.metadata = self.runner.metadata
+        self.calls, self.n = 0, n
+
+    def run(self, image: np.ndarray):
+        self.calls += 1
+        if self.calls == self.n:
+            os.kill(os.getpid(), signal.SIGINT)
+        return self.runner.run(image)
+
+
+def test_ctrl_c_leaves_a_readable_bag_csv_and_metrics_of_the_part_processed(
+    work: Path, bag: Path, model_path: Path
+) -> None:
+    out, table, rep = work / "interrupted", work / "interrupted.csv", work / "interrupted_report"
+    options = ReplayOptions(input=bag, image_topic=IMAGE, output=out, csv=table, report=rep, progress=False,
+                            gt_imu_topic="/ground_truth/imu")
+    result = replay(options, model=_InterruptAfter(model_path, 6))
+    assert result.status == "interrupted" and result.exit_code == 130
+    metrics = json.loads((rep / "metrics.json").read_text())
+    assert metrics["status"] == "interrupted"
+    assert metrics["frames_in"] == 6  # the frame being processed is finished, then the replay stops
+    assert metrics["estimates_out"] == 6 == len(read_csv(table)) == len(read_bag(out)["/imu/data_raw"])
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is restored

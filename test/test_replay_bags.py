@@ -1,0 +1,180 @@
+"""Every recorded bag in test/data replayed end to end, with accuracy bounds against its ground truth.
+
+Two models:
+- an oracle network that returns, for the k-th frame, the motion field of the bag's ground-truth motion
+  over a constant depth (flow_from_motion, the solver's own model). The solver then recovers the true
+  motion up to sign, so these bounds check the replay plumbing (stamps, exposure, intrinsics, GT
+  interpolation) and the direction-of-time check on the real rendered frames;
+- the shipped model models/blur_imu_unet.onnx (skipped while it is absent), with per-bag bounds in
+  SHIPPED_BOUNDS set from measured values with a stated margin; bags without an entry must at least
+  beat the zero-velocity baseline in omega (a useless network does not).
+The bag-format variants of one recording (same sequence.yaml apart from the storage) must give identical
+estimates.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import onnx_graphs
+import pytest
+import yaml
+
+from blur_imu_ros.bagio import InputBag, stamp_seconds
+from blur_imu_ros.intrinsics import Intrinsics
+from blur_imu_ros.model import ModelMetadata, ModelRunner, default_model_path
+from blur_imu_ros.preprocess import crop_resize
+from blur_imu_ros.replay import ReplayOptions, replay
+from blur_imu_ros.solver import flow_from_motion
+
+DATA = Path(__file__).resolve().parent / "data"
+
+
+def recorded_bags() -> list[Path]:
+    """rosbag2 directories and ROS 1 .bag files of test/data."""
+    if not DATA.is_dir():
+        return []
+    dirs = [p for p in DATA.iterdir() if p.is_dir() and (p / "metadata.yaml").is_file()]
+    return sorted(dirs + list(DATA.glob("*.bag")))
+
+
+def sequence_of(bag: Path) -> dict:
+    path = bag / "sequence.yaml" if bag.is_dir() else bag.with_name(f"{bag.stem}.sequence.yaml")
+    return yaml.safe_load(path.read_text())
+
+
+BAGS = recorded_bags()
+BAG_IDS = [b.name for b in BAGS]
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """Accuracy a model must reach on one bag: omega RMSE over the zero-velocity RMSE (norms over the three
+    axes), and the sign accuracy of the dominant omega component."""
+
+    omega_ratio_max: float
+    sign_accuracy_min: float
+
+
+# Oracle bounds. Measured on the bags of make_bags.sh (12 frames each): omega ratio <= 0.008 and sign
+# accuracy 1.0 on every bag (static: no frame above the sign threshold). Margin: the ratio bound 0.05 is six
+# times the measured value yet far below the ~0.5 that a single wrong sign among 12 frames gives; the sign
+# bound allows one wrong frame in ten.
+ORACLE_BOUNDS: dict[str, Bounds] = {}
+ORACLE_DEFAULT = Bounds(omega_ratio_max=0.05, sign_accuracy_min=0.9)
+
+# Shipped-model bounds per bag, from measured values with a margin (set with the shipped model: run
+# `pytest -s test/test_replay_bags.py -k shipped` and enter measured ratio + 0.1, sign accuracy - 0.1).
+SHIPPED_BOUNDS: dict[str, Bounds] = {}
+SHIPPED_DEFAULT = Bounds(omega_ratio_max=1.0, sign_accuracy_min=0.5)  # better than standing still, better than chance
+
+ORACLE_INPUT = (120, 160)  # network input (height, width)
+ORACLE_STRIDE = 4
+ORACLE_DEPTH = 2.0  # m
+
+
+class GroundTruthOracle:
+    """A FlowDepthModel returning the k-th frame's true motion field (px of the network input) and a flat depth."""
+
+    def __init__(self, bag: Path) -> None:
+        seq = sequence_of(bag)
+        self.metadata = ModelMetadata(input_height=ORACLE_INPUT[0], input_width=ORACLE_INPUT[1],
+                                      mean=(0.5, 0.5, 0.5), std=(0.25, 0.25, 0.25), output_stride=ORACLE_STRIDE)
+        k = seq["intrinsics"]
+        full = Intrinsics(k["fx"], k["fy"], k["cx"], k["cy"])
+        _, at_input = crop_resize(np.zeros((seq["height"], seq["width"], 3), np.uint8), full, *ORACLE_INPUT)
+        self.grid = at_input.scale(1.0 / ORACLE_STRIDE, 1.0 / ORACLE_STRIDE)
+        h, w = ORACLE_INPUT[0] // ORACLE_STRIDE, ORACLE_INPUT[1] // ORACLE_STRIDE
+        self.depth = np.full((h, w), ORACLE_DEPTH, np.float32)
+        self.tau = float(seq["exposure_time"])
+        with InputBag(bag) as reader:
+            conns = reader.connections(seq["topics"]["ground_truth_twist"], ("geometry_msgs/msg/TwistStamped",), "gt")
+            motions = []
+            for m in reader.messages(conns):
+                msg = reader.deserialize(m)
+                t = msg.twist
+                motions.append((stamp_seconds(msg), [t.linear.x, t.linear.y, t.linear.z],
+                                [t.angular.x, t.angular.y, t.angular.z]))
+        self.motions = [(np.array(v), np.array(w)) for _, v, w in sorted(motions, key=lambda m: m[0])]
+        self.calls = 0
+
+    def run(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        v, w = self.motions[self.calls]
+        sign = 1.0 if self.calls % 3 == 0 else -1.0  # blur has no direction of time: the sign is for the check to find
+        self.calls += 1
+        flow = sign * ORACLE_STRIDE * flow_from_motion(self.depth, self.grid, v * self.tau, w * self.tau)
+        return flow.astype(np.float32), self.depth.copy()
+
+
+def replay_bag(bag: Path, model, tmp: Path, name: str) -> tuple[dict, Path]:
+    seq = sequence_of(bag)
+    topics = seq["topics"]
+    out = tmp / f"{name}.csv"
+    result = replay(ReplayOptions(
+        input=bag, image_topic=topics["image"], csv=out, progress=False,
+        gt_imu_topic=topics["ground_truth_imu"], gt_twist_topic=topics["ground_truth_twist"],
+    ), model=model)
+    assert result.status == "complete", result.error
+    return result.metrics, out
+
+
+def omega_ratio(metrics: dict) -> float:
+    ang = metrics["angular"]
+    return ang["rmse_norm"] / ang["rmse_norm_zero_velocity"]
+
+
+def check_bounds(metrics: dict, bounds: Bounds, bag: Path) -> None:
+    frames, name = sequence_of(bag)["num_frames"], bag.name
+    assert metrics["frames_in"] == metrics["estimates_out"] == metrics["compared_angular"] == frames
+    ratio, sign = omega_ratio(metrics), metrics["sign_accuracy_angular"]
+    print(f"{name}: omega ratio {ratio:.3f}, sign accuracy {sign}, ambiguous {metrics['ambiguous']}, "
+          f"omega RMSE {metrics['rmse_angular']}")
+    assert ratio <= bounds.omega_ratio_max, f"{name}: omega RMSE ratio {ratio:.3f} > {bounds.omega_ratio_max}"
+    if sign is not None:
+        assert sign >= bounds.sign_accuracy_min, f"{name}: sign accuracy {sign:.3f} < {bounds.sign_accuracy_min}"
+
+
+@pytest.mark.skipif(not BAGS, reason="no recorded bags in test/data (run test/data/make_bags.sh)")
+@pytest.mark.parametrize("bag", BAGS, ids=BAG_IDS)
+def test_oracle_network_recovers_the_ground_truth_through_the_replay(bag: Path, tmp_path: Path) -> None:
+    metrics, _ = replay_bag(bag, GroundTruthOracle(bag), tmp_path, "oracle")
+    check_bounds(metrics, ORACLE_BOUNDS.get(bag.name, ORACLE_DEFAULT), bag)
+
+
+@pytest.mark.skipif(not BAGS, reason="no recorded bags in test/data (run test/data/make_bags.sh)")
+@pytest.mark.skipif(not default_model_path().is_file(), reason="the shipped model models/blur_imu_unet.onnx is absent")
+@pytest.mark.parametrize("bag", BAGS, ids=BAG_IDS)
+def test_shipped_model_accuracy_on_recorded_bags(bag: Path, tmp_path: Path) -> None:
+    seq = sequence_of(bag)
+    bounds = SHIPPED_BOUNDS.get(bag.name)
+    if bounds is None and seq.get("preset") == "static":
+        pytest.skip(f"{bag.name}: no measured bounds yet and a still camera has no zero-velocity margin to beat")
+    metrics, _ = replay_bag(bag, None, tmp_path, "shipped")
+    check_bounds(metrics, bounds or SHIPPED_DEFAULT, bag)
+
+
+def variant_groups() -> list[list[Path]]:
+    """Recordings present in several storages: same sequence.yaml apart from storage and command line."""
+    groups: dict[str, list[Path]] = {}
+    for bag in BAGS:
+        seq = {k: v for k, v in sequence_of(bag).items() if k not in ("storage", "command")}
+        groups.setdefault(yaml.safe_dump(seq, sort_keys=True), []).append(bag)
+    return [sorted(g, key=lambda b: (sequence_of(b)["storage"] != "sqlite3", b.name)) for g in groups.values()
+            if len(g) > 1]
+
+
+@pytest.mark.skipif(not variant_groups(), reason="no recording in test/data is stored in several formats")
+@pytest.mark.parametrize("group", variant_groups(), ids=lambda g: "+".join(b.name for b in g))
+def test_storage_variants_of_one_recording_give_identical_estimates(group: list[Path], tmp_path: Path) -> None:
+    model = onnx_graphs.save(onnx_graphs.pooling_model(*ORACLE_INPUT, ORACLE_STRIDE), tmp_path / "pooling.onnx")
+    tables = []
+    for k, bag in enumerate(group):  # a network whose output follows the pixels: the decoded images must agree
+        _, out = replay_bag(bag, ModelRunner(model), tmp_path, f"variant_{k}")
+        with out.open(newline="") as f:
+            tables.append(list(csv.reader(f)))
+    assert len(tables[0]) == sequence_of(group[0])["num_frames"] + 1
+    for bag, table in zip(group[1:], tables[1:], strict=True):
+        assert table == tables[0], f"{bag.name} differs from {group[0].name}"
