@@ -116,7 +116,8 @@ def render_sequence(
     tau = float(np.exp(rng.uniform(np.log(lo), np.log(hi)))) if exposure_time is None else float(exposure_time)
     if not 0 <= tau < 1.0 / fps:
         raise ValueError(f"exposure_time {tau} s must be >= 0 and shorter than the frame interval 1/fps = {1 / fps} s")
-    intr = intrinsics or random_intrinsics(rng, cfg)
+    drawn = random_intrinsics(rng, cfg)  # always drawn, so that a given camera leaves the rest unchanged
+    intr = intrinsics or drawn
     intr.validate()
     r0 = random_camera_orientation(rng)
     motion = PRESETS[preset]

@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Regenerates the recorded test bags in this folder with the synthetic renderer (see README.md).
+# Usage: test/data/make_bags.sh   (from anywhere; PYTHON=... picks the interpreter, default the repo's .venv)
+set -euo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+repo="$(cd "$here/../.." && pwd)"
+py="${PYTHON:-$repo/.venv/bin/python}"
+synth() { (cd "$here" && PYTHONPATH="$repo" "$py" -m blur_imu_ros.synth.cli "$@"); }
+common=(--frames 12 --fps 30 --size 320x240 --overwrite)
+
+# rotation-dominated handheld motion; its variants are the same recording (same seed and options)
+synth sequence --out rotation --seed 101 --preset rotation --exposure 0.012 "${common[@]}"
+synth sequence --out rotation_compressed --seed 101 --preset rotation --exposure 0.012 --compressed "${common[@]}"
+synth sequence --out rotation_mono8 --seed 101 --preset rotation --exposure 0.012 --encoding mono8 "${common[@]}"
+synth sequence --out rotation_mono8_mcap --seed 101 --preset rotation --exposure 0.012 --encoding mono8 \
+    --storage mcap "${common[@]}"
+synth sequence --out rotation_mono8.bag --seed 101 --preset rotation --exposure 0.012 --encoding mono8 \
+    --storage ros1 "${common[@]}"
+# translation-dominated, longer exposure, another scene
+synth sequence --out translation --seed 7 --preset translation --exposure 0.020 "${common[@]}"
+# near-static camera, short exposure, another scene
+synth sequence --out static --seed 303 --preset static --exposure 0.006 "${common[@]}"
+du -sh "$here"
