@@ -581,8 +581,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gt-twist-topic", default=None,
                    help="ground-truth TwistStamped or TwistWithCovarianceStamped (linear and angular velocity)")
     p.add_argument("--gt-rotation", type=float, nargs="+", default=[], metavar="V",
-                   help="rotation R from the ground truth's frame to the camera optical frame (v_cam = R v_gt): "
-                   "quaternion x y z w, or 9 values of a row-major matrix")
+                   help="rotation R from the ground truth's frame to the estimates' frame (the camera optical frame, "
+                   "or the output frame of output_frame_rotation): v = R v_gt; quaternion x y z w, or 9 values of a "
+                   "row-major matrix")
     p.add_argument("--gt-time-offset", type=float, default=0.0,
                    help="seconds added to ground-truth stamps to put them on the camera's clock")
     p.add_argument("--gt-max-gap", type=float, default=0.2,
@@ -619,7 +620,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG}: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return EXIT_FAILED
     except KeyboardInterrupt:
-        print(f"{PROG}: interrupted (Ctrl-C twice): output bag and CSV closed, no report written", file=sys.stderr)
+        print(f"{PROG}: interrupted; an output bag or CSV already started was closed, no report written",
+              file=sys.stderr)
         return EXIT_INTERRUPTED
     m = result.metrics
     print(f"{m['frames_in']} frames -> {m['estimates_out']} estimates at {m['fps']:.1f} frames/s "

@@ -80,6 +80,7 @@ def plot_timeseries(
             if amb.any():
                 ax.plot(stamps[amb] - t0, est[amb, a], ls="none", marker="x", ms=5, color="tab:red",
                         label="direction ambiguous")
+            _fit_ylim(ax, est[:, a], comp.truth[comp.covered, a] if comp is not None else np.zeros(0))
             ax.set_title(f"{symbol}_{axis}")
             ax.set_ylabel(unit)
             ax.grid(alpha=0.3)
@@ -93,6 +94,23 @@ def plot_timeseries(
     plt.close(fig)
 
 
+def _fit_ylim(ax: Any, estimate: np.ndarray, truth: np.ndarray) -> None:
+    """Y range over the ground truth and the central 96 % of the estimates, so a few outliers do not flatten
+    the curves (they are drawn at the edge of the panel)."""
+    values = [truth] if truth.size else []
+    if estimate.size:
+        values.append(np.percentile(estimate, [2, 98]))
+    if not values:
+        return
+    lo, hi = float(min(v.min() for v in values)), float(max(v.max() for v in values))
+    pad = 0.1 * (hi - lo) if hi > lo else 0.1 * max(abs(hi), 1e-3)
+    ax.set_ylim(lo - pad, hi + pad)
+    low, high = estimate < lo - pad, estimate > hi + pad
+    if low.any() or high.any():
+        ax.annotate(f"{int(low.sum() + high.sum())} outside", xy=(0.99, 0.02), xycoords="axes fraction",
+                    ha="right", fontsize=7, color="tab:red")
+
+
 def _cdf(ax: Any, comp: Comparison | None, unit: str, what: str) -> None:
     if comp is None or not comp.covered.any():
         ax.text(0.5, 0.5, f"no {what} ground truth", ha="center", va="center", transform=ax.transAxes)
@@ -103,7 +121,7 @@ def _cdf(ax: Any, comp: Comparison | None, unit: str, what: str) -> None:
         zero = np.sort(np.linalg.norm(comp.truth[comp.covered], axis=1))
         ax.step(zero, frac, where="post", color="gray", ls="--", label="zero-velocity baseline")
         ax.legend(loc="lower right", fontsize=8)
-        ax.set_xlim(left=0)
+        ax.set_xlim(0, 1.05 * max(float(np.percentile(err, 99)), float(np.percentile(zero, 99)), 1e-6))
     ax.set_ylim(0, 1.02)
     ax.set_xlabel(f"{what} error norm ({unit})")
     ax.set_ylabel("fraction of estimates")
