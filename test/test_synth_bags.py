@@ -12,12 +12,10 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from blur_imu_ros.decoding import decode_compressed, decode_image
-from blur_imu_ros.intrinsics import Intrinsics
-from blur_imu_ros.solver import solve_motion_field
 from blur_imu_ros.synth.bags import EXPOSURE_TIME_KEY
 from blur_imu_ros.synth.cli import main as synth_main
-from blur_imu_ros.synth.render import SynthConfig
-from blur_imu_ros.synth.sequence import render_sequence
+from blur_imu_ros.synth.oracle import oracle as run_oracle
+from blur_imu_ros.synth.oracle import rerender, sequence_file
 
 DATA = Path(__file__).parent / "data"
 BAGS = ["rotation", "rotation_compressed", "rotation_mono8", "rotation_mono8_mcap", "rotation_mono8.bag",
@@ -26,9 +24,7 @@ BASE = ["rotation", "translation", "static"]  # rgb8 sqlite3 recordings of three
 
 
 def _info(name: str) -> dict:
-    path = DATA / name
-    yml = path.with_name(f"{path.stem}.sequence.yaml") if path.suffix == ".bag" else path / "sequence.yaml"
-    return yaml.safe_load(yml.read_text())
+    return yaml.safe_load(sequence_file(DATA / name).read_text())
 
 
 def _read(path: Path) -> dict[str, list]:
@@ -96,24 +92,19 @@ def test_variants_are_the_same_recording():
 
 @pytest.mark.parametrize("name", BASE)
 def test_solver_oracle_on_gt_flow_and_depth_returns_recorded_velocities_within_3_percent(name):
-    info = _info(name)
+    seq, _ = rerender(DATA / name)
     topics = _read(DATA / name)
-    i = info["intrinsics"]
-    seq = render_sequence(
-        info["seed"], SynthConfig(height=info["height"], width=info["width"]), info["num_frames"], info["fps"],
-        info["preset"], info["exposure_time"], Intrinsics(i["fx"], i["fy"], i["cx"], i["cy"]),
-    )  # fmt: skip
-    tau = info["exposure_time"]
-    for frame, (_, _, img), (_, _, tw) in zip(seq.frames, topics["/camera/image_raw"], topics["/ground_truth/twist"],
-                                             strict=True):
+    for frame, (_, _, img) in zip(seq.frames, topics["/camera/image_raw"], strict=True):
         # the re-rendered frame is the recorded one (allowing for floating-point differences between CPUs)
         assert np.abs(frame.sample.image.astype(float) - decode_image(img)).mean() < 0.5
-        s = frame.sample
-        fit = solve_motion_field(s.flow_fw, s.depth, s.intrinsics, valid=s.valid)
-        w_gt = np.array([tw.twist.angular.x, tw.twist.angular.y, tw.twist.angular.z])
-        v_gt = np.array([tw.twist.linear.x, tw.twist.linear.y, tw.twist.linear.z])
-        assert np.linalg.norm(fit.rotation / tau - w_gt) <= 0.03 * np.linalg.norm(w_gt)
-        assert np.linalg.norm(fit.translation / tau - v_gt) <= 0.03 * np.linalg.norm(v_gt)
+    result = run_oracle(seq)
+    twists = [m.twist for _, _, m in topics["/ground_truth/twist"]]
+    w_gt = np.array([[t.angular.x, t.angular.y, t.angular.z] for t in twists])
+    v_gt = np.array([[t.linear.x, t.linear.y, t.linear.z] for t in twists])
+    np.testing.assert_allclose(result.angular_gt, w_gt, rtol=1e-9, atol=1e-12)
+    err_w = np.linalg.norm(result.angular - w_gt, axis=1) / np.linalg.norm(w_gt, axis=1)
+    err_v = np.linalg.norm(result.linear - v_gt, axis=1) / np.linalg.norm(v_gt, axis=1)
+    assert err_w.max() <= 0.03 and err_v.max() <= 0.03, (err_w.max(), err_v.max())
 
 
 def test_cli_sequence_with_camera_file_records_its_intrinsics(tmp_path):

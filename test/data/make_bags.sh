@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Regenerates the recorded test bags in this folder with the synthetic renderer (see README.md).
-# Usage: test/data/make_bags.sh   (from anywhere; PYTHON=... picks the interpreter, default the repo's .venv)
+# Usage: test/data/make_bags.sh [--with-demo]   (from anywhere; PYTHON=... picks the interpreter, default .venv)
+# --with-demo also re-renders samples/demo, the 10 s recording that `make demo` replays (~2 min).
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 repo="$(cd "$here/../.." && pwd)"
@@ -21,3 +22,11 @@ synth sequence --out translation --seed 7 --preset translation --exposure 0.020 
 # near-static camera, short exposure, another scene
 synth sequence --out static --seed 303 --preset static --exposure 0.006 "${common[@]}"
 du -sh "$here"
+
+# the longer demo recording that `make demo` replays (10 s, jpeg like image_transport's compressed stream)
+if [[ "${1:-}" == "--with-demo" ]]; then
+    mkdir -p "$repo/samples"
+    (cd "$repo/samples" && PYTHONPATH="$repo" "$py" -m blur_imu_ros.synth.cli sequence --out demo --seed 11 \
+        --preset mixed --exposure 0.010 --frames 300 --fps 30 --size 320x240 --compressed --jpeg-quality 75 --overwrite)
+    du -sh "$repo/samples/demo"
+fi
