@@ -151,3 +151,19 @@ def test_shards_round_trip_and_do_not_depend_on_worker_count(tmp_path):
     a = np.load(tmp_path / "a" / "shard_00000.npz")
     b = np.load(tmp_path / "b" / "shard_00000.npz")
     assert all(np.array_equal(a[k], b[k]) for k in a.files)
+
+
+def test_interpolating_between_key_subframes_matches_ray_casting_every_subframe():
+    exact_cfg = dataclasses.replace(SMALL, key_step_px=0.0, exposure_range=(0.02, 0.03), static_fraction=0.0)
+    fast_cfg = dataclasses.replace(exact_cfg, key_step_px=2.0)
+    for seed in range(4):
+        _, exact = render_training_exposure(seed, exact_cfg)
+        _, fast = render_training_exposure(seed, fast_cfg)
+        assert exact.num_subframes == fast.num_subframes
+        gain = 0.25 / float(exact.linear.mean())
+        diff = np.abs(_srgb8(exact.linear, gain) - _srgb8(fast.linear, gain))
+        # linear interpolation misses the curvature of strongly accelerating motion by a few 1/100 px,
+        # which on pixel-scale texture detail is well below the sensor noise
+        assert diff.mean() < 0.75, f"seed {seed}: {diff.mean():.3f} gray levels"
+        assert np.percentile(diff, 99) <= 6, f"seed {seed}: {np.percentile(diff, 99)} gray levels"
+        assert np.array_equal(exact.first, fast.first) and np.array_equal(exact.last, fast.last)

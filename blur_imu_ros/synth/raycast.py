@@ -164,8 +164,27 @@ def material_tables(scene: Scene) -> MaterialTables:
     return tables
 
 
+@dataclass
+class Surface:
+    """What a pixel sees, before the texture lookup: surface/face index 6 k + f, mip level,
+    level-0 texel coordinates (unwrapped) and Lambertian irradiance."""
+
+    kf: np.ndarray  # (P,) int64
+    level: np.ndarray  # (P,) int
+    tu: np.ndarray  # (P,) float32
+    tv: np.ndarray
+    light: np.ndarray
+
+
 def shade(scene: Scene, hits: Hits, r_wc: np.ndarray, p: np.ndarray, rays: RayGrid, atlas: TextureAtlas) -> np.ndarray:
     """Linear-light RGB radiance (P,3) float32 of the surfaces hit."""
+    surf = surface(scene, hits, r_wc, p, rays)
+    return texture(surf.tu, surf.tv, surf.light, lookup(scene, surf.kf, surf.level, atlas), atlas,
+                   (rays.height, rays.width))
+
+
+def surface(scene: Scene, hits: Hits, r_wc: np.ndarray, p: np.ndarray, rays: RayGrid) -> Surface:
+    """Surface, texture coordinates, mip level and irradiance of the hits."""
     f32 = np.float32
     tab = material_tables(scene)
     lit = scene.lighting
@@ -215,15 +234,6 @@ def shade(scene: Scene, hits: Hits, r_wc: np.ndarray, p: np.ndarray, rays: RayGr
     footprint = t * d2 * tab.texels_per_m[kf] / (f32(rays.focal) * np.maximum(cos_inc, f32(0.02)))
     _, expo = np.frexp(footprint)
     level = np.clip(expo, 0, LEVELS - 1)
-    size = (TILE >> level).astype(f32)
-    scale = f32(1.0) / size * f32(TILE)  # 2^level
-    ou = (tu + f32(0.5)) / scale - f32(0.5)
-    ov = (tv + f32(0.5)) / scale - f32(0.5)
-    ou -= np.floor(ou / size) * size
-    ov -= np.floor(ov / size) * size
-    flat = tab.tile[kf] * LEVELS + level
-    map_x = atlas.origin_x[flat] + ou
-    map_y = atlas.origin_y[flat] + ov
     light = f32(lit.ambient) + f32(lit.sun) * np.maximum(
         nrm[0] * f32(lit.sun_direction[0]) + nrm[1] * f32(lit.sun_direction[1]) + nrm[2] * f32(lit.sun_direction[2]),
         f32(0.0),
@@ -233,7 +243,48 @@ def shade(scene: Scene, hits: Hits, r_wc: np.ndarray, p: np.ndarray, rays: RayGr
         r2 = to[0] * to[0] + to[1] * to[1] + to[2] * to[2] + f32(0.05)
         cos_l = np.maximum(nrm[0] * to[0] + nrm[1] * to[1] + nrm[2] * to[2], f32(0.0))
         light += f32(lit.point) * cos_l / (r2 * np.sqrt(r2))
-    shape = (rays.height, rays.width)
-    tex = cv2.remap(atlas.image, map_x.reshape(shape), map_y.reshape(shape), cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_REPLICATE).reshape(n_px, 3)
-    return tex * (np.take(tab.gain, kf, axis=0) * light[:, None])
+    return Surface(kf, level, tu, tv, light)
+
+
+@dataclass
+class Lookup:
+    """Per-pixel texture addressing that depends only on face and mip level (reused between keys)."""
+
+    size: np.ndarray  # (P,) float32 texels per side of the level
+    inv_size: np.ndarray
+    inv_scale: np.ndarray  # 2^-level
+    origin_x: np.ndarray  # (P,) float32 atlas position of the level's first texel
+    origin_y: np.ndarray
+    gain: np.ndarray  # (P,3) float32 albedo
+
+
+def lookup(scene: Scene, kf: np.ndarray, level: np.ndarray, atlas: TextureAtlas) -> Lookup:
+    """Texture addressing of pixels seeing faces kf at mip levels `level`."""
+    f32 = np.float32
+    tab = material_tables(scene)
+    size = (TILE >> level).astype(f32)
+    flat = tab.tile[kf] * LEVELS + level
+    return Lookup(size, f32(1.0) / size, size * f32(1.0 / TILE), atlas.origin_x[flat], atlas.origin_y[flat],
+                  np.take(tab.gain, kf, axis=0))
+
+
+def texture(tu: np.ndarray, tv: np.ndarray, light: np.ndarray, lk: Lookup, atlas: TextureAtlas,
+            shape: tuple[int, int]) -> np.ndarray:
+    """Linear-light RGB radiance (P,3) float32: wrapped, mip-mapped texture lookup x albedo x irradiance."""
+    half = np.float32(0.5)
+    ou = (tu + half) * lk.inv_scale - half
+    ov = (tv + half) * lk.inv_scale - half
+    ou -= np.floor(ou * lk.inv_size) * lk.size
+    ov -= np.floor(ov * lk.inv_size) * lk.size
+    ou += lk.origin_x
+    ov += lk.origin_y
+    tex = cv2.remap(atlas.image, ou.reshape(shape), ov.reshape(shape), cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE).reshape(-1, 3)
+    tex *= lk.gain
+    tex *= light[:, None]
+    return tex
+
+
+def subset(rays: RayGrid, idx: np.ndarray) -> RayGrid:
+    """The rays of the pixels idx (flat indices) as a 1 x len(idx) grid."""
+    return RayGrid(rays.x[idx], rays.y[idx], 1, len(idx), rays.focal, rays.norm2[idx], rays.norm[idx])

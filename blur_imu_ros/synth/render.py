@@ -4,11 +4,13 @@ An exposure of length tau is rendered as N sharp sub-frames at evenly spaced ins
 shutter open to shutter close (both included), N chosen so that no pixel moves more than
 `max_step_px` between consecutive sub-frames (capped at `max_subframes`), averaged in linear
 light, then passed through a random camera (sensor.py). Ground truth comes from the first and
-last sub-frames' geometry.
+last sub-frames' geometry. Training samples ray cast key sub-frames ~2 px apart and interpolate
+texture coordinates in between (key_step_px; sequences for bags ray cast every sub-frame).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import cv2
@@ -17,7 +19,7 @@ import numpy as np
 from blur_imu_ros.intrinsics import Intrinsics
 
 from .groundtruth import flow_and_validity
-from .raycast import RayGrid, cast, object_pixels, shade
+from .raycast import Lookup, RayGrid, Surface, cast, lookup, object_pixels, subset, surface, texture
 from .scene import Scene, SceneConfig, random_camera_orientation, random_scene
 from .sensor import Sensor, SensorConfig
 from .textures import TextureAtlas, texture_atlas
@@ -42,6 +44,7 @@ class SynthConfig:
     translation_only_fraction: float = 0.1
     max_step_px: float = 0.5  # largest image motion between sub-frames
     max_subframes: int = 96  # cap (exposures needing more get coarser sub-frame steps)
+    key_step_px: float = 2.0  # ray cast sub-frames ~2 px apart, interpolate between (0: ray cast all)
     rolling_shutter_probability: float = 0.0  # not implemented yet: must stay 0
     texture_seed: int = 0
     procedural_textures: int = 48
@@ -133,25 +136,39 @@ def render_exposure(
     atlas: TextureAtlas,
     max_step: float = 0.5,
     max_subframes: int = 96,
+    key_step: float = 0.0,
 ) -> Exposure:
-    """Render the exposure [t0, t0 + tau] (s) of a camera following traj through scene."""
+    """Render the exposure [t0, t0 + tau] (s) of a camera following traj through scene.
+
+    key_step (px) > max_step: only key sub-frames about key_step apart (and the first and last) are
+    ray cast in full; in between, pixels that see the same face at the same mip level in both
+    neighbouring keys get their texture coordinates and irradiance interpolated linearly (exact to
+    second order in the motion), the others are ray cast. 0: every sub-frame is ray cast.
+    """
     n = subframe_count(scene, traj, t0, tau, intr, height, width, max_step, max_subframes)
     times = t0 + tau * np.linspace(0.0, 1.0, n) if n > 1 else np.array([t0])
     rot, pos = traj.poses(times)
     rays = RayGrid.create(intr, height, width)
     subsets = object_pixels(scene, rot, pos, intr, height, width)
+    shape = (height, width)
+    spacing = max(1, int(key_step / max_step)) if key_step > 0 else 1
+    keys = sorted(set(range(0, n, spacing)) | {n - 1})
     total = np.zeros((height * width, 3), np.float32)
     first = last = None
     depth_first = depth_last = None
-    for i in range(n):
+    previous: tuple[int, Surface] | None = None
+    for i in keys:
         hits = cast(scene, rot[i], pos[i], rays, subsets)
-        radiance = shade(scene, hits, rot[i], pos[i], rays, atlas)
+        surf = surface(scene, hits, rot[i], pos[i], rays)
+        radiance = texture(surf.tu, surf.tv, surf.light, lookup(scene, surf.kf, surf.level, atlas), atlas, shape)
         total += radiance
         if i == 0:
             first, depth_first = radiance, hits.depth
         if i == n - 1:
             last, depth_last = radiance, hits.depth
-    shape = (height, width)
+        if previous is not None and i - previous[0] > 1:
+            total += _between_keys(scene, previous, (i, surf), rot, pos, rays, atlas, shape)
+        previous = (i, surf)
     return Exposure(
         (total / n).reshape(*shape, 3),
         first.reshape(*shape, 3),
@@ -161,6 +178,40 @@ def render_exposure(
         rot,
         pos,
     )
+
+
+def _between_keys(
+    scene: Scene,
+    key_a: tuple[int, Surface],
+    key_b: tuple[int, Surface],
+    rot: np.ndarray,
+    pos: np.ndarray,
+    rays: RayGrid,
+    atlas: TextureAtlas,
+    shape: tuple[int, int],
+) -> np.ndarray:
+    """Summed radiance (P,3) of the sub-frames strictly between two key sub-frames."""
+    (a, sa), (b, sb) = key_a, key_b
+    d_tu, d_tv, d_light = sb.tu - sa.tu, sb.tv - sa.tv, sb.light - sa.light
+    # keys are ~2 px apart, so texture coordinates move a few texels of the level: larger jumps are
+    # seams (a sphere's longitude) and are ray cast like changes of face or level
+    jump = np.abs(d_tu) + np.abs(d_tv) > np.ldexp(np.float32(8.0), sa.level)
+    unstable = np.flatnonzero((sa.kf != sb.kf) | (sa.level != sb.level) | jump)
+    sub_rays = subset(rays, unstable)
+    every = [np.arange(unstable.size)] * (len(scene.objects) - 1)
+    lk = lookup(scene, sa.kf, sa.level, atlas)  # right for the stable pixels; unstable ones are patched
+    total = np.zeros((sa.tu.size, 3), np.float32)
+    for j in range(a + 1, b):
+        w = np.float32((j - a) / (b - a))
+        tu, tv, light = sa.tu + w * d_tu, sa.tv + w * d_tv, sa.light + w * d_light
+        if unstable.size:
+            exact = surface(scene, cast(scene, rot[j], pos[j], sub_rays, every), rot[j], pos[j], sub_rays)
+            tu[unstable], tv[unstable], light[unstable] = exact.tu, exact.tv, exact.light
+            patch = lookup(scene, exact.kf, exact.level, atlas)
+            for f in dataclasses.fields(Lookup):
+                getattr(lk, f.name)[unstable] = getattr(patch, f.name)
+        total += texture(tu, tv, light, lk, atlas, shape)
+    return total
 
 
 def random_intrinsics(rng: np.random.Generator, cfg: SynthConfig) -> Intrinsics:
@@ -227,7 +278,7 @@ def render_training_exposure(seed: int, config: SynthConfig | None = None) -> tu
     scene, p0 = random_scene(rng, cfg.scene, atlas.num_tiles, r0, motion_radius)
     traj = exposure_trajectory(r0, p0, omega_c, vel_c, tau)
     exp = render_exposure(scene, traj, 0.0, tau, intr, cfg.height, cfg.width, atlas, cfg.max_step_px,
-                          cfg.max_subframes)
+                          cfg.max_subframes, cfg.key_step_px)
     return sample_from_exposure(exp, traj, tau, intr, Sensor.random(rng, cfg.sensor), rng), exp
 
 

@@ -5,6 +5,7 @@ sinusoids around a start point (so the camera stays in the room and clear of obj
 orientation integrates a body angular velocity that is itself a sum of sinusoids. Frame i's
 shutter opens at t_i = i / fps (stamp_ns = start_ns + round(i * 1e9 / fps)) and closes
 exposure_time later. Exposure, sensor and auto-exposure gain stay fixed over the sequence.
+Every sub-frame is ray cast (no key-frame interpolation), so recordings are exact.
 """
 
 from __future__ import annotations
