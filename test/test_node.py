@@ -241,8 +241,9 @@ def test_bad_input_is_skipped_logged_counted_and_the_next_frame_estimated(bad_ri
     rgb = texture(1)
     stamp = r.last_stamp + DT
     pub = r.image_pub.publish
-    if case == "no_intrinsics":
+    if case == "no_intrinsics":  # the first image waits for camera_info; a second one pushes it out
         pub(image_msg(rgb, stamp))
+        pub(image_msg(rgb, stamp + DT))
     elif case == "encoding":
         pub(_raw(rgb, stamp, encoding="yuv420"))
     elif case == "truncated":
@@ -269,12 +270,15 @@ def test_bad_input_is_skipped_logged_counted_and_the_next_frame_estimated(bad_ri
         stamp += DT
     elif case == "gap":
         stamp += 5.0
-    r.sent = before_images + (case != "gap")  # the bad message
+    r.sent = before_images + {"gap": 0, "no_intrinsics": 2}.get(case, 1)  # the bad messages
     if reason is not None:
         assert wait_until(lambda: r.node.monitor.rejected[reason] == before.get(reason, 0) + 1), r.node.monitor.rejected
         assert r.node.monitor.last_error.startswith(reason)
     if case in ("no_intrinsics", "camera_info_size", "nan_intrinsics"):
         r.camera_info()  # a good camera_info again
+    if case == "no_intrinsics":
+        up_to_sign(vec(r.estimate_at(stamp + DT).angular_velocity), OMEGA)  # the image that waited
+        stamp += 2 * DT
     r.frame(2, stamp)  # a good frame
     imu = r.estimate_at(stamp)
     up_to_sign(vec(imu.angular_velocity), OMEGA)

@@ -127,6 +127,7 @@ class BlurImuNode(Node):
         )
         info_sub = self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, input_qos)
         self._intrinsics = IntrinsicsSource(info_sub.topic_name)
+        self._early: tuple[Any, Header] | None = None  # an image that came before the first camera_info
         if s.image_transport == "compressed":
             self._image_sub = self.create_subscription(CompressedImage, "image/compressed", self._on_compressed,
                                                        input_qos)
@@ -208,6 +209,12 @@ class BlurImuNode(Node):
         notice = self._intrinsics.update(list(msg.k), msg.width, msg.height)
         if notice:
             self.get_logger().warning(notice)
+        early, self._early = self._early, None
+        if early is not None:
+            try:
+                self._accept(*early)
+            except InputError as exc:
+                self._reject(exc)
 
     def _on_image(self, msg: Image) -> None:
         self.monitor.image_received()
@@ -245,7 +252,16 @@ class BlurImuNode(Node):
         stamp = _seconds(header.stamp)
         verdict = self._stamps.check(stamp, s.config.max_frame_gap)
         height, width = rgb.shape[:2]
-        intrinsics = self._intrinsics.for_image(width, height, s.fallback)
+        try:
+            intrinsics = self._intrinsics.for_image(width, height, s.fallback)
+        except InputError as exc:
+            if exc.reason != inputs.NO_INTRINSICS or self._intrinsics.latest is not None:
+                raise
+            # Drivers publish an image before its camera_info: the first image waits for the first camera_info.
+            early, self._early = self._early, (rgb, header)
+            if early is not None:
+                raise
+            return
         try:
             frame = self.vimu.prepare(rgb, stamp, intrinsics)
         except ValueError as exc:
