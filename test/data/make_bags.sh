@@ -26,7 +26,7 @@ du -sh "$here"
 # the longer demo recording that `make demo` replays (10 s, jpeg like image_transport's compressed stream)
 if [[ "${1:-}" == "--with-demo" ]]; then
     mkdir -p "$repo/samples"
-    (cd "$repo/samples" && PYTHONPATH="$repo" "$py" -m blur_imu_ros.synth.cli sequence --out demo --seed 11 \
+    (cd "$repo/samples" && PYTHONPATH="$repo" "$py" -m blur_imu_ros.synth.cli sequence --out demo --seed 27 \
         --preset mixed --exposure 0.010 --frames 300 --fps 30 --size 320x240 --compressed --jpeg-quality 75 --overwrite)
     du -sh "$repo/samples/demo"
 fi
