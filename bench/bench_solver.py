@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import os
 import time
 
 import cv2
@@ -51,7 +52,7 @@ def synthetic_frame(rng: np.random.Generator, intrinsics: Intrinsics):
 
 def percentiles(samples: list[float]) -> str:
     ms = np.array(samples) * 1e3
-    return f"median {np.median(ms):6.3f} ms   p99 {np.percentile(ms, 99):6.3f} ms"
+    return f"median {np.median(ms):6.3f} ms   p99 {np.percentile(ms, 99):6.3f} ms   min {ms.min():6.3f} ms"
 
 
 def main() -> None:
@@ -60,6 +61,8 @@ def main() -> None:
     parser.add_argument("--check", default="112x160", help="gray copy size HxW for the direction check")
     parser.add_argument("--flow-sign", default="consistent", choices=("consistent", "per_pixel"))
     parser.add_argument("--motion-model", default="rigid", choices=("rigid", "linear"))
+    parser.add_argument("--sample-stride", type=int, default=SOLVER_OPTIONS["sample_stride"])
+    parser.add_argument("--robust-loss", default=SOLVER_OPTIONS["robust_loss"], choices=("none", "huber", "cauchy"))
     args = parser.parse_args()
     ch, cw = (int(s) for s in args.check.lower().split("x"))
     rng = np.random.default_rng(0)
@@ -67,42 +70,43 @@ def main() -> None:
     check_intr = intrinsics.scale(cw / INPUT[1], ch / INPUT[0])
     frames = [synthetic_frame(rng, intrinsics) for _ in range(8)]
     grays = [gray_small(f[0], (ch, cw)) for f in frames]
-    options = dict(SOLVER_OPTIONS, flow_sign=args.flow_sign, motion_model=args.motion_model)
+    options = dict(SOLVER_OPTIONS, flow_sign=args.flow_sign, motion_model=args.motion_model,
+                   sample_stride=args.sample_stride, robust_loss=args.robust_loss)  # fmt: skip
 
     names = ("solve", "check flow", "gray copy", "direction", "total")
     wall: dict[str, list[float]] = {k: [] for k in names}
-    cpu: dict[str, list[float]] = {k: [] for k in names}
+    cpu_start = 0.0
     for i in range(args.frames + 20):
+        if i == 20:  # after warm-up
+            cpu_start = time.process_time()
         rgb, depth, flow, grid = frames[i % len(frames)]
         j = i % len(frames)
-        marks = [(time.perf_counter(), time.process_time())]
+        marks = [time.perf_counter()]
         fit = solve_motion_field(flow, depth, grid, **options)
-        marks.append((time.perf_counter(), time.process_time()))
+        marks.append(time.perf_counter())
         check_depth = cv2.resize(depth, (cw, ch), interpolation=cv2.INTER_LINEAR)
-        check_flow = flow_from_motion(check_depth, check_intr, fit.translation, fit.rotation).astype(np.float32)
-        marks.append((time.perf_counter(), time.process_time()))
+        check_flow = flow_from_motion(check_depth, check_intr, fit.translation, fit.rotation)
+        marks.append(time.perf_counter())
         gray = gray_small(rgb, (ch, cw))
-        marks.append((time.perf_counter(), time.process_time()))
+        marks.append(time.perf_counter())
         check = resolve_direction(
             gray, check_flow, TAU,
             previous=grays[j - 1], dt_previous=DT, following=grays[(j + 1) % len(frames)], dt_following=DT,
         )  # fmt: skip
         if check.sign < 0:
             fit = fit.negated()  # the rigid model re-solves the flipped flow here
-        marks.append((time.perf_counter(), time.process_time()))
-        if i < 20:  # warm-up
-            continue
-        spans = [(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(marks)]
-        spans.append((marks[-1][0] - marks[0][0], marks[-1][1] - marks[0][1]))
-        for key, (dw, dc) in zip(names, spans, strict=True):
-            wall[key].append(dw)
-            cpu[key].append(dc)
+        marks.append(time.perf_counter())
+        if i >= 20:
+            for key, (a, b) in zip(names, [*itertools.pairwise(marks), (marks[0], marks[-1])], strict=True):
+                wall[key].append(b - a)
+    cpu_per_frame = (time.process_time() - cpu_start) / args.frames
 
     print(f"solver + direction check per frame, {args.frames} frames, input {INPUT[0]}x{INPUT[1]}, "
           f"grid {INPUT[0] // STRIDE}x{INPUT[1] // STRIDE}, check {ch}x{cw}, {options}")  # fmt: skip
-    print("  (wall: elapsed time; cpu: this process's CPU time, less sensitive to other load)")
     for key in names:
-        print(f"  {key:<11} wall {percentiles(wall[key])}   cpu {percentiles(cpu[key])}")
+        print(f"  {key:<11} {percentiles(wall[key])}")
+    print(f"  process CPU time per frame {cpu_per_frame * 1e3:.3f} ms; load average {os.getloadavg()[0]:.2f} "
+          f"on {os.cpu_count()} cores (other work inflates the wall figures)")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -33,8 +33,9 @@ MIN_POINTS = 6
 # Floor of the residual standard deviation (px) used in the covariance, so that an exact fit
 # still reports a positive-definite covariance.
 MIN_SIGMA_PX = 1e-6
-# Robust steps of the per-pixel orientation on its subsample before the full fit.
-_ROBUST_ORIENT_STEPS = 4
+# Per-pixel orientation: most sign/motion alternations per start, then robust steps on the subsample.
+_CLIMB_STEPS = 6
+_ROBUST_ORIENT_STEPS = 2
 # Steps of the fit of the sign-flipped flow (rigid model), which starts third-order close.
 _FLIPPED_STEPS = 2
 # Largest condition number of the column-scaled normal matrix accepted as a determined fit.
@@ -71,24 +72,27 @@ class MotionFit:
         return MotionFit(-self.translation, -self.rotation, self.covariance.copy(), self.residual_rms, self.num_points)
 
 
-def _design(x: np.ndarray, y: np.ndarray, inv_depth: np.ndarray, fx: float, fy: float) -> np.ndarray:
-    """Motion-field matrix at normalised coordinates x, y (N,) and inverse depth (1/m), laid out
-    (6,2,N): [motion component, flow component (u, v), pixel], so that .reshape(6, 2N) is A^T."""
-    n = x.size
-    a = np.empty((6, 2, n))
-    a[1, 0] = 0.0
-    a[0, 1] = 0.0
-    np.multiply(-fx, inv_depth, out=a[0, 0])
-    np.multiply(-fy, inv_depth, out=a[1, 1])
+def _motion_field_terms(x, y, inv_depth, fx: float, fy: float) -> tuple[tuple, ...]:
+    """The motion-field equations (RULES.md): per motion component j = t_x .. th_z, the flow
+    (du_j, dv_j) in px of a unit motion at normalised coordinates x, y and inverse depth (1/m).
+    Inputs broadcast against each other; a zero term is the scalar 0.0."""
     xy = x * y
-    np.multiply(-x, a[0, 0], out=a[2, 0])
-    np.multiply(-y, a[1, 1], out=a[2, 1])
-    np.multiply(fx, xy, out=a[3, 0])
-    np.multiply(-fy, xy, out=a[4, 1])
-    np.multiply(fy, 1.0 + y * y, out=a[3, 1])
-    np.multiply(-fx, 1.0 + x * x, out=a[4, 0])
-    np.multiply(fx, y, out=a[5, 0])
-    np.multiply(-fy, x, out=a[5, 1])
+    return (
+        (-fx * inv_depth, 0.0),
+        (0.0, -fy * inv_depth),
+        (fx * (x * inv_depth), fy * (y * inv_depth)),
+        (fx * xy, fy * (1.0 + y * y)),
+        (-fx * (1.0 + x * x), -fy * xy),
+        (fx * y, -fy * x),
+    )
+
+
+def _design(x: np.ndarray, y: np.ndarray, inv_depth: np.ndarray, fx: float, fy: float) -> np.ndarray:
+    """Motion-field matrix at normalised coordinates x, y (N,) and inverse depth (N,), laid out
+    (6,2,N): [motion component, flow component (u, v), pixel], so that .reshape(6, 2N) is A^T."""
+    a = np.empty((6, 2, x.size))
+    for j, terms in enumerate(_motion_field_terms(x, y, inv_depth, fx, fy)):
+        a[j, 0], a[j, 1] = terms
     return a
 
 
@@ -107,9 +111,12 @@ def motion_field_matrix(u, v, inv_depth, intrinsics: Intrinsics) -> np.ndarray:
 def flow_from_motion(depth: np.ndarray, intrinsics: Intrinsics, translation, rotation) -> np.ndarray:
     """Linearised flow (2,H,W) in px over the full pixel grid of a depth map (H,W, m) for motion (t, th).
 
+    Computed in float32 for a float32 depth map (the direction check's use), float64 otherwise.
     Pixels with non-finite or non-positive depth get NaN flow.
     """
-    depth = np.asarray(depth, dtype=np.float64)
+    depth = np.asarray(depth)
+    dtype = np.float32 if depth.dtype == np.float32 else np.float64
+    depth = depth.astype(dtype, copy=False)
     if depth.ndim != 2:
         raise ValueError(f"depth must be an (H,W) map in metres, got shape {depth.shape}")
     motion = np.concatenate([np.asarray(translation, float).ravel(), np.asarray(rotation, float).ravel()])
@@ -117,11 +124,21 @@ def flow_from_motion(depth: np.ndarray, intrinsics: Intrinsics, translation, rot
         raise ValueError("translation and rotation must be 3-vectors (m, rad)")
     h, w = depth.shape
     k = intrinsics
-    x = np.broadcast_to((np.arange(w) - k.cx) / k.fx, (h, w)).ravel()
-    y = np.repeat((np.arange(h) - k.cy) / k.fy, w)
+    # Column and row coordinates broadcast, and the translation terms are linear in 1/Z while the
+    # rotation terms do not involve it: flow = (1/Z) * sum_t + sum_th without a (6,2,H*W) matrix.
+    x = ((np.arange(w) - k.cx) / k.fx).astype(dtype)[None, :]
+    y = ((np.arange(h) - k.cy) / k.fy).astype(dtype)[:, None]
+    terms = _motion_field_terms(x, y, 1.0, k.fx, k.fy)
+    m = motion.tolist()  # Python floats keep float32 arithmetic float32
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv_depth = np.where(depth > 0, 1.0 / depth, np.nan).ravel()
-    return np.tensordot(motion, _design(x, y, inv_depth, k.fx, k.fy), axes=1).reshape(2, h, w)
+        inv_depth = np.where(depth > 0, 1.0 / depth, np.nan).astype(dtype, copy=False)
+    flow = np.empty((2, h, w), dtype)
+    for c in (0, 1):
+        per_depth = m[0] * terms[0][c] + m[1] * terms[1][c] + m[2] * terms[2][c]
+        rotational = m[3] * terms[3][c] + (m[4] * terms[4][c] + m[5] * terms[5][c])
+        np.multiply(inv_depth, per_depth, out=flow[c])
+        flow[c] += rotational
+    return flow
 
 
 def _check_options(border_crop, sample_stride, robust_loss, robust_scale, irls_iterations, flow_sign, motion_model):
@@ -188,11 +205,15 @@ def _samples(flow, depth, valid, weights, border_crop, sample_stride, intrinsics
     return x[keep], y[keep], f[:, keep], z[keep], wts
 
 
-def _normal_equations(a: np.ndarray, r: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A^T W A (6,6) and A^T W r (6,) for A laid out (6,2,N), residual r (2,N), pixel weights (N,)."""
-    at = a.reshape(6, -1)
-    atw = (a * w).reshape(6, -1)
-    return atw @ at.T, atw @ r.reshape(-1)
+def _normal_equations(
+    a: np.ndarray, r: np.ndarray, w: np.ndarray, out: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """A^T W A (6,6) and A^T W r (6,) for A laid out (6,2,N), residual r (2,N), pixel weights (N,).
+
+    out: optional (6,2,N) scratch array for W A.
+    """
+    atw = np.multiply(a, w, out=out).reshape(6, -1)
+    return atw @ a.reshape(6, -1).T, atw @ r.reshape(-1)
 
 
 _DEGENERATE = (
@@ -210,10 +231,9 @@ def _column_scale(m: np.ndarray) -> np.ndarray:
 
 
 def _solve(m: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """Solution of the 6x6 normal equations m x = rhs (column-scaled)."""
-    s = _column_scale(m)
+    """Solution of the 6x6 normal equations m x = rhs (the final covariance checks the conditioning)."""
     try:
-        return np.linalg.solve(m * np.outer(s, s), rhs * s) * s
+        return np.linalg.solve(m, rhs)
     except np.linalg.LinAlgError:
         raise ValueError(_DEGENERATE) from None
 
@@ -267,33 +287,28 @@ def _orient_per_pixel(
     normal, _ = _normal_equations(as_, fs, ws)
     s = _column_scale(normal)
     ms = normal * np.outer(s, s)
-    g = np.einsum("jkn,kn->jn", as_, fs) * s[:, None]  # (6,n) scaled A_i^T f_i
+    g = (as_[:, 0] * fs[0] + as_[:, 1] * fs[1]) * s[:, None]  # (6,n) scaled A_i^T f_i
 
     unit = np.sqrt(ws) / np.maximum(mag, 1e-12 * max(float(mag.max()), 1e-300))
     c = (as_[:, 1] * (fs[0] * unit) - as_[:, 0] * (fs[1] * unit)) * s[:, None]  # rows n_i^T A_i, scaled
-    starts = [np.linalg.eigh(c @ c.T)[1][:, 0]]
     try:
         inv_l = np.linalg.inv(np.linalg.cholesky(ms))
     except np.linalg.LinAlgError:
         raise ValueError(_DEGENERATE) from None
     _, vecs = np.linalg.eigh(inv_l @ ((g * ws) @ g.T) @ inv_l.T)
-    starts += [inv_l.T @ vecs[:, -k] for k in (1, 2, 3)]
+    starts = np.column_stack([np.linalg.eigh(c @ c.T)[1][:, 0], inv_l.T @ vecs[:, -3:]])  # (6,4)
     inv_ms = inv_l.T @ inv_l
     gw = g * ws
 
-    best, best_x = -np.inf, starts[0]
-    for x in starts:
-        sign = None
-        for _ in range(10):
-            new = np.where(x @ g < 0, -1.0, 1.0)
-            if sign is not None and np.array_equal(new, sign):
-                break
-            sign = new
-            b = gw @ sign  # sum_i w_i s_i g_i
-            x = inv_ms @ b
-        score = float(b @ x)
-        if score > best:
-            best, best_x = score, x
+    x, signs = starts, None  # all four climbs at once: column k is start k
+    for _ in range(_CLIMB_STEPS):
+        new = np.where(x.T @ g < 0, -1.0, 1.0)  # (4,n)
+        if signs is not None and np.array_equal(new, signs):
+            break
+        signs = new
+        b = gw @ signs.T  # (6,4): sum_i w_i s_i g_i per climb
+        x = inv_ms @ b
+    best_x = x[:, int(np.argmax(np.einsum("jk,jk->k", b, x)))]
     motion = best_x * s
     for _ in range(_ROBUST_ORIENT_STEPS if robust_loss != "none" else 0):
         pred = np.tensordot(motion, as_, axes=1)
@@ -340,6 +355,7 @@ class _Refinement:
     def __init__(self, a, w_user, rigid, robust_loss, robust_scale, per_pixel) -> None:
         self.a, self.a_t, self.w_user, self.rigid = a, a.reshape(6, -1), w_user, rigid
         self.robust_loss, self.robust_scale, self.per_pixel = robust_loss, robust_scale, per_pixel
+        self.scratch = np.empty_like(a)
 
     def _predict(self, m: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Model flow (2,N) of motion m and, for the rigid model, the in-front mask (None: all in front)."""
@@ -348,10 +364,20 @@ class _Refinement:
         pred, front = self.rigid.flow(m)
         return pred, (None if front.all() else front)
 
+    def _flipped(self, f, w, normal, motion, normal0, fit: MotionFit) -> MotionFit:
+        """The fit of -f given the fit of f (motion, final weights w and normal matrix).
+
+        The fit is odd + even in the flow: the weighted linear fit L (odd) flips, the rest (even,
+        second order) does not, so the fit of -f starts at x - 2 L, already third-order close.
+        """
+        odd = _solve(normal, self.a_t @ (f * w).reshape(-1))
+        return self.fit(-f, motion - 2.0 * odd, normal0, _FLIPPED_STEPS, fit)
+
     def fit(
-        self, f: np.ndarray, start: np.ndarray, normal0: np.ndarray, steps: int, flipped: MotionFit | None = None
+        self, f: np.ndarray, start: np.ndarray, normal0: np.ndarray | None, steps: int, flipped: MotionFit | None = None
     ) -> MotionFit:
-        """Refine the start motion of flow f (2,N) in `steps` steps; normal0 = A^T W_user A.
+        """Refine the start motion of flow f (2,N) in `steps` steps; normal0 = A^T W_user A (None
+        only when every step re-weights, i.e. with a robust loss and steps >= 1).
 
         Per-pixel signs are re-oriented to the prediction every step; the least-squares target
         is the EM expectation of the signed flow, tanh(f.p / sigma^2) f, which keeps pixels whose
@@ -362,7 +388,8 @@ class _Refinement:
         for _ in range(steps):
             pred, front = self._predict(motion)
             if self.per_pixel:
-                f = _agree(f, pred)
+                dot = f[0] * pred[0] + f[1] * pred[1]
+                f = np.where(dot < 0, -f, f)
             r = f - pred
             reweight = self.robust_loss != "none" or front is not None
             if reweight:
@@ -373,9 +400,9 @@ class _Refinement:
                     w = w * front
             if self.per_pixel:
                 sigma2 = max(float(w @ (r[0] * r[0] + r[1] * r[1])) / (2.0 * float(w.sum())), MIN_SIGMA_PX**2)
-                r = f * np.tanh((f[0] * pred[0] + f[1] * pred[1]) / sigma2) - pred
+                r = f * np.tanh(np.abs(dot) * (1.0 / sigma2)) - pred
             if reweight:
-                normal, rhs = _normal_equations(self.a, r, w)
+                normal, rhs = _normal_equations(self.a, r, w, self.scratch)
             else:
                 rhs = self.a_t @ (r * w).reshape(-1)
             motion = motion + _solve(normal, rhs)
@@ -386,7 +413,7 @@ class _Refinement:
         r = f - pred
         if front is not None and (w[~front] > 0).any():
             w = w * front
-            normal, _ = _normal_equations(self.a, r, w)
+            normal, _ = _normal_equations(self.a, r, w, self.scratch)
         n_used = int(np.count_nonzero(w > 0))
         if n_used < MIN_POINTS:
             raise ValueError(f"only {n_used} pixels keep a positive weight after the robust fit; raise robust_scale")
@@ -398,10 +425,7 @@ class _Refinement:
         if self.rigid is not None and flipped is not None:
             flip = lambda: flipped  # noqa: E731
         elif self.rigid is not None:
-            # The fit is odd + even in the flow: the linear fit L (odd) flips, the rest (even,
-            # second order) does not, so the fit of -f starts at x - 2 L, already third-order close.
-            odd = _solve(normal, self.a_t @ (f * w).reshape(-1))
-            flip = cache(lambda: self.fit(-f, motion - 2.0 * odd, normal0, _FLIPPED_STEPS, result))
+            flip = cache(lambda: self._flipped(f, w, normal, motion, normal0, result))
         result = MotionFit(motion[:3].copy(), motion[3:].copy(), 0.5 * (cov + cov.T), rms, n_used, flip)
         return result
 
@@ -452,7 +476,8 @@ def solve_motion_field(
     refinement = _Refinement(a, w_user, rigid, robust_loss, robust_scale, per_pixel)
     if per_pixel:
         f, start = _orient_per_pixel(f, a, w_user, robust_loss, robust_scale)
-        normal, _ = _normal_equations(a, f, w_user)
+        # A robust fit forms its own normal matrix in every step (steps >= 1 here).
+        normal = _normal_equations(a, f, w_user)[0] if robust_loss == "none" else None
     else:
         normal, rhs = _normal_equations(a, f, w_user)
         start = _solve(normal, rhs)

@@ -77,6 +77,20 @@ def test_linearised_flow_is_the_first_order_exact_projection(k):
     np.testing.assert_allclose(linear, numeric, rtol=1e-6, atol=1e-8)
 
 
+def test_flow_from_motion_equals_the_matrix_times_the_motion_in_float64_and_float32():
+    rng = np.random.default_rng(16)
+    depth = depth_map(rng)
+    motion = random_motion(rng)
+    v, u = np.mgrid[0:H, 0:W]
+    expected = (motion_field_matrix(u, v, 1 / depth, ANISO) @ motion).T.reshape(2, H, W)
+    flow64 = flow_from_motion(depth, ANISO, motion[:3], motion[3:])
+    assert flow64.dtype == np.float64
+    np.testing.assert_allclose(flow64, expected, rtol=1e-12, atol=1e-12)
+    flow32 = flow_from_motion(depth.astype(np.float32), ANISO, motion[:3], motion[3:])
+    assert flow32.dtype == np.float32
+    np.testing.assert_allclose(flow32, expected, rtol=1e-4, atol=1e-4)
+
+
 def test_flow_from_motion_marks_invalid_depth_nan():
     depth = np.full((4, 5), 2.0)
     depth[1, 2], depth[3, 0] = 0.0, np.inf
