@@ -1,7 +1,8 @@
 """Benchmark of the synthetic blur generator (issue 3): prints figures, asserts nothing.
 
 - training-sample throughput at 224x320 (rendering + shard writing) with 1 and 2 worker processes,
-  as wall-clock samples/s and CPU seconds per sample (the latter is robust to other load);
+  as wall-clock samples/s and CPU seconds per sample (the latter is robust to other load: on a
+  machine where other jobs hold cores, the wall-clock figure shows only the share left over);
 - the oracle (GT flow + GT depth through the core solver) per-axis RMSE on each recorded bag.
 
     PYTHONPATH=. nice -n 10 .venv/bin/python bench/bench_synth.py [--samples 48] [--skip-oracle]
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -27,14 +29,22 @@ BAGS = ["rotation", "rotation_compressed", "rotation_mono8", "rotation_mono8_mca
         "translation", "static"]  # fmt: skip
 
 
-def throughput(samples: int, workers: int, seed: int) -> tuple[float, float]:
-    """(samples/s wall clock, MB per 1000 samples) writing `samples` samples with `workers` processes."""
+def _cpu_seconds() -> float:
+    """CPU time of this process and its finished children (the pool's workers), s."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def throughput(samples: int, workers: int, seed: int) -> tuple[float, float, float]:
+    """(samples/s wall clock, CPU s per sample over all processes, MB per 1000 samples) writing
+    `samples` samples with `workers` processes."""
     with tempfile.TemporaryDirectory() as tmp:
-        start = time.perf_counter()
+        cpu0, start = _cpu_seconds(), time.perf_counter()
         write_dataset(tmp, samples, seed, SynthConfig(), workers=workers, shard_size=max(1, samples // (4 * workers)))
-        wall = time.perf_counter() - start
+        wall, cpu = time.perf_counter() - start, _cpu_seconds() - cpu0
         size = sum(p.stat().st_size for p in Path(tmp).glob("shard_*.npz"))
-    return samples / wall, size / samples * 1000 / 1e6
+    return samples / wall, cpu / samples, size / samples * 1000 / 1e6
 
 
 def cpu_per_sample(samples: int, seed: int) -> tuple[float, float]:
@@ -60,8 +70,9 @@ def main() -> None:
     print(f"render 224x320: {cpu * 1e3:.0f} ms CPU per sample ({1 / cpu:.1f} samples/s per core), "
           f"{sub:.1f} sub-frames per sample on average")
     for workers in (1, 2):
-        rate, mb = throughput(args.samples, workers, seed=2)
-        print(f"shards 224x320, {workers} worker(s): {rate:.1f} samples/s wall clock, {mb:.0f} MB per 1000 samples")
+        rate, cpu, mb = throughput(args.samples, workers, seed=2)
+        print(f"shards 224x320, {workers} worker(s): {rate:.1f} samples/s wall clock, {cpu * 1e3:.0f} ms CPU per "
+              f"sample (= {workers / cpu:.1f} samples/s on {workers} free core(s)), {mb:.0f} MB per 1000 samples")
     if args.skip_oracle:
         return
     print("oracle (GT flow + GT depth -> solve_motion_field), per-axis RMSE:")
