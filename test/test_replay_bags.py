@@ -52,11 +52,12 @@ BAG_IDS = [b.name for b in BAGS]
 
 @dataclass(frozen=True)
 class Bounds:
-    """Accuracy a model must reach on one bag: omega RMSE over the zero-velocity RMSE (norms over the three
-    axes), and the sign accuracy of the dominant omega component."""
+    """Accuracy a model must reach on one bag (None: not checked): omega and v RMSE over their zero-velocity
+    RMSE (norms over the three axes), and the sign accuracy of the dominant omega component."""
 
-    omega_ratio_max: float
-    sign_accuracy_min: float
+    omega_ratio_max: float | None
+    sign_accuracy_min: float | None
+    linear_ratio_max: float | None = None
 
 
 # Oracle bounds. Measured on the bags of make_bags.sh (12 frames each): omega ratio <= 0.008 and sign
@@ -69,7 +70,13 @@ ORACLE_DEFAULT = Bounds(omega_ratio_max=0.05, sign_accuracy_min=0.9)
 # Shipped-model bounds per bag, from measured values with a margin (set with the shipped model: run
 # `pytest -s test/test_replay_bags.py -k shipped` and enter measured ratio + 0.1, sign accuracy - 0.1).
 SHIPPED_BOUNDS: dict[str, Bounds] = {}
-SHIPPED_DEFAULT = Bounds(omega_ratio_max=1.0, sign_accuracy_min=0.5)  # better than standing still, better than chance
+# Until then, by motion preset: clearly better than standing still and than a coin in the motion that
+# dominates (an untrained network measures ratios 0.98-1.02 and sign accuracies 0.5-0.6 on these bags).
+SHIPPED_DEFAULTS: dict[str, Bounds] = {
+    "rotation": Bounds(omega_ratio_max=0.8, sign_accuracy_min=0.6),
+    "mixed": Bounds(omega_ratio_max=0.8, sign_accuracy_min=0.6),
+    "translation": Bounds(omega_ratio_max=None, sign_accuracy_min=None, linear_ratio_max=0.9),
+}
 
 ORACLE_INPUT = (120, 160)  # network input (height, width)
 ORACLE_STRIDE = 4
@@ -121,19 +128,22 @@ def replay_bag(bag: Path, model, tmp: Path, name: str) -> tuple[dict, Path]:
     return result.metrics, out
 
 
-def omega_ratio(metrics: dict) -> float:
-    ang = metrics["angular"]
-    return ang["rmse_norm"] / ang["rmse_norm_zero_velocity"]
+def ratio(metrics: dict, key: str) -> float:
+    m = metrics[key]
+    return m["rmse_norm"] / m["rmse_norm_zero_velocity"]
 
 
 def check_bounds(metrics: dict, bounds: Bounds, bag: Path) -> None:
     frames, name = sequence_of(bag)["num_frames"], bag.name
     assert metrics["frames_in"] == metrics["estimates_out"] == metrics["compared_angular"] == frames
-    ratio, sign = omega_ratio(metrics), metrics["sign_accuracy_angular"]
-    print(f"{name}: omega ratio {ratio:.3f}, sign accuracy {sign}, ambiguous {metrics['ambiguous']}, "
-          f"omega RMSE {metrics['rmse_angular']}")
-    assert ratio <= bounds.omega_ratio_max, f"{name}: omega RMSE ratio {ratio:.3f} > {bounds.omega_ratio_max}"
-    if sign is not None:
+    omega, linear, sign = ratio(metrics, "angular"), ratio(metrics, "linear"), metrics["sign_accuracy_angular"]
+    print(f"{name}: omega ratio {omega:.3f}, v ratio {linear:.3f}, sign accuracy {sign}, ambiguous "
+          f"{metrics['ambiguous']}, omega RMSE {metrics['rmse_angular']}, v RMSE {metrics['rmse_linear']}")
+    if bounds.omega_ratio_max is not None:
+        assert omega <= bounds.omega_ratio_max, f"{name}: omega RMSE ratio {omega:.3f} > {bounds.omega_ratio_max}"
+    if bounds.linear_ratio_max is not None:
+        assert linear <= bounds.linear_ratio_max, f"{name}: v RMSE ratio {linear:.3f} > {bounds.linear_ratio_max}"
+    if bounds.sign_accuracy_min is not None and sign is not None:
         assert sign >= bounds.sign_accuracy_min, f"{name}: sign accuracy {sign:.3f} < {bounds.sign_accuracy_min}"
 
 
@@ -148,12 +158,12 @@ def test_oracle_network_recovers_the_ground_truth_through_the_replay(bag: Path, 
 @pytest.mark.skipif(not default_model_path().is_file(), reason="the shipped model models/blur_imu_unet.onnx is absent")
 @pytest.mark.parametrize("bag", BAGS, ids=BAG_IDS)
 def test_shipped_model_accuracy_on_recorded_bags(bag: Path, tmp_path: Path) -> None:
-    seq = sequence_of(bag)
-    bounds = SHIPPED_BOUNDS.get(bag.name)
-    if bounds is None and seq.get("preset") == "static":
-        pytest.skip(f"{bag.name}: no measured bounds yet and a still camera has no zero-velocity margin to beat")
+    preset = sequence_of(bag).get("preset")
+    bounds = SHIPPED_BOUNDS.get(bag.name) or SHIPPED_DEFAULTS.get(preset)
+    if bounds is None:
+        pytest.skip(f"{bag.name}: no measured bounds yet, and a {preset} camera has no zero-velocity margin to beat")
     metrics, _ = replay_bag(bag, None, tmp_path, "shipped")
-    check_bounds(metrics, bounds or SHIPPED_DEFAULT, bag)
+    check_bounds(metrics, bounds, bag)
 
 
 def variant_groups() -> list[list[Path]]:
