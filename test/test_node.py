@@ -406,3 +406,23 @@ def test_fallback_intrinsics_are_used_without_camera_info(rig) -> None:
     r.camera_info(k=[0.0] * 9)  # uncalibrated camera_info: still the parameters
     up_to_sign(vec(r.estimate_at(r.frame(1)).angular_velocity), OMEGA)
     assert not r.node.monitor.rejected
+
+
+def test_use_sim_time_measures_latency_on_the_bag_clock(rig) -> None:
+    from rosgraph_msgs.msg import Clock
+
+    r = rig(use_sim_time=True, disambiguation="previous_only")
+    clock_pub = r.tester.node.create_publisher(Clock, "/clock", 10)
+    assert wait_until(lambda: clock_pub.get_subscription_count() > 0)
+    r.camera_info()
+    for i in range(3):
+        clock_pub.publish(Clock(clock=stamp_msg(T0 + DT * i + 0.020)))  # the bag's clock, 20 ms after the image
+        assert wait_until(lambda i=i: abs(r.node.get_clock().now().nanoseconds * 1e-9 - (T0 + DT * i + 0.020)) < 1e-6)
+        r.estimate_at(r.frame(i))
+
+    def latencies() -> list[float]:
+        values = [status_values(a.status[0])["latency p50 (ms)"] for a in list(r.out.diagnostics)]
+        return [float(v) for v in values if v != "nan"]
+
+    assert wait_until(lambda: latencies(), 5)
+    assert latencies()[-1] == pytest.approx(20.0, abs=1.0)  # image stamp -> publication, on /clock
