@@ -440,3 +440,23 @@ def test_launch_file_starts_the_node_with_params_file_and_remappings(monkeypatch
     args = {a[0]: kw["default_value"] for a, kw in created["DeclareLaunchArgument"]}
     assert args["params_file"] == "/share/blur_imu_ros/config/params.yaml"
     assert args["image"] == "/camera/image_raw" and args["camera_info"] == "/camera/camera_info"
+
+
+def test_node_restores_the_core_logger_when_destroyed() -> None:
+    import logging
+
+    import rclpy
+
+    from blur_imu_ros.ros.node import BlurImuNode
+
+    core = logging.getLogger("blur_imu_ros")
+    before = (core.level, core.propagate, list(core.handlers))
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=90)
+    try:
+        node = BlurImuNode(model=KnownMotionModel(), context=context)
+        assert core.propagate is False and len(core.handlers) == len(before[2]) + 1  # bridged to the ROS logger
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+    assert (core.level, core.propagate, list(core.handlers)) == before

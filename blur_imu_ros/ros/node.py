@@ -136,6 +136,7 @@ class BlurImuNode(Node):
 
         self._bridge = _LogBridge(self)
         core_log = logging.getLogger("blur_imu_ros")
+        self._core_log_state = (core_log.level, core_log.propagate)  # restored by destroy_node
         core_log.addHandler(self._bridge)
         core_log.setLevel(logging.INFO)
         core_log.propagate = False
@@ -358,7 +359,11 @@ class BlurImuNode(Node):
         if self.worker is not None:
             self.worker.stop()
         if self._bridge is not None:
-            logging.getLogger("blur_imu_ros").removeHandler(self._bridge)
+            core_log = logging.getLogger("blur_imu_ros")
+            core_log.removeHandler(self._bridge)
+            if not any(isinstance(h, _LogBridge) for h in core_log.handlers):
+                core_log.setLevel(self._core_log_state[0])
+                core_log.propagate = self._core_log_state[1]
             self._bridge = None
         super().destroy_node()
 
