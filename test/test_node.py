@@ -52,8 +52,8 @@ def ros():
     thread.start()
     yield context, executor
     executor.shutdown()
-    rclpy.shutdown(context=context)
     thread.join(5)
+    rclpy.shutdown(context=context)
 
 
 class Rig:

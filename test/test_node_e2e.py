@@ -38,6 +38,7 @@ ROOT = Path(__file__).resolve().parent.parent
 RAW_BAG = DATA / "rotation"
 COMPRESSED_BAG = DATA / "rotation_compressed"
 QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+OUTPUT_TOPICS = ("imu/data_raw", "twist", "twist_with_covariance")
 
 
 @pytest.fixture(scope="module")
@@ -60,8 +61,8 @@ def ros():
     thread.start()
     yield context, executor
     executor.shutdown()
-    rclpy.shutdown(context=context)
     thread.join(5)
+    rclpy.shutdown(context=context)
 
 
 class NodeProcess:
@@ -154,7 +155,8 @@ class Player:
         assert wait_until(lambda: self.node.count_publishers("/twist_with_covariance") > 0, 30)
 
     def handshake(self, timeout: float = 30.0) -> None:
-        """Re-publish the bag's first camera_info until the node reports intrinsics from it on /diagnostics.
+        """Re-publish the bag's first camera_info until the node reports on /diagnostics intrinsics from it
+        and a subscriber on each output topic.
 
         Both sides have then matched each other's endpoints (discovery finishes on the node's side later
         than on ours when the machine is busy); repeating an identical camera_info changes nothing.
@@ -166,7 +168,8 @@ class Player:
         def ready() -> bool:
             for array in list(self.got.diagnostics):
                 values = {kv.key: kv.value for kv in array.status[0].values}
-                if values.get("intrinsics") == "camera_info":
+                outputs = [values.get(f"subscribers /{t}", "0") for t in OUTPUT_TOPICS]
+                if values.get("intrinsics") == "camera_info" and all(int(n) >= 1 for n in outputs):
                     return True
             self.pubs["/camera/camera_info"].publish(first)
             return False
@@ -233,7 +236,9 @@ def run_bag(ros, tmp_path, log_dir, model_file, bag: Path, image_topic: str, ima
         player.wait_matched()
         player.handshake()
         images = player.play()
-        assert wait_until(lambda: len(player.got.twist_cov) >= images, 15), node.output  # the last after idling
+        # the last estimate comes after the stream idles for max_frame_gap
+        assert wait_until(lambda: len(player.got.twist_cov) >= images, 15), (len(player.got.twist_cov), images,
+                                                                             node.output)
         assert wait_until(lambda: len(player.got.imu) == len(player.got.twist) == len(player.got.twist_cov), 5)
         time.sleep(0.3)  # nothing more may come
     except BaseException:

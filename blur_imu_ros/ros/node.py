@@ -343,6 +343,8 @@ class BlurImuNode(Node):
             ("disambiguation", s.config.disambiguation),
             ("intrinsics", source),
             ("input topic", self._image_sub.topic_name),
+            *((f"subscribers {pub.topic_name}", str(pub.get_subscription_count()))
+              for pub in (self._imu_pub, self._twist_pub, self._twist_cov_pub)),
         ]
         report = self.monitor.report(s.image_timeout, extra)
         now = self.get_clock().now().to_msg()
