@@ -35,9 +35,13 @@ class Batch:
 class SamplePool:
     """All samples of the shards in a folder, held in memory (uint8 / float16)."""
 
-    def __init__(self, folder: str | Path, max_samples: int = 12000) -> None:
+    def __init__(self, folder: str | Path, max_samples: int = 12000, blur_sampling: float = 0.0) -> None:
+        """blur_sampling > 0 (px): draw samples with probability ~ min(median blur, blur_sampling),
+        so that frames whose blur is too small to read (the static end) do not dominate early training."""
         self.folder = Path(folder)
         self.max_samples = max_samples
+        self.blur_sampling = blur_sampling
+        self.probabilities: np.ndarray | None = None
         self._loaded: set[Path] = set()
         self.arrays: dict[str, np.ndarray] = {}
         self.refresh()
@@ -72,11 +76,16 @@ class SamplePool:
             else:
                 self.arrays = keep
             added += len(samples)
+        if added and self.blur_sampling > 0:
+            flow = self.arrays["flow_fw"]
+            median = np.array([np.median(np.hypot(f[0].astype(np.float32), f[1].astype(np.float32))) for f in flow])
+            weight = np.clip(median, 0.05 * self.blur_sampling, self.blur_sampling)
+            self.probabilities = weight / weight.sum()
         return added
 
     def batch(self, rng: np.random.Generator, size: int, crop: tuple[int, int] | None, augment: bool) -> Batch:
         """Random samples, each randomly cropped (to ``crop`` = (h, w)) and augmented."""
-        idx = rng.integers(0, len(self), size)
+        idx = rng.choice(len(self), size, p=self.probabilities) if augment else rng.integers(0, len(self), size)
         a = self.arrays
         full_h, full_w = a["image"].shape[1:3]
         ch, cw = crop or (full_h, full_w)

@@ -41,7 +41,7 @@ def length_target(length: torch.Tensor, config: NetConfig) -> torch.Tensor:
     return target
 
 
-def orientation_target(angle: torch.Tensor, config: NetConfig, sigma_bins: float = 0.75) -> torch.Tensor:
+def orientation_target(angle: torch.Tensor, config: NetConfig, sigma_bins: float = 1.0) -> torch.Tensor:
     """Soft circular distribution (B,Ko,h,w) over orientation bins; angle in rad (any sign)."""
     centres = config.orientation_centres().to(angle.device).view(1, -1, 1, 1)
     bin_width = math.pi / config.orientation_bins

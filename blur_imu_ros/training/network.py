@@ -28,6 +28,7 @@ class NetConfig:
     min_length: float = 0.3  # px, centre of the first length bin (blur below this reads as none)
     max_length: float = 80.0  # px, centre of the last length bin
     min_depth: float = 0.1  # m, floor of the depth output
+    structure_scales: tuple[int, ...] = (1, 2, 4)  # px scales of the fixed structure-tensor features
 
     def length_centres(self) -> torch.Tensor:
         """Blur length bin centres in px, log-spaced."""
@@ -52,6 +53,42 @@ def _block(cin: int, cout: int, stride: int) -> nn.Sequential:
     )
 
 
+class StructureTensor(nn.Module):
+    """Fixed multi-scale structure-tensor features of the luminance, at stride 2.
+
+    Blur along a direction suppresses the image gradients along it, so the locally averaged
+    gradient outer product J = [[gx^2, gx gy], [gx gy, gy^2]] at a few scales carries the blur's
+    orientation (doubled-angle components (Jxx - Jyy, 2 Jxy) / trace) and, through the energy
+    across scales (log trace), its length. Three channels per scale; nothing here is learned.
+    """
+
+    def __init__(self, scales: tuple[int, ...]) -> None:
+        super().__init__()
+        self.scales = scales
+        sobel = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]]) / 8.0
+        self.register_buffer("kernels", torch.stack([sobel, sobel.t()]).unsqueeze(1), persistent=False)
+        self.register_buffer("luma", torch.tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1), persistent=False)
+
+    @property
+    def channels(self) -> int:
+        return 3 * len(self.scales)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        gray = (image * self.luma).sum(1, keepdim=True)
+        size = (image.shape[-2] // 2, image.shape[-1] // 2)
+        out = []
+        for s in self.scales:
+            g = F.avg_pool2d(gray, s) if s > 1 else gray
+            grad = F.conv2d(F.pad(g, (1, 1, 1, 1), mode="replicate"), self.kernels)
+            gx, gy = grad[:, :1], grad[:, 1:]
+            j = torch.cat([gx * gx, gy * gy, gx * gy], 1)
+            j = F.avg_pool2d(j, 5, stride=1, padding=2, count_include_pad=False)
+            j = F.interpolate(j, size=size, mode="bilinear", align_corners=False)
+            trace = j[:, :1] + j[:, 1:2] + 1e-4
+            out += [torch.log(trace), (j[:, :1] - j[:, 1:2]) / trace, 2 * j[:, 2:] / trace]
+        return torch.cat(out, 1)
+
+
 class _Up(nn.Module):
     def __init__(self, cin: int, cskip: int, cout: int) -> None:
         super().__init__()
@@ -72,7 +109,10 @@ class BlurNet(nn.Module):
         self.config = config or NetConfig()
         w = self.config.widths
         self.stem = _block(3, w[0], 2)  # /2
-        self.down = nn.ModuleList(_block(w[i], w[i + 1], 2) for i in range(len(w) - 1))  # /4 ... /64
+        self.structure = StructureTensor(self.config.structure_scales)
+        self.down = nn.ModuleList(
+            _block(w[i] + (self.structure.channels if i == 0 else 0), w[i + 1], 2) for i in range(len(w) - 1)
+        )  # /4 ... /64
         self.context = nn.Sequential(nn.AdaptiveAvgPool2d(1), nn.Conv2d(w[-1], w[-1], 1), nn.ReLU(inplace=True))
         self.up = nn.ModuleList(_Up(w[i + 1], w[i], w[i]) for i in reversed(range(1, len(w) - 1)))
         head_in = w[1]
@@ -90,7 +130,7 @@ class BlurNet(nn.Module):
 
     def features(self, image: torch.Tensor) -> torch.Tensor:
         """Decoder features at stride 4, (B, widths[1], H/4, W/4)."""
-        skips = [self.stem(image)]
+        skips = [torch.cat([self.stem(image), self.structure(image)], 1)]
         for layer in self.down:
             skips.append(layer(skips[-1]))
         x = skips[-1] + self.context(skips[-1])

@@ -55,6 +55,7 @@ class TrainConfig:
     checkpoint_minutes: float = 3.0
     refresh_every: int = 500
     max_pool: int = 8000
+    blur_sampling: float = 6.0
     net: NetConfig = field(default_factory=NetConfig)
 
     @classmethod
@@ -106,7 +107,7 @@ class Trainer:
         self.elapsed_before = 0.0
         self._stop = False
         self.resume()
-        self.pool = SamplePool(cfg.train_dir, cfg.max_pool)
+        self.pool = SamplePool(cfg.train_dir, cfg.max_pool, cfg.blur_sampling)
         self.val = SamplePool(cfg.val_dir, 256) if Path(cfg.val_dir).exists() else None
 
     @property
