@@ -57,7 +57,7 @@ class PipelineConfig:
     max_frame_gap: float = 0.5
     border_crop: float = 0.05
     sample_stride: int = 1
-    robust_loss: str = "huber"
+    robust_loss: str = "cauchy"
     robust_scale: float = 1.0
     ambiguity_threshold: float = 0.02
     covariance_scale: float = 1.0
@@ -323,8 +323,10 @@ class VisualImu:
             threshold=cfg.ambiguity_threshold,
             prior_sign=prior,
         )
-        velocity = check.sign * velocity
-        covariance = fit.covariance * (cfg.covariance_scale / tau**2)
+        # The exact-projection fit is not symmetric in the motion: the reversed answer is re-solved.
+        chosen = fit if check.sign > 0 else fit.negated()
+        velocity = chosen.vector / tau
+        covariance = chosen.covariance * (cfg.covariance_scale / tau**2)
         floor = np.array([cfg.min_linear_stddev] * 3 + [cfg.min_angular_stddev] * 3) ** 2
         covariance = covariance + np.diag(floor)
         if check.ambiguous:

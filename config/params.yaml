@@ -40,7 +40,7 @@ blur_imu_node:
     # use every k-th flow grid point in the solve (range [1, 64])
     sample_stride: 1
     # IRLS loss of the motion-field solve (none | huber | cauchy)
-    robust_loss: "huber"
+    robust_loss: "cauchy"
     # scale of the robust loss (px of the flow grid) (range [1e-06, 1000.0])
     robust_scale: 1.0
     # |photometric margin| below which the direction of motion counts as ambiguous (range [0.0, 0.999])
