@@ -160,8 +160,10 @@ class Player:
         if rec.info_topic:
             self.publishers[rec.info_topic] = self.node.create_publisher(CameraInfo, rec.info_topic, qos)
         self.received = Received()
-        self.node.create_subscription(TwistWithCovarianceStamped, "/twist_with_covariance", self.received.add,
-                                      QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        self.output_sub = self.node.create_subscription(
+            TwistWithCovarianceStamped, "/twist_with_covariance", self.received.add,
+            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
+        )
         self.image_pub = self.publishers[rec.image_topic]
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
@@ -169,7 +171,8 @@ class Player:
         self.thread.start()
 
     def matched(self) -> bool:
-        return self.image_pub.get_subscription_count() > 0 and self.node.count_publishers("/twist_with_covariance") > 0
+        """The node's image subscription and our output subscription are both matched (DDS discovery done)."""
+        return self.image_pub.get_subscription_count() > 0 and self.output_sub.get_publisher_count() > 0
 
     def publish(self, topic: str, raw: bytes) -> None:
         self.publishers[topic].publish(raw)  # the bag's CDR bytes are the message as serialized by ROS 2
