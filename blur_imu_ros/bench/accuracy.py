@@ -1,0 +1,211 @@
+"""Accuracy side by side: per-axis RMSE, sign accuracy and speed of every method on each source, and the
+exposure sweep that shows where the classical VO baseline breaks down as blur grows.
+
+Scoring follows ``blur-imu-replay`` (blur_imu_ros.evaluation): estimates stamped at mid-exposure, ground
+truth interpolated there, sign accuracy over frames whose dominant ground-truth component exceeds
+EvaluationOptions' thresholds. A frame a method gave no estimate for counts as a zero-velocity estimate
+(its failures are not hidden) and is counted in the "no estimate" column.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..evaluation import AxisMetrics, EvaluationOptions, axis_metrics, compare
+from ..pipeline import FlowDepthModel, PipelineConfig
+from .methods import GT_MAX_GAP, MethodRun, oracle_run, pipeline_run, vo_run, zero_run
+from .recordings import Recording, rendered_recording
+from .tables import DASH, axes, markdown_table, number, percent
+
+EVALUATION = EvaluationOptions(max_gap=GT_MAX_GAP)
+
+
+@dataclass
+class ModelEntry:
+    """A flow + depth model row: model None with ``status`` saying why it is unavailable."""
+
+    name: str
+    model: FlowDepthModel | None
+    accuracy: bool
+    status: str = ""
+
+
+@dataclass
+class Score:
+    """Pooled figures of one method over one or more recordings."""
+
+    method: str
+    angular: AxisMetrics | None
+    linear: AxisMetrics | None
+    frames: int
+    failures: int
+    seconds: float
+    accuracy: bool
+    detail: str
+
+    @property
+    def fps(self) -> float:
+        return self.frames / self.seconds if self.seconds > 0 else float("nan")
+
+    @property
+    def sign(self) -> tuple[float | None, int]:
+        """Sign accuracy (angular where it has compared frames, else linear) and its frame count."""
+        for m in (self.angular, self.linear):
+            if m is not None and m.sign_accuracy is not None:
+                return m.sign_accuracy, m.sign_compared
+        return None, 0
+
+    def to_dict(self) -> dict:
+        return {"method": self.method, "frames": self.frames, "no_estimate": self.failures, "fps": self.fps,
+                "accuracy": self.accuracy, "detail": self.detail,
+                "angular": self.angular.to_dict() if self.angular and self.accuracy else None,
+                "linear": self.linear.to_dict() if self.linear and self.accuracy else None}  # fmt: skip
+
+
+def score(recordings: list[Recording], runs: list[MethodRun]) -> Score:
+    """Metrics of one method's runs (one per recording), pooled over the recordings' covered frames."""
+    parts: dict[str, tuple[list[np.ndarray], list[np.ndarray]]] = {"angular": ([], []), "linear": ([], [])}
+    for rec, run in zip(recordings, runs, strict=True):
+        stamps = rec.mid_stamps
+        for key in parts:
+            truth = getattr(rec.truth, key)
+            if truth is None:
+                continue
+            estimate = np.nan_to_num(getattr(run, key), nan=0.0)
+            c = compare(stamps, estimate, truth, EVALUATION.max_gap, 0.0)
+            parts[key][0].append(c.estimate[c.covered])
+            parts[key][1].append(c.truth[c.covered])
+    sign_min = {"angular": EVALUATION.sign_min_angular, "linear": EVALUATION.sign_min_linear}
+    metrics: dict[str, AxisMetrics | None] = {}
+    for key, (est, gt) in parts.items():
+        n = sum(len(e) for e in est)
+        metrics[key] = axis_metrics(np.concatenate(est), np.concatenate(gt), sign_min[key]) if n else None
+    first = runs[0]
+    detail = ""
+    if first.pair_models is not None:
+        n = {key: sum(r.pair_models[key] for r in runs) for key in first.pair_models}
+        detail = f"pairs: {n['essential']} essential, {n['rotation']} rotation-only, {n['failed']} failed"
+    return Score(first.method, metrics["angular"], metrics["linear"], sum(r.frames for r in runs),
+                 sum(r.failures for r in runs), sum(r.seconds for r in runs), first.accuracy, detail)
+
+
+def score_row(s: Score) -> list[str]:
+    sign, n = s.sign
+    if not s.accuracy:
+        return [s.method, "(random weights)", "(random weights)", DASH, number(s.fps), f"{s.failures}/{s.frames}",
+                s.detail]
+    return [
+        s.method,
+        axes(None if s.angular is None else s.angular.rmse),
+        axes(None if s.linear is None else s.linear.rmse),
+        DASH if s.method == "zero velocity" or sign is None else f"{percent(sign)} (n={n})",
+        number(s.fps),
+        f"{s.failures}/{s.frames}",
+        s.detail,
+    ]
+
+
+HEADERS = ["method", "ω RMSE x / y / z (rad/s)", "v RMSE x / y / z (m/s)", "sign accuracy", "frames/s",
+           "no estimate", "note"]  # fmt: skip
+
+
+def compare_methods(recordings: list[Recording], models: list[ModelEntry], config: PipelineConfig | None = None,
+                    progress: Callable[[str], None] = lambda _: None) -> list[Score | tuple[str, str]]:
+    """All methods on the recordings, in table order; (name, reason) where a model is unavailable."""
+    out: list[Score | tuple[str, str]] = []
+    for entry in models:
+        if entry.model is None:
+            out.append((entry.name, entry.status))
+            continue
+        progress(entry.name)
+        s = score(recordings, [pipeline_run(entry.name, r, entry.model, config, entry.accuracy) for r in recordings])
+        s.detail = entry.status
+        out.append(s)
+    progress("classical VO")
+    out.append(score(recordings, [vo_run(r) for r in recordings]))
+    out.append(score(recordings, [zero_run(r) for r in recordings]))
+    if all(r.oracle for r in recordings):
+        progress("oracle")
+        out.append(score(recordings, [oracle_run(r, config) for r in recordings]))
+    else:
+        out.append(("oracle (GT flow + depth)", "unavailable: the recording cannot be re-rendered"))
+    return out
+
+
+def accuracy_table(rows: list[Score | tuple[str, str]]) -> str:
+    """The table of one source; an unavailable row's reason is cut at its first ';' (the full text is in JSON)."""
+    body = [score_row(r) if isinstance(r, Score) else [r[0], DASH, DASH, DASH, DASH, DASH, r[1].split(";")[0]]
+            for r in rows]
+    return markdown_table(HEADERS, body)
+
+
+def rows_to_dict(rows: list[Score | tuple[str, str]]) -> list[dict]:
+    return [r.to_dict() if isinstance(r, Score) else {"method": r[0], "unavailable": r[1]} for r in rows]
+
+
+# ---------------------------------------------------------------- exposure sweep
+@dataclass
+class SweepPoint:
+    """ω RMSE (norm, rad/s) of each method at one exposure time; NaN where a method is unavailable."""
+
+    exposure: float  # s
+    blur_px: float  # median GT flow length over the exposure (px of the rendered frames)
+    vo: float
+    vo_failures: int
+    model: float
+    oracle: float
+    frames: int
+
+
+def blur_length(recordings: list[Recording]) -> float:
+    """Median length (px) of the ground-truth flow across the exposure, over valid pixels of all frames."""
+    lengths = [np.linalg.norm(np.nan_to_num(f.sample.flow_fw), axis=0)[f.sample.valid]
+               for r in recordings for f in r.sequence.frames]
+    return float(np.median(np.concatenate(lengths)))
+
+
+def exposure_sweep(exposures: list[float], seeds: list[int], frames: int, height: int, width: int, preset: str,
+                   model: FlowDepthModel | None, config: PipelineConfig | None = None,
+                   progress: Callable[[str], None] = lambda _: None) -> list[SweepPoint]:
+    """Render the same motion (seeds, preset, camera) at each exposure time and score VO, model and oracle."""
+    points = []
+    for tau in exposures:
+        progress(f"exposure {tau * 1e3:g} ms")
+        recs = [rendered_recording(seed, preset, frames, height, width, exposure_time=tau) for seed in seeds]
+        vo = score(recs, [vo_run(r) for r in recs])
+        net = score(recs, [pipeline_run("model", r, model, config) for r in recs]) if model is not None else None
+        oracle = score(recs, [oracle_run(r, config) for r in recs])
+
+        def norm(s: Score | None) -> float:
+            return float("nan") if s is None or s.angular is None else s.angular.rmse_norm
+
+        points.append(SweepPoint(tau, blur_length(recs), norm(vo), vo.failures, norm(net), norm(oracle),
+                                 vo.frames))
+    return points
+
+
+def crossover(points: list[SweepPoint]) -> str:
+    """Where the model overtakes the VO baseline on ω RMSE, in words."""
+    usable = [p for p in points if np.isfinite(p.model)]
+    if not usable:
+        return "no model: no crossover to report"
+    ahead = [p.model < p.vo for p in usable]
+    if all(ahead):
+        return f"the model is ahead of VO at every exposure tried ({usable[0].exposure * 1e3:g} ms and up)"
+    if not any(ahead):
+        return f"VO is ahead of the model at every exposure tried (up to {usable[-1].exposure * 1e3:g} ms)"
+    first = next(p for p, a in zip(usable, ahead, strict=True) if a)
+    stays = all(ahead[usable.index(first):])
+    return (f"the model overtakes VO at {first.exposure * 1e3:g} ms (median blur {first.blur_px:.1f} px)"
+            + ("" if stays else "; the lead changes again at longer exposures"))
+
+
+def sweep_table(points: list[SweepPoint]) -> str:
+    rows = [[f"{p.exposure * 1e3:g}", number(p.blur_px), number(p.vo, 3), f"{p.vo_failures}/{p.frames}",
+             number(p.model, 3), number(p.oracle, 3),
+             DASH if not np.isfinite(p.model) else ("model" if p.model < p.vo else "VO")] for p in points]
+    return markdown_table(["exposure (ms)", "median blur (px)", "VO ω RMSE (rad/s)", "VO no estimate",
+                           "model ω RMSE (rad/s)", "oracle ω RMSE (rad/s)", "ahead"], rows)

@@ -1,0 +1,130 @@
+"""Per-frame cost of each stage of the pipeline, and how it scales with input resolution and sample_stride.
+
+One frame goes through what the node does with it: decode the sensor_msgs/Image (rgb8), preprocess
+(:meth:`VisualImu.prepare`: crop, resize, normalise, gray copy), inference (the ONNX model), solve (the
+motion-field least squares and the fitted flow for the direction check), disambiguation
+(:meth:`VisualImu.push_frame`: ring buffer and the photometric direction check) and message building
+(Imu, TwistStamped, TwistWithCovarianceStamped). Frames are rendered once and resized to each input size
+(intrinsics scaled to match), so the content is the same at every size.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+
+import cv2
+import numpy as np
+
+from ..decoding import decode_image, encode_image
+from ..intrinsics import Intrinsics
+from ..messages import build_messages, rclpy_types, rosbags_types
+from ..pipeline import FlowDepthModel, PipelineConfig, VisualImu
+from .tables import markdown_table, number, percentile_ms
+
+STAGES = ("decode", "preprocess", "inference", "solve", "disambiguation", "messages", "total")
+WARMUP = 5  # frames not counted (onnxruntime's first runs, caches)
+
+
+@dataclass
+class StageTimes:
+    """Seconds per frame of each stage (lists of equal length)."""
+
+    size: tuple[int, int]  # input (height, width)
+    seconds: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in STAGES})
+
+    def p(self, stage: str, q: float) -> float:
+        return percentile_ms(self.seconds[stage], q)
+
+    @property
+    def frames(self) -> int:
+        return len(self.seconds["total"])
+
+    @property
+    def fps(self) -> float:
+        total = self.seconds["total"]
+        return len(total) / sum(total) if total else float("nan")
+
+    def to_dict(self) -> dict:
+        return {"size": list(self.size), "frames": self.frames, "fps": self.fps,
+                **{s: {"p50_ms": self.p(s, 50), "p99_ms": self.p(s, 99)} for s in STAGES}}
+
+
+def message_types():
+    """rclpy's message classes (what the node publishes) when rclpy is installed, else rosbags'."""
+    try:
+        return rclpy_types()
+    except ImportError:
+        from ..bagio import jazzy_typestore
+
+        return rosbags_types(jazzy_typestore())
+
+
+def image_message(rgb: np.ndarray):
+    """A sensor_msgs/Image (rgb8) of the frame: rclpy's class when available, else a plain namespace."""
+    fields = encode_image(rgb, "rgb8")
+    try:
+        from sensor_msgs.msg import Image
+    except ImportError:
+        return SimpleNamespace(**fields)
+    return Image(**fields)
+
+
+def resized(frames: Sequence[np.ndarray], intrinsics: Intrinsics, height: int, width: int):
+    """The frames resized to height x width and their intrinsics there."""
+    h, w = frames[0].shape[:2]
+    out = [cv2.resize(f, (width, height), interpolation=cv2.INTER_AREA if width < w else cv2.INTER_LINEAR)
+           for f in frames]
+    return out, intrinsics.scale(width / w, height / h)
+
+
+def stage_costs(model: FlowDepthModel, frames: Sequence[np.ndarray], intrinsics: Intrinsics, count: int,
+                config: PipelineConfig | None = None, fps: float = 30.0) -> StageTimes:
+    """Time each stage on ``count`` frames (cycling through ``frames``, all of one size) after a warm-up."""
+    cfg = dataclasses.replace(config or PipelineConfig())
+    vimu = VisualImu(config=cfg, model=model)
+    types = message_types()
+    messages = [image_message(f) for f in frames]
+    rotation = np.eye(3)
+    times = StageTimes(frames[0].shape[:2])
+    for k in range(count + WARMUP):
+        msg = messages[k % len(messages)]
+        t0 = time.perf_counter()
+        rgb = decode_image(msg)
+        t1 = time.perf_counter()
+        frame = vimu.prepare(rgb, k / fps, intrinsics)
+        t2 = time.perf_counter()
+        motion = vimu.estimate_motion(frame)
+        t3 = time.perf_counter()
+        estimates = vimu.push_frame(frame)
+        t4 = time.perf_counter()
+        for est in estimates:
+            build_messages(types, est, "camera_optical_frame", rotation)
+        t5 = time.perf_counter()
+        if k < WARMUP:
+            continue
+        for stage, seconds in zip(STAGES, (t1 - t0, t2 - t1, motion.inference_s, (t3 - t2) - motion.inference_s,
+                                           t4 - t3, t5 - t4, t5 - t0), strict=True):
+            times.seconds[stage].append(seconds)
+    return times
+
+
+def stage_table(times: StageTimes) -> str:
+    rows = [[s, number(times.p(s, 50), 2), number(times.p(s, 99), 2)] for s in STAGES]
+    return markdown_table(["stage", "p50 (ms)", "p99 (ms)"], rows)
+
+
+def resolution_table(results: list[StageTimes]) -> str:
+    headers = ["input", *(f"{s} p50 (ms)" for s in STAGES), "total p99 (ms)", "frames/s"]
+    rows = [[f"{t.size[1]}x{t.size[0]}", *(number(t.p(s, 50), 2) for s in STAGES), number(t.p("total", 99), 2),
+             number(t.fps)] for t in results]
+    return markdown_table(headers, rows)
+
+
+def stride_table(results: list[tuple[int, StageTimes]]) -> str:
+    rows = [[str(k), number(t.p("solve", 50), 2), number(t.p("solve", 99), 2), number(t.p("total", 50), 2),
+             number(t.fps)] for k, t in results]
+    return markdown_table(["sample_stride", "solve p50 (ms)", "solve p99 (ms)", "total p50 (ms)", "frames/s"], rows)

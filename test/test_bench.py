@@ -1,0 +1,106 @@
+"""blur-imu-bench's scoring, bag loading, stage timing and options (fast pieces; no benchmark is run)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from node_harness import INTRINSICS, KnownMotionModel, texture
+
+from blur_imu_ros.bench.accuracy import SweepPoint, crossover, score
+from blur_imu_ros.bench.cli import build_parser, settings_from
+from blur_imu_ros.bench.methods import MethodRun, oracle_run, vo_run
+from blur_imu_ros.bench.recordings import BagImage, Recording, load_bag, rendered_recording
+from blur_imu_ros.bench.stages import STAGES, stage_costs
+from blur_imu_ros.evaluation import GroundTruth, Series
+from blur_imu_ros.synth.sequence import Frame, Sequence
+
+DATA = Path(__file__).resolve().parent / "data"
+
+
+def three_frames(angular: np.ndarray) -> Recording:
+    """A 3-frame recording (30 Hz, 10 ms exposure) with the given (3,3) angular velocity ground truth."""
+    frames = [Frame(1_000_000_000 + round(k * 1e9 / 30), BagImage(texture(k))) for k in range(3)]
+    seq = Sequence(frames, INTRINSICS, 128, 96, 0.01, 30.0, 0, "test")
+    mid = np.array([f.stamp_ns * 1e-9 + 0.005 for f in frames])
+    truth = GroundTruth(Series.from_samples(mid, angular), Series.from_samples(mid, np.zeros((3, 3))))
+    return Recording("three", seq, truth, False, "test")
+
+
+def test_a_frame_without_estimate_scores_as_zero_velocity_and_is_counted():
+    truth = np.array([[1.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    rec = three_frames(truth)
+    estimate = np.array([[1.5, 0.0, 0.0], [np.nan, np.nan, np.nan], [0.0, -1.0, 0.0]])
+    run = MethodRun("m", estimate, np.zeros((3, 3)), 0.5)
+    s = score([rec], [run])
+    assert s.failures == 1 and s.frames == 3 and s.fps == pytest.approx(6.0)
+    # errors on x: 0.5, 2.0 (the missing frame as zero), 0
+    assert s.angular.rmse[0] == pytest.approx(np.sqrt((0.25 + 4.0) / 3))
+    assert s.angular.rmse[1] == pytest.approx(0.0)
+    assert s.sign == (pytest.approx(2 / 3), 3)  # the zero estimate has no sign
+
+
+def test_scores_pool_several_recordings():
+    a = three_frames(np.tile([1.0, 0.0, 0.0], (3, 1)))
+    b = three_frames(np.tile([0.0, 0.0, 2.0], (3, 1)))
+    runs = [MethodRun("m", np.zeros((3, 3)), np.zeros((3, 3)), 1.0) for _ in range(2)]
+    s = score([a, b], runs)
+    assert s.angular.compared == 6
+    np.testing.assert_allclose(s.angular.rmse, [np.sqrt(3 / 6), 0.0, np.sqrt(12 / 6)])
+
+
+def test_crossover_names_the_first_exposure_where_the_model_is_ahead():
+    def point(ms: float, vo: float, model: float) -> SweepPoint:
+        return SweepPoint(ms * 1e-3, ms, vo, 0, model, 0.01, 20)
+
+    assert "overtakes VO at 10 ms" in crossover([point(2, 0.1, 0.3), point(10, 0.5, 0.3), point(30, 1.5, 0.4)])
+    assert "changes again" in crossover([point(2, 0.1, 0.3), point(10, 0.5, 0.3), point(30, 0.1, 0.4)])
+    assert crossover([point(2, 0.1, 0.3)]).startswith("VO is ahead")
+    assert crossover([point(2, 0.1, float("nan"))]).startswith("no model")
+
+
+def test_a_recorded_bag_loads_with_exact_stamps_and_its_oracle():
+    rec = load_bag(DATA / "static")
+    assert rec.num_frames == 12 and rec.oracle
+    assert rec.exposure_time == pytest.approx(0.006)
+    stamps = np.array([f.stamp_ns for f in rec.sequence.frames])
+    assert stamps[0] == 1_700_000_000_000_000_000 and np.all(np.diff(stamps) > 0)
+    assert rec.truth.angular is not None and len(rec.truth.angular) == 12
+    oracle = score([rec], [oracle_run(rec)])
+    assert oracle.failures == 0 and np.all(oracle.angular.rmse < 1e-3)  # GT flow + depth: the solver's limit
+
+
+def test_vo_runs_on_a_rendered_recording_and_counts_its_pairs():
+    rec = rendered_recording(800_000, "rotation", 4, 120, 160, exposure_time=0.002)
+    run = vo_run(rec)
+    assert run.frames == 4 and sum(run.pair_models.values()) == 3
+    s = score([rec], [run])
+    truth = np.sqrt(np.mean([f.sample.angular_velocity**2 for f in rec.sequence.frames], axis=0))
+    assert np.all(s.angular.rmse < 0.5 * truth + 0.05)  # lightly blurred: far better than zero velocity
+
+
+def test_rendered_benchmark_seeds_stay_clear_of_training():
+    with pytest.raises(ValueError, match="800000"):
+        rendered_recording(5, "mixed", 2, 64, 64)
+
+
+def test_stage_costs_split_each_frame_into_its_stages():
+    model = KnownMotionModel()
+    frames = [texture(k) for k in range(4)]
+    times = stage_costs(model, frames, INTRINSICS, 6)
+    assert times.frames == 6 and model.calls == 6 + 5  # after 5 warm-up frames
+    parts = np.sum([times.seconds[s] for s in STAGES if s != "total"], axis=0)
+    np.testing.assert_allclose(parts, times.seconds["total"], rtol=1e-9, atol=1e-9)
+
+
+def test_quick_settings_and_bad_options():
+    parser = build_parser()
+    s = settings_from(parser.parse_args(["--quick", "--frames", "6"]))
+    assert s.frames == 6 and s.size == (96, 128) and s.dds_memory_frames == 0
+    full = settings_from(parser.parse_args(["--exposures", "2,30"]))
+    assert full.exposures == (0.002, 0.030) and full.dds_memory_frames == 10_000
+    with pytest.raises(ValueError, match="sequences"):
+        settings_from(parser.parse_args(["--sequences", "0"]))
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--size", "12"])
