@@ -14,6 +14,7 @@ val_every: 1000
 checkpoint_minutes: 3
 max_pool: 8000
 blur_sampling: 6.0
+bootstrap_fraction: 0.5
 net:
   widths: [24, 32, 48, 64, 96, 128]
   orientation_bins: 16

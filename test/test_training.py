@@ -1,5 +1,7 @@
 """A few training steps on rendered samples lower the loss, and the export meets the model contract."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -10,8 +12,9 @@ from blur_imu_ros.synth.render import SynthConfig  # noqa: E402
 from blur_imu_ros.synth.shards import write_dataset  # noqa: E402
 from blur_imu_ros.training.data import IMAGENET_MEAN, IMAGENET_STD  # noqa: E402
 from blur_imu_ros.training.export import export_onnx  # noqa: E402
+from blur_imu_ros.training.linear_blur import line_kernel  # noqa: E402
 from blur_imu_ros.training.network import NetConfig  # noqa: E402
-from blur_imu_ros.training.train import Trainer, TrainConfig  # noqa: E402
+from blur_imu_ros.training.train import TrainConfig, Trainer  # noqa: E402
 
 H, W = 64, 96
 
@@ -23,7 +26,7 @@ def trained(tmp_path_factory):
     cfg = TrainConfig(
         train_dir=str(root / "data"), val_dir=str(root / "data"), out_dir=str(root / "out"), steps=80,
         batch_size=4, crop=(H, W), lr=3e-3, warmup_steps=5, threads=1, pose_start_step=40, log_every=10,
-        val_every=1000, net=NetConfig(widths=(8, 12, 16, 24, 32, 32)),
+        val_every=1000, net=NetConfig(widths=(8, 12, 16, 24, 32, 32)), bootstrap_fraction=0.0,
     )
     trainer = Trainer(cfg)
     losses = [trainer.train_step()["loss"] for _ in range(cfg.pose_start_step)]
@@ -41,6 +44,27 @@ def test_training_steps_lower_the_loss(trained) -> None:
 def test_pose_stage_adds_a_finite_pose_loss(trained) -> None:
     _, _, pose, _ = trained
     assert all(np.isfinite(p["pose"]) and p["pose"] > 0 for p in pose)
+
+
+def test_bootstrap_samples_mix_into_batches_and_skip_the_pose_loss(trained) -> None:
+    trainer, _, _, root = trained
+    cfg = dataclasses.replace(trainer.cfg, out_dir=str(root / "boot"), bootstrap_fraction=0.5, pose_start_step=0)
+    mixed = Trainer(cfg)
+    parts = [mixed.train_step() for _ in range(3)]
+    assert all(np.isfinite(p["pose"]) and np.isfinite(p["orientation"]) for p in parts)
+
+
+def test_line_kernel_has_the_requested_length_and_orientation() -> None:
+    for length, angle in ((10.0, 0.3), (25.0, 2.0), (14.0, 1.2)):
+        k = line_kernel(length, angle).astype(np.float64)
+        assert abs(k.sum() - 1) < 1e-5
+        ys, xs = np.mgrid[: k.shape[0], : k.shape[1]]
+        cx, cy = (k * xs).sum(), (k * ys).sum()
+        cov = np.cov(np.stack([xs.ravel() - cx, ys.ravel() - cy]), aweights=k.ravel())
+        evals, evecs = np.linalg.eigh(cov)
+        major = evecs[:, 1]
+        assert abs(abs(major @ [np.cos(angle), np.sin(angle)]) - 1) < 1e-3
+        assert abs(np.sqrt(12 * evals[1]) - length) < 1.0  # a uniform segment has variance L^2/12 (+ splat width)
 
 
 def test_training_resumes_from_its_checkpoint(trained) -> None:

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from ..synth.shards import Shard
+from .linear_blur import LinearBlurSource
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -30,6 +31,11 @@ class Batch:
     valid: torch.Tensor  # (B,h,w) bool
     intrinsics: torch.Tensor  # (B,4) fx fy cx cy, px of the crop
     motion: torch.Tensor  # (B,6) t (m), theta (rad) over the exposure
+    has_motion: torch.Tensor  # (B,) bool: False for bootstrap samples (no depth, no camera motion)
+
+    def cat(self, other: Batch) -> Batch:
+        """Both batches in one (same crop size)."""
+        return Batch(*(torch.cat([getattr(self, f), getattr(other, f)]) for f in self.__dataclass_fields__))
 
 
 class SamplePool:
@@ -112,19 +118,41 @@ class SamplePool:
             valids.append(np.ascontiguousarray(val))
             intr.append((fx, fy, cx, cy))
             motion.append(np.concatenate([t, th]))
-        image = torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).float() / 255.0
-        if augment:
-            image = photometric_jitter(image, rng)
-        mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
-        std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
         return Batch(
-            image=(image - mean) / std,
+            image=to_network_input(np.stack(images), rng if augment else None),
             flow=torch.from_numpy(np.stack(flows)),
             depth=torch.from_numpy(np.stack(depths)),
             valid=torch.from_numpy(np.stack(valids)),
             intrinsics=torch.tensor(np.array(intr, np.float32)),
             motion=torch.from_numpy(np.stack(motion).astype(np.float32)),
+            has_motion=torch.ones(len(images), dtype=torch.bool),
         )
+
+
+def linear_blur_batch(source: LinearBlurSource, rng: np.random.Generator, size: int, crop: tuple[int, int]) -> Batch:
+    """Bootstrap samples (uniform linear blur on texture) as a Batch; depth 0 and no motion (ignored by the losses)."""
+    h, w = crop
+    pairs = [source.sample(rng, h, w) for _ in range(size)]
+    flow = np.stack([np.broadcast_to(f[:, None, None], (2, h, w)) for _, f in pairs]).astype(np.float32)
+    return Batch(
+        image=to_network_input(np.stack([img for img, _ in pairs]), rng),
+        flow=torch.from_numpy(flow),
+        depth=torch.zeros(size, h, w),
+        valid=torch.ones(size, h, w, dtype=torch.bool),
+        intrinsics=torch.tensor([[w / 2, w / 2, (w - 1) / 2, (h - 1) / 2]] * size, dtype=torch.float32),
+        motion=torch.zeros(size, 6),
+        has_motion=torch.zeros(size, dtype=torch.bool),
+    )
+
+
+def to_network_input(images: np.ndarray, rng: np.random.Generator | None) -> torch.Tensor:
+    """(B,H,W,3) uint8 -> normalised (B,3,H,W), photometrically jittered when ``rng`` is given."""
+    image = torch.from_numpy(images).permute(0, 3, 1, 2).float() / 255.0
+    if rng is not None:
+        image = photometric_jitter(image, rng)
+    mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
+    return (image - mean) / std
 
 
 def photometric_jitter(image: torch.Tensor, rng: np.random.Generator) -> torch.Tensor:

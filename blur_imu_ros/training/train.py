@@ -23,7 +23,8 @@ import numpy as np
 import torch
 import yaml
 
-from .data import SamplePool
+from .data import SamplePool, linear_blur_batch
+from .linear_blur import LinearBlurSource
 from .losses import blur_losses, pool_to_grid, sign_invariant_epe
 from .network import BlurNet, NetConfig
 from .torch_solver import solve_motion
@@ -56,6 +57,7 @@ class TrainConfig:
     refresh_every: int = 500
     max_pool: int = 8000
     blur_sampling: float = 6.0
+    bootstrap_fraction: float = 0.5  # share of each batch drawn from linear_blur bootstrap samples
     net: NetConfig = field(default_factory=NetConfig)
 
     @classmethod
@@ -109,6 +111,7 @@ class Trainer:
         self.resume()
         self.pool = SamplePool(cfg.train_dir, cfg.max_pool, cfg.blur_sampling)
         self.val = SamplePool(cfg.val_dir, 256) if Path(cfg.val_dir).exists() else None
+        self.bootstrap = LinearBlurSource(cfg.seed) if cfg.bootstrap_fraction > 0 else None
 
     @property
     def checkpoint_path(self) -> Path:
@@ -156,7 +159,10 @@ class Trainer:
         self.net.train()
         for group in self.opt.param_groups:
             group["lr"] = learning_rate(cfg, self.step)
-        batch = self.pool.batch(self.rng, cfg.batch_size, cfg.crop, augment=True)
+        n_boot = round(cfg.batch_size * cfg.bootstrap_fraction) if self.bootstrap else 0
+        batch = self.pool.batch(self.rng, cfg.batch_size - n_boot, cfg.crop, augment=True)
+        if n_boot:
+            batch = batch.cat(linear_blur_batch(self.bootstrap, self.rng, n_boot, cfg.crop))
         orientation, length, log_depth = self.net.forward_logits(batch.image)
         flow_pred = self.net.readout(orientation, length)
         stride = self.net.output_stride
@@ -168,13 +174,15 @@ class Trainer:
             + cfg.weight_depth * parts["depth"]
             + cfg.weight_epe * parts["epe"]
         )
-        if self.step >= cfg.pose_start_step:
-            weights = (valid_fraction > 0.75).float()
-            depth_pred = self.net.depth_from_log(log_depth)[:, 0]
+        if self.step >= cfg.pose_start_step and bool(batch.has_motion.any()):
+            real = batch.has_motion
+            weights = (valid_fraction[real] > 0.75).float()
+            depth_pred = self.net.depth_from_log(log_depth[real])[:, 0]
+            intr = batch.intrinsics[real]
             motion = solve_motion(
-                flow_pred / stride, depth_pred, grid_intrinsics(batch.intrinsics, stride), weights, batch.motion
+                flow_pred[real] / stride, depth_pred, grid_intrinsics(intr, stride), weights, batch.motion[real]
             )
-            parts["pose"] = pose_loss(motion, batch.motion, batch.intrinsics[:, 0])
+            parts["pose"] = pose_loss(motion, batch.motion[real], intr[:, 0])
             loss = loss + cfg.weight_pose * parts["pose"]
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
