@@ -37,20 +37,28 @@ class LinearBlurSource:
         self.tiles = [srgb_to_linear(t) for t in make_tiles(seed)]
         self.max_length = max_length
 
-    def sample(self, rng: np.random.Generator, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
-        """(H,W,3) uint8 image and its (2,) flow vector in px (sign arbitrary)."""
+    def _texture(self, rng: np.random.Generator, height: int, width: int) -> np.ndarray:
+        """A linear-light (H,W,3) texture: a tile of the bank, or multi-scale colour noise (detail everywhere)."""
+        if rng.random() < 0.5:
+            cell = int(rng.choice([2, 3, 4, 6, 8]))
+            coarse = rng.random((height // cell + 2, width // cell + 2, 3)).astype(np.float32)
+            noise = cv2.resize(coarse, (width, height), interpolation=cv2.INTER_CUBIC)
+            noise = noise + np.float32(rng.uniform(0, 0.6)) * rng.random((height, width, 3)).astype(np.float32)
+            return srgb_to_linear(np.clip(noise / max(float(noise.max()), 1e-6), 0, 1))
         tile = self.tiles[int(rng.integers(len(self.tiles)))]
         scale = float(np.exp(rng.uniform(math.log(0.4), math.log(2.0))))
-        pad = int(self.max_length) + 4
-        need_h, need_w = height + 2 * pad, width + 2 * pad
         interpolation = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
         src = cv2.resize(tile, None, fx=scale, fy=scale, interpolation=interpolation)
-        reps = (need_h // src.shape[0] + 2, need_w // src.shape[1] + 2, 1)
-        big = np.tile(src, reps)
-        y0 = int(rng.integers(0, big.shape[0] - need_h + 1))
-        x0 = int(rng.integers(0, big.shape[1] - need_w + 1))
-        patch = big[y0 : y0 + need_h, x0 : x0 + need_w] * np.float32(rng.uniform(0.3, 1.5))
-        length = float(np.exp(rng.uniform(math.log(0.3), math.log(self.max_length))))
+        big = np.tile(src, (height // src.shape[0] + 2, width // src.shape[1] + 2, 1))
+        y0 = int(rng.integers(0, big.shape[0] - height + 1))
+        x0 = int(rng.integers(0, big.shape[1] - width + 1))
+        return big[y0 : y0 + height, x0 : x0 + width]
+
+    def sample(self, rng: np.random.Generator, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+        """(H,W,3) uint8 image and its (2,) flow vector in px (sign arbitrary)."""
+        pad = int(self.max_length) + 4
+        patch = self._texture(rng, height + 2 * pad, width + 2 * pad) * np.float32(rng.uniform(0.3, 1.5))
+        length = float(np.exp(rng.uniform(math.log(1.0), math.log(self.max_length))))
         angle = float(rng.uniform(0, math.pi))
         blurred = cv2.filter2D(patch, -1, line_kernel(length, angle), borderType=cv2.BORDER_REFLECT)
         out = linear_to_srgb(np.clip(blurred[pad : pad + height, pad : pad + width], 0, 1))
