@@ -5,7 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.deps-installed
-SRC := $(shell find blur_imu_ros scripts config launch models resource -type f -not -name '*.pyc') setup.py setup.cfg package.xml
+SRC := $(shell find blur_imu_ros scripts config launch models resource -type f -not -name '*.pyc' 2>/dev/null) setup.py setup.cfg package.xml
 
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export ROS_LOG_DIR ?= $(CURDIR)/$(VENV)/ros_log
@@ -39,3 +39,6 @@ lint: install
 
 clean:
 	rm -rf build *.egg-info $(VENV)
+
+bench: install
+	nice -n 10 $(VENV)/bin/blur-imu-bench
