@@ -323,10 +323,8 @@ class VisualImu:
             threshold=cfg.ambiguity_threshold,
             prior_sign=prior,
         )
-        # The exact-projection fit is not symmetric in the motion: the reversed answer is re-solved.
-        chosen = fit if check.sign > 0 else fit.negated()
-        velocity = chosen.vector / tau
-        covariance = chosen.covariance * (cfg.covariance_scale / tau**2)
+        velocity = check.sign * velocity
+        covariance = fit.covariance * (cfg.covariance_scale / tau**2)
         floor = np.array([cfg.min_linear_stddev] * 3 + [cfg.min_angular_stddev] * 3) ** 2
         covariance = covariance + np.diag(floor)
         if check.ambiguous:
