@@ -229,20 +229,23 @@ class Trainer:
         signal.signal(signal.SIGINT, self.request_stop)
         last_save = time.time()
         sums: dict[str, float] = {}
+        counts: dict[str, int] = {}
         window_start = time.time()
+        window_steps = 0
         while self.step < cfg.steps and not self._stop:
             parts = self.train_step()
+            window_steps += 1
             for k, v in parts.items():
                 sums[k] = sums.get(k, 0.0) + v
+                counts[k] = counts.get(k, 0) + 1
             if self.step % cfg.log_every == 0:
-                n = cfg.log_every
                 row = {"step": self.step, "seconds": round(self.train_seconds, 1), "lr": learning_rate(cfg, self.step)}
-                row |= {k: round(v / n, 5) for k, v in sums.items()}
-                row["it_per_s"] = round(n / (time.time() - window_start), 3)
+                row |= {k: round(v / counts[k], 5) for k, v in sums.items()}
+                row["it_per_s"] = round(window_steps / (time.time() - window_start), 3)
                 row["pool"] = len(self.pool)
                 self._log("train_log.csv", row)
                 print(" ".join(f"{k}={v}" for k, v in row.items()), flush=True)
-                sums, window_start = {}, time.time()
+                sums, counts, window_start, window_steps = {}, {}, time.time(), 0
             if self.val is not None and self.step % cfg.val_every == 0:
                 row = {"step": self.step, "seconds": round(self.train_seconds, 1)} | {
                     k: round(v, 5) for k, v in self.validate().items()
