@@ -13,7 +13,7 @@ weight_pose: 0.05
 val_every: 1000
 checkpoint_minutes: 3
 max_pool: 8000
-blur_sampling: 6.0
+blur_sampling: 0.0  # the shipped model: 6.0 (blur-weighted) for steps 0-4445, then 0.0 (uniform) to 8000
 bootstrap_fraction: 0.5
 net:
   widths: [24, 32, 48, 64, 96, 128]
