@@ -38,8 +38,14 @@ class MessageTypes:
 def rclpy_types() -> MessageTypes:
     """The rclpy message classes (needs a ROS 2 environment)."""
     from builtin_interfaces.msg import Time
-    from geometry_msgs.msg import Quaternion, Twist, TwistStamped, TwistWithCovariance, TwistWithCovarianceStamped
-    from geometry_msgs.msg import Vector3
+    from geometry_msgs.msg import (
+        Quaternion,
+        Twist,
+        TwistStamped,
+        TwistWithCovariance,
+        TwistWithCovarianceStamped,
+        Vector3,
+    )
     from sensor_msgs.msg import Imu
     from std_msgs.msg import Header
 

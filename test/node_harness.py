@@ -194,3 +194,19 @@ class Probe:
 
 def status_values(status) -> dict[str, str]:
     return {kv.key: kv.value for kv in status.values}
+
+
+def spin_context(domain: int):
+    """Generator for a module fixture: an rclpy context on ``domain`` spun by an executor thread."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    executor = SingleThreadedExecutor(context=context)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    yield context, executor
+    executor.shutdown()
+    thread.join(5)
+    rclpy.shutdown(context=context)

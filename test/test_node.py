@@ -6,13 +6,11 @@ the sign depends on the direction check, which the random test textures cannot d
 
 from __future__ import annotations
 
-import threading
 import time
 
 import cv2
 import numpy as np
 import pytest
-import rclpy
 from node_harness import (
     DEPTH,
     IMAGE_SIZE,
@@ -25,13 +23,13 @@ from node_harness import (
     Probe,
     camera_info_msg,
     image_msg,
+    spin_context,
     stamp_msg,
     stamp_of,
     status_values,
     texture,
     wait_until,
 )
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import CompressedImage, Image, Imu
@@ -45,15 +43,7 @@ DT = 0.033  # s between test frames
 
 @pytest.fixture(scope="module")
 def ros():
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=DOMAIN)
-    executor = SingleThreadedExecutor(context=context)
-    thread = threading.Thread(target=executor.spin, daemon=True)
-    thread.start()
-    yield context, executor
-    executor.shutdown()
-    thread.join(5)
-    rclpy.shutdown(context=context)
+    yield from spin_context(DOMAIN)
 
 
 class Rig:

@@ -21,9 +21,8 @@ import numpy as np
 import pytest
 import rclpy
 import yaml
-from node_harness import ros_env, stamp_of, wait_until
+from node_harness import ros_env, spin_context, stamp_of, wait_until
 from onnx_graphs import pooling_model, save
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from blur_imu_ros.bagio import InputBag, stamp_seconds
@@ -54,15 +53,7 @@ def log_dir(tmp_path_factory) -> str:
 
 @pytest.fixture(scope="module")
 def ros():
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=DOMAIN)
-    executor = SingleThreadedExecutor(context=context)
-    thread = threading.Thread(target=executor.spin, daemon=True)
-    thread.start()
-    yield context, executor
-    executor.shutdown()
-    thread.join(5)
-    rclpy.shutdown(context=context)
+    yield from spin_context(DOMAIN)
 
 
 class NodeProcess:

@@ -33,7 +33,7 @@ def test_torch_and_numpy_solvers_agree_on_random_noisy_systems() -> None:
 
 def test_torch_solver_orients_per_pixel_signs_with_the_given_motion() -> None:
     rng = np.random.default_rng(4)
-    intr, depth, flow, motion = _random_system(rng)
+    intr, depth, _, motion = _random_system(rng)
     clean = flow_from_motion(depth, intr, motion[:3], motion[3:])
     signs = rng.choice([-1.0, 1.0], depth.shape)
     got = solve_motion(
