@@ -14,14 +14,13 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pytest
 import rclpy
 import yaml
-from node_harness import ros_env, spin_context, stamp_of, wait_until
+from node_harness import Outputs, ros_env, spin_context, stamp_of, wait_until
 from onnx_graphs import pooling_model, save
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -106,14 +105,6 @@ def params_file(tmp_path: Path, **params) -> Path:
     return path
 
 
-@dataclass
-class Received:
-    imu: list = field(default_factory=list)
-    twist: list = field(default_factory=list)
-    twist_cov: list = field(default_factory=list)
-    diagnostics: list = field(default_factory=list)
-
-
 class Player:
     """Plays a bag's image and camera_info topics into the node and collects its outputs."""
 
@@ -125,7 +116,7 @@ class Player:
         context, self.executor = ros
         self.bag, self.image_topic = bag, image_topic
         self.node = rclpy.create_node("bag_player", context=context)
-        self.got = Received()
+        self.got = Outputs()
         self.node.create_subscription(Imu, "/imu/data_raw", self.got.imu.append, QOS)
         self.node.create_subscription(TwistStamped, "/twist", self.got.twist.append, QOS)
         self.node.create_subscription(TwistWithCovarianceStamped, "/twist_with_covariance", self.got.twist_cov.append,
@@ -213,7 +204,7 @@ def vec(v) -> np.ndarray:
 
 
 def run_bag(ros, tmp_path, log_dir, model_file, bag: Path, image_topic: str, image_type: str,
-            transport: str) -> tuple[Received, NodeProcess, int]:
+            transport: str) -> tuple[Outputs, NodeProcess, int]:
     with InputBag(bag) as b:
         tau = b.exposure_time()
     params = params_file(tmp_path, model_path=str(model_file), exposure_time=tau, qos_reliability="reliable",
@@ -240,7 +231,7 @@ def run_bag(ros, tmp_path, log_dir, model_file, bag: Path, image_topic: str, ima
     return player.got, node, images
 
 
-def compare(got: Received, expected: list[Estimate], rtol: float, atol: float) -> None:
+def compare(got: Outputs, expected: list[Estimate], rtol: float, atol: float) -> None:
     assert [(m.header.stamp.sec, m.header.stamp.nanosec) for m in got.twist_cov] == [stamp_parts(e.stamp)
                                                                                       for e in expected]
     for imu, twist, cov, est in zip(got.imu, got.twist, got.twist_cov, expected, strict=True):
@@ -251,7 +242,7 @@ def compare(got: Received, expected: list[Estimate], rtol: float, atol: float) -
         np.testing.assert_allclose(full, est.covariance, rtol=rtol, atol=atol ** 2)
 
 
-def check_conventions(got: Received, tau: float, image_stamps: list[float]) -> None:
+def check_conventions(got: Outputs, tau: float, image_stamps: list[float]) -> None:
     for imu, twist, cov, image_stamp in zip(got.imu, got.twist, got.twist_cov, image_stamps, strict=True):
         for msg in (imu, twist, cov):
             assert msg.header.frame_id == "camera_optical_frame"
