@@ -44,6 +44,10 @@ class PipelineConfig:
     border_crop: fraction of the flow grid dropped at each border before the solve.
     sample_stride: use every k-th grid point in the solve.
     robust_loss / robust_scale: IRLS loss and its scale (px of the flow grid).
+    linear_velocity_prior / angular_velocity_prior: standard deviations (m/s, rad/s) of a
+        zero-mean Gaussian prior on the camera's velocity in the solve (0 = no prior): the fit
+        becomes the MAP estimate, which keeps poorly observed components (translation from a
+        noisy depth map) near zero instead of trading them against rotation.
     ambiguity_threshold: |margin| below which a direction is ambiguous.
     covariance_scale: factor on the least-squares covariance (model error is larger than
         the fit's residual suggests).
@@ -59,6 +63,8 @@ class PipelineConfig:
     sample_stride: int = 1
     robust_loss: str = "cauchy"
     robust_scale: float = 1.0
+    linear_velocity_prior: float = 0.0
+    angular_velocity_prior: float = 0.0
     ambiguity_threshold: float = 0.02
     covariance_scale: float = 1.0
     min_angular_stddev: float = 0.02
@@ -75,6 +81,8 @@ class PipelineConfig:
             (isinstance(self.sample_stride, int) and 1 <= self.sample_stride <= 64, "sample_stride must be 1..64"),
             (self.robust_loss in ROBUST_LOSSES, f"robust_loss must be one of {ROBUST_LOSSES}"),
             (self.robust_scale > 0, "robust_scale must be > 0 px"),
+            (self.linear_velocity_prior >= 0, "linear_velocity_prior must be >= 0 m/s (0 = no prior)"),
+            (self.angular_velocity_prior >= 0, "angular_velocity_prior must be >= 0 rad/s (0 = no prior)"),
             (0 <= self.ambiguity_threshold < 1, "ambiguity_threshold must be in [0, 1)"),
             (self.covariance_scale > 0, "covariance_scale must be > 0"),
             (self.min_angular_stddev > 0 and self.min_linear_stddev > 0, "minimum standard deviations must be > 0"),
@@ -82,6 +90,14 @@ class PipelineConfig:
         for ok, message in checks:
             if not ok:
                 raise ValueError(f"{message} (config: {self})")
+
+    @property
+    def prior_stddev(self) -> np.ndarray | None:
+        """The solver's prior: (6,) standard deviations of the motion over one exposure (m, rad), or None."""
+        if not (self.linear_velocity_prior or self.angular_velocity_prior):
+            return None
+        sd = [self.linear_velocity_prior or math.inf] * 3 + [self.angular_velocity_prior or math.inf] * 3
+        return np.array(sd) * self.exposure_time
 
     @property
     def stamp_to_middle(self) -> float:
@@ -231,6 +247,7 @@ class VisualImu:
             robust_loss=cfg.robust_loss,
             robust_scale=cfg.robust_scale,
             flow_sign=meta.flow_sign,
+            prior_stddev=cfg.prior_stddev,
         )
         h, w = self.check_shape
         check_depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_LINEAR)

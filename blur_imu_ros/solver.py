@@ -141,6 +141,19 @@ def flow_from_motion(depth: np.ndarray, intrinsics: Intrinsics, translation, rot
     return flow
 
 
+def _prior_precision(prior_stddev) -> np.ndarray | None:
+    """diag(1 / prior_stddev^2) (6,6) of the zero-mean motion prior, or None when there is none."""
+    if prior_stddev is None:
+        return None
+    sd = np.asarray(prior_stddev, dtype=float)
+    if sd.shape != (6,) or not (sd > 0).all():
+        raise ValueError(
+            f"prior_stddev={prior_stddev!r}: give 6 positive standard deviations [t_x, t_y, t_z (m), "
+            "th_x, th_y, th_z (rad)] of the motion over the exposure (np.inf leaves a component free), or None"
+        )
+    return np.diag(1.0 / sd**2)
+
+
 def _check_options(border_crop, sample_stride, robust_loss, robust_scale, irls_iterations, flow_sign, motion_model):
     if not (isinstance(border_crop, (int, float)) and 0 <= border_crop < 0.5):
         raise ValueError(f"border_crop={border_crop!r}: give the fraction dropped at each border, 0 <= f < 0.5")
@@ -352,10 +365,18 @@ class _Refinement:
     steps converge to the exact solution, gaining about -log10 |th| digits each).
     """
 
-    def __init__(self, a, w_user, rigid, robust_loss, robust_scale, per_pixel) -> None:
+    def __init__(self, a, w_user, rigid, robust_loss, robust_scale, per_pixel, prior) -> None:
         self.a, self.a_t, self.w_user, self.rigid = a, a.reshape(6, -1), w_user, rigid
         self.robust_loss, self.robust_scale, self.per_pixel = robust_loss, robust_scale, per_pixel
+        self.prior = prior  # (6,6) prior precision diag(1/sd^2) or None
         self.scratch = np.empty_like(a)
+
+    def _prior_term(self, r: np.ndarray, w: np.ndarray) -> np.ndarray | float:
+        """sigma^2 diag(1/sd^2): the prior's share of the normal matrix at the residual noise sigma^2 (px^2)."""
+        if self.prior is None:
+            return 0.0
+        sigma2 = max(float(w @ (r[0] * r[0] + r[1] * r[1])) / (2.0 * max(float(w.sum()), 1e-300)), MIN_SIGMA_PX**2)
+        return sigma2 * self.prior
 
     def _predict(self, m: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Model flow (2,N) of motion m and, for the rigid model, the in-front mask (None: all in front)."""
@@ -370,7 +391,7 @@ class _Refinement:
         The fit is odd + even in the flow: the weighted linear fit L (odd) flips, the rest (even,
         second order) does not, so the fit of -f starts at x - 2 L, already third-order close.
         """
-        odd = _solve(normal, self.a_t @ (f * w).reshape(-1))
+        odd = _solve(normal, self.a_t @ (f * w).reshape(-1))  # normal includes the prior's term
         return self.fit(-f, motion - 2.0 * odd, normal0, _FLIPPED_STEPS, fit)
 
     def fit(
@@ -381,8 +402,10 @@ class _Refinement:
 
         Per-pixel signs are re-oriented to the prediction every step; the least-squares target
         is the EM expectation of the signed flow, tanh(f.p / sigma^2) f, which keeps pixels whose
-        flow is as small as the noise from inflating the motion. flipped: the already known fit
-        of -f (when this is that fit's flipped fit).
+        flow is as small as the noise from inflating the motion. With a prior each step solves
+        (A^T W A + sigma^2 P) dx = A^T W r - sigma^2 P x (the MAP estimate under the zero-mean
+        prior of precision P, sigma^2 the current residual variance). flipped: the already known
+        fit of -f (when this is that fit's flipped fit).
         """
         motion, normal, w = start, normal0, self.w_user
         for _ in range(steps):
@@ -405,7 +428,8 @@ class _Refinement:
                 normal, rhs = _normal_equations(self.a, r, w, self.scratch)
             else:
                 rhs = self.a_t @ (r * w).reshape(-1)
-            motion = motion + _solve(normal, rhs)
+            prior = self._prior_term(r, w)
+            motion = motion + _solve(normal + prior, rhs - prior @ motion if self.prior is not None else rhs)
 
         pred, front = self._predict(motion)
         if self.per_pixel:
@@ -419,6 +443,7 @@ class _Refinement:
             raise ValueError(f"only {n_used} pixels keep a positive weight after the robust fit; raise robust_scale")
         weighted_sq = float(w @ (r[0] * r[0] + r[1] * r[1]))
         sigma2 = max(weighted_sq / (2 * n_used - 6), MIN_SIGMA_PX**2)
+        normal = normal + self._prior_term(r, w)
         cov = sigma2 * _inverse_spd(normal)
         rms = math.sqrt(weighted_sq / (2.0 * float(w.sum())))
         flip = None
@@ -444,6 +469,7 @@ def solve_motion_field(
     irls_iterations: int = 3,
     flow_sign: str = "consistent",
     motion_model: str = "rigid",
+    prior_stddev: np.ndarray | None = None,
 ) -> MotionFit:
     """Least-squares camera motion over the exposure from flow (2,H,W, px) and depth (H,W, m).
 
@@ -457,6 +483,10 @@ def solve_motion_field(
     flow_sign: "consistent" (one sign for the whole field) or "per_pixel" (each pixel's vector
         known only up to its own sign: the pixels are oriented first).
     motion_model: "rigid" (exact projection, default) or "linear" (the motion-field equations only).
+    prior_stddev: optional (6,) standard deviations [t (m), th (rad)] of a zero-mean Gaussian prior
+        on the motion over the exposure: the fit becomes the MAP estimate, which shrinks the
+        components the flow constrains poorly (translation when depth or flow is noisy, the
+        t_x/th_y and t_y/th_x trade-offs) towards zero; np.inf leaves a component free.
     The result is the motion of the flow as given, i.e. up to blur's global sign: take the other
     sign with MotionFit.negated() (exact for both models), not by negating the vector.
     covariance = sigma^2 (A^T W A)^-1 with A the motion-field matrix, W the final weights,
@@ -466,14 +496,15 @@ def solve_motion_field(
     if not isinstance(intrinsics, Intrinsics):
         raise ValueError(f"intrinsics must be an Intrinsics(fx, fy, cx, cy) at the flow grid, got {type(intrinsics)}")
     intrinsics.validate()
+    prior = _prior_precision(prior_stddev)
     x, y, f, z, w_user = _samples(flow, depth, valid, weights, border_crop, sample_stride, intrinsics)
     a = _design(x, y, 1.0 / z, intrinsics.fx, intrinsics.fy)
     rigid = _RigidProjection(x, y, z, intrinsics.fx, intrinsics.fy) if motion_model == "rigid" else None
     per_pixel = flow_sign == "per_pixel"
-    steps = 0 if (robust_loss == "none" and rigid is None and not per_pixel) else irls_iterations
-    if per_pixel:
-        steps = max(steps, 1)  # the orientation's start is not a least-squares solution of all pixels
-    refinement = _Refinement(a, w_user, rigid, robust_loss, robust_scale, per_pixel)
+    steps = 0 if (robust_loss == "none" and rigid is None and not per_pixel and prior is None) else irls_iterations
+    if per_pixel or prior is not None:
+        steps = max(steps, 1)  # the start is not the least-squares / MAP solution of all pixels
+    refinement = _Refinement(a, w_user, rigid, robust_loss, robust_scale, per_pixel, prior)
     if per_pixel:
         f, start = _orient_per_pixel(f, a, w_user, robust_loss, robust_scale)
         # A robust fit forms its own normal matrix in every step (steps >= 1 here).

@@ -250,6 +250,7 @@ def test_every_estimator_setting_is_a_parameter_and_defaults_match_the_pipeline(
         ("output_frame_rotation", [1.0, 0, 0, 0, 1, 0, 0, 0, -1], "not a rotation"),
         ("image_transport", "theora", "image_transport"),
         ("providers", [], "providers"),
+        ("linear_velocity_prior", -1.0, "linear_velocity_prior"),
     ],
 )
 def test_settings_reject_bad_values_naming_the_parameter(name, value, message) -> None:
@@ -257,6 +258,14 @@ def test_settings_reject_bad_values_naming_the_parameter(name, value, message) -
     values[name] = value
     with pytest.raises(ValueError, match=message):
         settings_from(values)
+
+
+def test_velocity_priors_become_per_exposure_stddevs_and_zero_means_none() -> None:
+    assert PipelineConfig().prior_stddev is None
+    cfg = PipelineConfig(exposure_time=0.02, linear_velocity_prior=0.5)
+    np.testing.assert_allclose(cfg.prior_stddev, [0.01, 0.01, 0.01, np.inf, np.inf, np.inf])
+    cfg = PipelineConfig(exposure_time=0.01, linear_velocity_prior=0.5, angular_velocity_prior=3.0)
+    np.testing.assert_allclose(cfg.prior_stddev, [0.005] * 3 + [0.03] * 3)
 
 
 def test_fallback_intrinsics_default_to_the_image_centre() -> None:

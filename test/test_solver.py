@@ -407,3 +407,60 @@ def test_bad_shapes_and_too_few_points_raise_clear_errors():
         line = np.full((H, W), np.nan)
         line[20, :] = 2.0  # one image row at one depth cannot separate all six components
         solve_motion_field(flow, line, SQUARE, border_crop=0.0)
+
+
+# ------------------------------------------------------------------ the zero-mean motion prior
+
+
+def test_prior_step_is_the_map_estimate_of_the_linear_model():
+    """One step with a prior solves (A^T A + s^2 P) x = A^T f, s^2 the residual variance of the plain fit."""
+    rng = np.random.default_rng(31)
+    depth = depth_map(rng)
+    motion = np.array([0.3, -0.2, 0.5, 1.0, -2.0, 0.5]) * TAU
+    flow = flow_from_motion(depth, SQUARE, motion[:3], motion[3:]) + rng.normal(0, 0.5, (2, H, W))
+    sd = np.array([0.05, 0.05, 0.05, np.inf, np.inf, np.inf]) * TAU
+    kw = dict(border_crop=0.0, motion_model="linear")
+    fit = solve_motion_field(flow, depth, SQUARE, prior_stddev=sd, irls_iterations=1, **kw)
+    v, u = np.mgrid[0:H, 0:W].astype(float)
+    a = motion_field_matrix(u, v, 1.0 / depth, SQUARE).transpose(1, 0, 2).reshape(-1, 6)  # rows: all u, then all v
+    f = flow.reshape(-1)
+    plain = np.linalg.lstsq(a, f, rcond=None)[0]
+    s2 = float(np.sum((f - a @ plain) ** 2)) / a.shape[0]
+    expected = np.linalg.solve(a.T @ a + s2 * np.diag(1.0 / sd**2), a.T @ f)
+    np.testing.assert_allclose(fit.vector, expected, rtol=1e-9, atol=1e-12)
+    assert np.linalg.norm(fit.translation) < 0.7 * np.linalg.norm(plain[:3])  # shrunk towards zero (here 0.64)
+
+
+def test_infinite_prior_changes_nothing():
+    rng = np.random.default_rng(32)
+    depth = depth_map(rng)
+    flow = exact_flow(depth, ANISO, random_motion(rng)) + rng.normal(0, 0.2, (2, H, W))
+    for kw in (dict(), dict(flow_sign="per_pixel", robust_loss="cauchy")):
+        free = solve_motion_field(flow, depth, ANISO, **kw)
+        prior = solve_motion_field(flow, depth, ANISO, prior_stddev=np.full(6, np.inf), **kw)
+        np.testing.assert_allclose(prior.vector, free.vector, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(prior.covariance, free.covariance, rtol=1e-9, atol=1e-20)
+
+
+def test_tight_translation_prior_gives_the_rotation_only_fit():
+    """Pure rotation with depth 30 % wrong: the free fit leaks into translation, the prior holds it at ~0."""
+    rng = np.random.default_rng(33)
+    depth = depth_map(rng)
+    motion = np.array([0, 0, 0, 2.0, -1.0, 0.5]) * TAU
+    flow = exact_flow(depth, SQUARE, motion) + rng.normal(0, 0.3, (2, H, W))
+    wrong_depth = depth * np.exp(rng.normal(0, 0.3, depth.shape))
+    sd = np.array([1e-4, 1e-4, 1e-4, np.inf, np.inf, np.inf]) * TAU
+    fit = solve_motion_field(flow, wrong_depth, SQUARE, prior_stddev=sd, flow_sign="per_pixel", robust_loss="cauchy")
+    fit = fit if fit.rotation @ motion[3:] > 0 else fit.negated()
+    assert np.linalg.norm(fit.translation) < 1e-3 * np.linalg.norm(motion[3:])
+    assert rel_err(fit.rotation, motion[3:]) < 0.01
+    # the posterior covariance of the held components is at most the prior's
+    assert np.all(np.sqrt(np.diag(fit.covariance)[:3]) <= sd[:3] * 1.0001)
+
+
+@pytest.mark.parametrize("sd", [np.zeros(6), np.ones(5), -np.ones(6), [1, 1, 1, 1, 1, np.nan]])
+def test_bad_prior_raises_a_clear_error(sd):
+    depth = np.full((H, W), 2.0)
+    flow = flow_from_motion(depth, SQUARE, [0.01, 0, 0], [0, 0, 0.01])
+    with pytest.raises(ValueError, match="prior_stddev"):
+        solve_motion_field(flow, depth, SQUARE, prior_stddev=sd)

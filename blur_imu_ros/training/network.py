@@ -3,9 +3,14 @@
 Per cell of a stride-4 grid the flow head gives logits over blur orientation bins
 (0-180 deg, the blur's sign is unknowable) and over log-spaced blur length bins (px of the
 input image). The readout is part of the network (and so of the ONNX graph): orientation
-from the probability-weighted doubled-angle vector, length as the expected value, so the
-``flow`` output is a vector field in pixels whose per-pixel sign is arbitrary
-(``flow_sign: per_pixel`` in DESIGN.md). The depth head regresses log-depth (metres).
+from the probability-weighted doubled-angle vector, length as the geometric mean of the
+length distribution (exp of the expected log-length) times the orientation's concentration
+(the length of the mean doubled-angle vector, 1 for a sure orientation, 0 for a uniform one),
+so the ``flow`` output is a vector field in pixels whose per-pixel sign is arbitrary
+(``flow_sign: per_pixel`` in DESIGN.md). Both choices keep uncertain cells short: the
+arithmetic mean over log-spaced bins is pulled to the long end by any spread, and a cell that
+cannot see its blur (a flat face) then claimed a long blur in a random direction. The depth
+head regresses log-depth (metres).
 """
 
 from __future__ import annotations
@@ -151,7 +156,9 @@ class BlurNet(nn.Module):
         c = (p * self.cos2).sum(1, keepdim=True)
         s = (p * self.sin2).sum(1, keepdim=True)
         angle = 0.5 * torch.atan2(s, c)
-        length = (torch.softmax(length_logits, dim=1) * self.lengths).sum(1, keepdim=True)
+        concentration = torch.sqrt(c * c + s * s + 1e-12)
+        log_length = (torch.softmax(length_logits, dim=1) * torch.log(self.lengths)).sum(1, keepdim=True)
+        length = concentration * torch.exp(log_length)
         return torch.cat([length * torch.cos(angle), length * torch.sin(angle)], dim=1)
 
     def depth_from_log(self, log_depth: torch.Tensor) -> torch.Tensor:
