@@ -54,6 +54,20 @@ def test_bootstrap_samples_mix_into_batches_and_skip_the_pose_loss(trained) -> N
     assert all(np.isfinite(p["pose"]) and np.isfinite(p["orientation"]) for p in parts)
 
 
+def test_training_log_keeps_its_columns_across_the_pose_stage(trained) -> None:
+    """Rows before the pose stage log pose as NaN, so every row matches the header."""
+    import csv
+
+    trainer, _, _, root = trained
+    cfg = dataclasses.replace(trainer.cfg, out_dir=str(root / "log"), steps=6, pose_start_step=3, log_every=2)
+    Trainer(cfg).run()
+    rows = list(csv.reader((root / "log" / "train_log.csv").open()))
+    assert "pose" in rows[0] and len(rows) == 4
+    assert all(len(r) == len(rows[0]) for r in rows)
+    pose = [float(r[rows[0].index("pose")]) for r in rows[1:]]
+    assert np.isnan(pose[0]) and np.isfinite(pose[-1])
+
+
 def test_line_kernel_has_the_requested_length_and_orientation() -> None:
     for length, angle in ((10.0, 0.3), (25.0, 2.0), (14.0, 1.2)):
         k = line_kernel(length, angle).astype(np.float64)

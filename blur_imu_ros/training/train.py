@@ -184,6 +184,8 @@ class Trainer:
             )
             parts["pose"] = pose_loss(motion, batch.motion[real], intr[:, 0])
             loss = loss + cfg.weight_pose * parts["pose"]
+        else:
+            parts["pose"] = torch.tensor(float("nan"))  # logged as NaN: every log row has the same columns
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.net.parameters(), 5.0)
