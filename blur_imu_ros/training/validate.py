@@ -1,7 +1,9 @@
 """``blur-imu-validate``: the model card's figures on rendered validation sequences.
 
 Sequences are rendered with seeds from ``VALIDATION_FIRST_SEED`` on, which no training set
-uses (training shards draw their seeds from ``SeedSequence([dataset_seed, i])``). Each
+uses (training shards draw their seeds from ``SeedSequence([dataset_seed, i])``). Choices made
+while developing (which checkpoint, which solver settings) are made on the ``development``
+split (seeds from ``DEVELOPMENT_FIRST_SEED``), so the validation figures stay untuned. Each
 sequence runs through the same :class:`~blur_imu_ros.pipeline.VisualImu` as the node,
 three-frame direction check included, once with the ONNX model and once with the oracle
 (ground-truth flow and depth in place of the network: the limit of the method).
@@ -10,6 +12,7 @@ three-frame direction check included, once with the ONNX model and once with the
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -25,6 +28,8 @@ from ..synth.render import SynthConfig
 from ..synth.sequence import Sequence, render_sequence
 
 VALIDATION_FIRST_SEED = 700_000
+DEVELOPMENT_FIRST_SEED = 900_000  # above the benchmark sequences (blur_imu_ros.bench.recordings)
+SPLITS = {"validation": VALIDATION_FIRST_SEED, "development": DEVELOPMENT_FIRST_SEED}
 PRESET_CYCLE = ("mixed", "rotation", "translation", "mixed")
 SIGN_MIN_ANGULAR = 1.0  # rad/s: sign accuracy counts frames whose dominant |w| component exceeds this
 
@@ -58,11 +63,13 @@ class OracleModel:
         return np.nan_to_num(flow).astype(np.float32), depth.astype(np.float32)
 
 
-def validation_sequences(count: int, frames: int, height: int = 224, width: int = 320) -> list[Sequence]:
+def validation_sequences(
+    count: int, frames: int, height: int = 224, width: int = 320, first_seed: int = VALIDATION_FIRST_SEED
+) -> list[Sequence]:
     """``count`` sequences of ``frames`` frames at 30 Hz, presets cycling through PRESET_CYCLE."""
     cfg = SynthConfig(height=height, width=width)
     return [
-        render_sequence(VALIDATION_FIRST_SEED + k, cfg, frames, 30.0, PRESET_CYCLE[k % len(PRESET_CYCLE)])
+        render_sequence(first_seed + k, cfg, frames, 30.0, PRESET_CYCLE[k % len(PRESET_CYCLE)])
         for k in range(count)
     ]
 
@@ -139,17 +146,25 @@ def velocity_errors(estimates: list[list[Estimate]], sequences: list[Sequence]) 
     )
 
 
-def validate(model_path: str | Path, count: int, frames: int, threads: int = 2) -> dict:
-    """Model and oracle figures on ``count`` validation sequences; a JSON-ready dict."""
+def validate(
+    model_path: str | Path, count: int, frames: int, threads: int = 2, split: str = "validation",
+    config: PipelineConfig | None = None,
+) -> dict:
+    """Model and oracle figures on ``count`` sequences of a split; a JSON-ready dict.
+
+    config: the estimator settings (default: PipelineConfig(), the node's defaults); the
+    exposure time is each sequence's own.
+    """
     t0 = time.perf_counter()
-    sequences = validation_sequences(count, frames)
+    sequences = validation_sequences(count, frames, first_seed=SPLITS[split])
     render_s = time.perf_counter() - t0
     recorded = RecordingModel(ModelRunner(model_path, num_threads=threads))
-    model_est = [run_pipeline(seq, recorded) for seq in sequences]
-    oracle_est = [run_pipeline(seq, OracleModel(seq.height, seq.width)) for seq in sequences]
+    base = config or PipelineConfig()
+    model_est = [run_pipeline(seq, recorded, dataclasses.replace(base)) for seq in sequences]
+    oracle_est = [run_pipeline(seq, OracleModel(seq.height, seq.width), dataclasses.replace(base)) for seq in sequences]
     fd = flow_depth_errors(recorded, sequences)
-    result = {"model": str(model_path), "sequences": count, "frames_per_sequence": frames,
-              "first_seed": VALIDATION_FIRST_SEED, "presets": [s.preset for s in sequences],
+    result = {"model": str(model_path), "split": split, "sequences": count, "frames_per_sequence": frames,
+              "first_seed": SPLITS[split], "config": dataclasses.asdict(base), "presets": [s.preset for s in sequences],
               "exposures_s": [round(s.exposure_time, 4) for s in sequences], "render_seconds": round(render_s, 1),
               "inference_ms_median": 1000 * float(np.median(recorded.seconds)),
               "flow_epe_px": fd.epe, "flow_epe_zero_px": fd.epe_zero, "depth_absrel": fd.depth_absrel}
@@ -160,6 +175,20 @@ def validate(model_path: str | Path, count: int, frames: int, threads: int = 2) 
             "angular": v.angular.to_dict(), "linear": v.linear.to_dict(),
         }
     return result
+
+
+def pipeline_config(settings: list[str]) -> PipelineConfig:
+    """PipelineConfig() with KEY=VALUE overrides, each value parsed as the field's type."""
+    types = {f.name: type(getattr(PipelineConfig(), f.name)) for f in dataclasses.fields(PipelineConfig)}
+    values = {}
+    for item in settings:
+        key, sep, value = item.partition("=")
+        if not sep or key not in types:
+            raise ValueError(f"--set {item!r}: give KEY=VALUE with KEY one of {sorted(types)}")
+        values[key] = types[key](value)
+    config = PipelineConfig(**values)
+    config.validate()
+    return config
 
 
 def markdown_table(result: dict) -> str:
@@ -176,7 +205,8 @@ def markdown_table(result: dict) -> str:
     zero_v = " / ".join(f"{x:.3f}" for x in result["model_velocity"]["linear"]["rmse_zero_velocity"])
     lines = [
         f"Validation: {result['sequences']} sequences x {result['frames_per_sequence']} frames at 30 Hz, "
-        f"seeds {result['first_seed']}.., presets {', '.join(result['presets'])}.",
+        f"{result.get('split', 'validation')} split, seeds {result['first_seed']}.., "
+        f"presets {', '.join(result['presets'])}.",
         "",
         f"- flow end-point error (sign-invariant, output grid): **{result['flow_epe_px']:.2f} px** "
         f"(zero prediction: {result['flow_epe_zero_px']:.2f} px)",
@@ -200,8 +230,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=20)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--json", default=None, help="write the figures to this JSON file")
+    parser.add_argument("--split", choices=sorted(SPLITS), default="validation",
+                        help="validation (the model card's figures) or development (for choosing settings)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="estimator setting (a PipelineConfig field, e.g. linear_velocity_prior=0.5); repeatable")
     args = parser.parse_args(argv)
-    result = validate(args.model, args.sequences, args.frames, args.threads)
+    try:
+        config = pipeline_config(args.set)
+    except ValueError as exc:
+        parser.error(str(exc))
+    result = validate(args.model, args.sequences, args.frames, args.threads, args.split, config)
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
     print(markdown_table(result))

@@ -1,0 +1,41 @@
+"""blur-imu-validate: splits never share seeds, settings parse as PipelineConfig fields, the oracle is exact."""
+
+import json
+
+import numpy as np
+import pytest
+
+from blur_imu_ros.bench.recordings import BENCH_FIRST_SEED
+from blur_imu_ros.model import default_model_path
+from blur_imu_ros.pipeline import PipelineConfig
+from blur_imu_ros.training.validate import SPLITS, main, pipeline_config, validation_sequences
+
+
+def test_development_and_validation_splits_render_different_scenes() -> None:
+    dev = validation_sequences(1, 1, 48, 64, first_seed=SPLITS["development"])[0]
+    val = validation_sequences(1, 1, 48, 64, first_seed=SPLITS["validation"])[0]
+    assert not np.array_equal(dev.frames[0].sample.image, val.frames[0].sample.image)
+    assert SPLITS["development"] - SPLITS["validation"] >= 10_000  # room for validation sets that large
+    assert SPLITS["development"] - BENCH_FIRST_SEED >= 10_000  # nor the benchmark's rendered sequences
+
+
+def test_settings_override_pipeline_defaults_with_the_field_types() -> None:
+    cfg = pipeline_config(["linear_velocity_prior=0.5", "sample_stride=2", "robust_loss=huber"])
+    assert cfg == PipelineConfig(linear_velocity_prior=0.5, sample_stride=2, robust_loss="huber")
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        pipeline_config(["no_such_setting=1"])
+    with pytest.raises(ValueError, match="sample_stride"):
+        pipeline_config(["sample_stride=0"])
+
+
+def test_validate_writes_model_and_oracle_figures(tmp_path, capsys) -> None:
+    out = tmp_path / "v.json"
+    assert main(["--model", str(default_model_path()), "--sequences", "1", "--frames", "4", "--threads", "1",
+                 "--split", "development", "--set", "linear_velocity_prior=0.5", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["split"] == "development" and result["first_seed"] == SPLITS["development"]
+    assert result["config"]["linear_velocity_prior"] == 0.5
+    assert result["model_velocity"]["estimates"] == 4
+    oracle = result["oracle_velocity"]["angular"]
+    assert max(oracle["rmse"]) < 0.02 * max(oracle["rmse_zero_velocity"])  # GT flow + depth: the method's limit
+    assert "development split" in capsys.readouterr().out
