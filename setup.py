@@ -45,6 +45,7 @@ setup(
             "blur-imu-train = blur_imu_ros.training.train:main",
             "blur-imu-export = blur_imu_ros.training.export:main",
             "blur-imu-validate = blur_imu_ros.training.validate:main",
+            "blur-imu-train-curve = blur_imu_ros.training.curve:main",
             "blur-imu-export-official = blur_imu_ros.training.official:main",
             "blur-imu-bench = blur_imu_ros.bench:main",
         ],

@@ -1,0 +1,86 @@
+"""``blur-imu-train-curve``: the training curve of one or more run folders (train_log.csv, val_log.csv).
+
+Runs are drawn in the order given (a run resumed from another's checkpoint continues its steps), so
+the figure shows the whole history of a shipped model. Imports no torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+
+TRAIN_SERIES = (("orientation", "orientation CE"), ("length", "length CE"), ("depth", "log-depth L1"))
+UNIFORM_ORIENTATION_CE = math.log(16)  # a uniform guess over 16 orientation bins
+
+
+def read_log(path: Path) -> dict[str, list[float]]:
+    """Columns of a training log CSV as floats (missing or empty cells: NaN)."""
+    columns: dict[str, list[float]] = {}
+    with path.open(newline="") as fh:
+        for row in csv.DictReader(fh):
+            for key, value in row.items():
+                if key is None:
+                    raise ValueError(f"{path}: a row has more cells than the header; the log is misaligned")
+                columns.setdefault(key, []).append(float(value) if value not in (None, "") else math.nan)
+    return columns
+
+
+def plot_runs(runs: list[Path], output: Path, title: str = "") -> None:
+    """Losses (left) and validation flow EPE against the zero prediction (right) over all runs' steps."""
+    fig, (ax_loss, ax_val) = plt.subplots(1, 2, figsize=(11, 4))
+    for k, run in enumerate(runs):
+        train = read_log(run / "train_log.csv")
+        for j, (key, label) in enumerate(TRAIN_SERIES):
+            if key in train:
+                ax_loss.plot(train["step"], train[key], color=f"C{j}", lw=0.8, label=label if k == 0 else None)
+        val_path = run / "val_log.csv"
+        if val_path.exists():
+            val = read_log(val_path)
+            ax_val.plot(val["step"], val["val_epe"], "o-", color="C0", ms=3, label="network" if k == 0 else None)
+            zero_label = "zero prediction" if k == 0 else None
+            ax_val.plot(val["step"], val["val_epe_zero"], "--", color="0.5", label=zero_label)
+        if k > 0:
+            start = train["step"][0]
+            for ax in (ax_loss, ax_val):
+                ax.axvline(start, color="0.8", lw=0.8)
+            ax_loss.annotate(run.name, (start, ax_loss.get_ylim()[1]), fontsize=7, va="top")
+    ax_loss.axhline(UNIFORM_ORIENTATION_CE, color="C0", ls=":", lw=0.8, label="uniform orientation (ln 16)")
+    ax_loss.set(xlabel="step", ylabel="training loss (batch mean)", title=title or "training")
+    ax_val.set(xlabel="step", ylabel="validation flow EPE (px, sign-invariant)", title="validation shards")
+    for ax in (ax_loss, ax_val):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    output.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(output, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="Plot the training curve of run folders (in training order).")
+    parser.add_argument("runs", nargs="+", type=Path, help="run folders holding train_log.csv (and val_log.csv)")
+    parser.add_argument("--output", type=Path, required=True, help="PNG to write")
+    parser.add_argument("--title", default="")
+    args = parser.parse_args(argv)
+    missing = [str(r) for r in args.runs if not (r / "train_log.csv").exists()]
+    if missing:
+        parser.error(f"no train_log.csv in {', '.join(missing)}: give the folders blur-imu-train wrote (out_dir)")
+    try:
+        plot_runs(args.runs, args.output, args.title)
+    except ValueError as exc:
+        print(f"blur-imu-train-curve: {exc}", file=sys.stderr)
+        return 1
+    print(f"wrote {args.output}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
