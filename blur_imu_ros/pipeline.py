@@ -49,7 +49,7 @@ class PipelineConfig:
         becomes the MAP estimate, which keeps poorly observed components (translation from a
         noisy depth map) near zero instead of trading them against rotation.
     ambiguity_threshold: |margin| below which a direction is ambiguous.
-    covariance_scale: factor on the least-squares covariance (model error is larger than
+    covariance_scale: variance factor on the least-squares covariance (model error is larger than
         the fit's residual suggests).
     min_angular_stddev / min_linear_stddev: floors of the reported standard deviations
         (rad/s, m/s), so covariances are never zero.
@@ -93,11 +93,16 @@ class PipelineConfig:
 
     @property
     def prior_stddev(self) -> np.ndarray | None:
-        """The solver's prior: (6,) standard deviations of the motion over one exposure (m, rad), or None."""
+        """The solver's prior: (6,) standard deviations of the motion over one exposure (m, rad), or None.
+
+        Divided by sqrt(covariance_scale): the solver weighs the prior against the fit's own noise
+        estimate, and covariance_scale says the flow's real error variance is that many times larger,
+        so the data deserve that much less weight against the prior.
+        """
         if not (self.linear_velocity_prior or self.angular_velocity_prior):
             return None
         sd = [self.linear_velocity_prior or math.inf] * 3 + [self.angular_velocity_prior or math.inf] * 3
-        return np.array(sd) * self.exposure_time
+        return np.array(sd) * (self.exposure_time / math.sqrt(self.covariance_scale))
 
     @property
     def stamp_to_middle(self) -> float:

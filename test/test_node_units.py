@@ -266,6 +266,8 @@ def test_velocity_priors_become_per_exposure_stddevs_and_zero_means_none() -> No
     np.testing.assert_allclose(cfg.prior_stddev, [0.01, 0.01, 0.01, np.inf, np.inf, np.inf])
     cfg = PipelineConfig(exposure_time=0.01, linear_velocity_prior=0.5, angular_velocity_prior=3.0)
     np.testing.assert_allclose(cfg.prior_stddev, [0.005] * 3 + [0.03] * 3)
+    cfg = PipelineConfig(exposure_time=0.01, angular_velocity_prior=3.0, covariance_scale=4.0)  # data worth 1/4
+    np.testing.assert_allclose(cfg.prior_stddev, [np.inf] * 3 + [0.015] * 3)
 
 
 def test_fallback_intrinsics_default_to_the_image_centre() -> None:

@@ -2,6 +2,7 @@
 
 import dataclasses
 
+import cv2
 import numpy as np
 import pytest
 
@@ -13,7 +14,7 @@ from blur_imu_ros.synth.shards import write_dataset  # noqa: E402
 from blur_imu_ros.training.data import IMAGENET_MEAN, IMAGENET_STD  # noqa: E402
 from blur_imu_ros.training.export import export_onnx  # noqa: E402
 from blur_imu_ros.training.linear_blur import line_kernel  # noqa: E402
-from blur_imu_ros.training.network import NetConfig  # noqa: E402
+from blur_imu_ros.training.network import NetConfig, WideStructureTensor  # noqa: E402
 from blur_imu_ros.training.train import TrainConfig, Trainer  # noqa: E402
 
 H, W = 64, 96
@@ -100,3 +101,41 @@ def test_export_of_the_trained_model_passes_the_runner_contract(trained) -> None
     assert flow.shape == (2, H // 4, W // 4) and depth.shape == (H // 4, W // 4)
     assert runner.metadata.flow_sign == "per_pixel" and runner.metadata.provenance["training_steps"] == "80"
     assert np.all(depth > 0)
+
+
+def test_warm_start_into_wide_structure_inputs_keeps_the_outputs_and_exports(trained) -> None:
+    """A network with wide structure-tensor inputs started from a checkpoint gives the old outputs."""
+    trainer, _, _, root = trained
+    wide_cfg = dataclasses.replace(trainer.cfg, out_dir=str(root / "wide"), init_from=str(trainer.checkpoint_path),
+                                   net=dataclasses.replace(trainer.cfg.net, context_windows=(3, 5)))
+    wide = Trainer(wide_cfg)
+    assert wide.step == 0
+    x = torch.randn(2, 3, H, W, generator=torch.Generator().manual_seed(0))
+    trainer.net.eval()
+    wide.net.eval()
+    with torch.no_grad():
+        for old, new in zip(trainer.net(x), wide.net(x), strict=True):
+            assert torch.equal(old, new)
+    meta = ModelMetadata(H, W, IMAGENET_MEAN, IMAGENET_STD, 4, flow_sign="per_pixel")
+    assert export_onnx(wide.net, root / "wide.onnx", meta) <= 1e-4
+
+
+def test_warm_start_refuses_a_network_of_another_shape(trained) -> None:
+    trainer, _, _, root = trained
+    other = dataclasses.replace(trainer.cfg, out_dir=str(root / "other"), init_from=str(trainer.checkpoint_path),
+                                net=dataclasses.replace(trainer.cfg.net, widths=(8, 12, 16, 24, 32, 48)))
+    with pytest.raises(ValueError, match="only added input channels"):
+        Trainer(other)
+
+
+@pytest.mark.parametrize(("angle", "sign"), [(0.0, -1.0), (np.pi / 2, 1.0)])
+def test_wide_structure_tensor_reads_the_orientation_of_a_long_blur(angle, sign) -> None:
+    """Blur along x suppresses x-gradients: (Jxx - Jyy) / trace < 0 (along y: > 0), coherently over the grid."""
+    rng = np.random.default_rng(3)
+    texture = rng.random((160, 192)).astype(np.float32)
+    blurred = cv2.filter2D(texture, -1, line_kernel(15.0, angle), borderType=cv2.BORDER_REFLECT)
+    image = torch.from_numpy(np.repeat(blurred[None, None], 3, axis=1))
+    features = WideStructureTensor((7,))(image)[0]  # channels: log trace, cos, sin per gradient scale
+    assert features.shape == (6, 40, 48)
+    for c in (1, 4):
+        assert float((features[c] * sign).median()) > 0.5

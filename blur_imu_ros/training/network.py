@@ -34,6 +34,9 @@ class NetConfig:
     max_length: float = 80.0  # px, centre of the last length bin
     min_depth: float = 0.1  # m, floor of the depth output
     structure_scales: tuple[int, ...] = (1, 2, 4)  # px scales of the fixed structure-tensor features
+    # Windows (stride-4 cells) of the wide structure-tensor features fed straight to the flow head
+    # (WideStructureTensor); () for none.
+    context_windows: tuple[int, ...] = ()
 
     def length_centres(self) -> torch.Tensor:
         """Blur length bin centres in px, log-spaced."""
@@ -94,6 +97,39 @@ class StructureTensor(nn.Module):
         return torch.cat(out, 1)
 
 
+class WideStructureTensor(StructureTensor):
+    """Fixed structure-tensor features over wide windows, on the stride-4 grid of the flow head.
+
+    A long blur leaves its orientation over a region wider than the 5x5 windows of
+    :class:`StructureTensor`: here the gradient outer products (of the luminance and of its 2x
+    average) are averaged over each stride-4 cell, then over ``windows`` cells around it (a window of
+    7 cells spans 28 px). Three channels per gradient scale and window: log trace and the
+    doubled-angle components (Jxx - Jyy, 2 Jxy) / trace, whose length is the coherence.
+    """
+
+    def __init__(self, windows: tuple[int, ...]) -> None:
+        super().__init__(scales=())
+        self.windows = windows
+
+    @property
+    def channels(self) -> int:
+        return 6 * len(self.windows)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        gray = (image * self.luma).sum(1, keepdim=True)
+        out = []
+        for scale in (1, 2):
+            g = F.avg_pool2d(gray, scale) if scale > 1 else gray
+            grad = F.conv2d(F.pad(g, (1, 1, 1, 1), mode="replicate"), self.kernels)
+            gx, gy = grad[:, :1], grad[:, 1:]
+            cells = F.avg_pool2d(torch.cat([gx * gx, gy * gy, gx * gy], 1), 4 // scale)
+            for w in self.windows:
+                j = F.avg_pool2d(cells, w, stride=1, padding=w // 2, count_include_pad=False)
+                trace = j[:, :1] + j[:, 1:2] + 1e-4
+                out += [torch.log(trace), (j[:, :1] - j[:, 1:2]) / trace, 2 * j[:, 2:] / trace]
+        return torch.cat(out, 1)
+
+
 class _Up(nn.Module):
     def __init__(self, cin: int, cskip: int, cout: int) -> None:
         super().__init__()
@@ -121,8 +157,9 @@ class BlurNet(nn.Module):
         self.context = nn.Sequential(nn.AdaptiveAvgPool2d(1), nn.Conv2d(w[-1], w[-1], 1), nn.ReLU(inplace=True))
         self.up = nn.ModuleList(_Up(w[i + 1], w[i], w[i]) for i in reversed(range(1, len(w) - 1)))
         head_in = w[1]
+        self.wide = WideStructureTensor(self.config.context_windows) if self.config.context_windows else None
         self.flow_head = nn.Sequential(
-            nn.Conv2d(head_in, head_in, 3, 1, 1), nn.ReLU(inplace=True),
+            nn.Conv2d(head_in + (self.wide.channels if self.wide else 0), head_in, 3, 1, 1), nn.ReLU(inplace=True),
             nn.Conv2d(head_in, self.config.orientation_bins + self.config.length_bins, 1),
         )
         self.depth_head = nn.Sequential(
@@ -146,7 +183,7 @@ class BlurNet(nn.Module):
     def forward_logits(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Orientation logits (B,Ko,h,w), length logits (B,Kl,h,w), log-depth (B,1,h,w)."""
         x = self.features(image)
-        logits = self.flow_head(x)
+        logits = self.flow_head(torch.cat([x, self.wide(image)], 1) if self.wide is not None else x)
         k = self.config.orientation_bins
         return logits[:, :k], logits[:, k:], self.depth_head(x)
 

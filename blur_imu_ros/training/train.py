@@ -58,6 +58,10 @@ class TrainConfig:
     max_pool: int = 8000
     blur_sampling: float = 6.0
     bootstrap_fraction: float = 0.5  # share of each batch drawn from linear_blur bootstrap samples
+    # Checkpoint whose weights start a new run (out_dir without last.pt): tensors of equal shape are
+    # copied, convolutions that gained input channels keep the old ones and start the new ones at 0,
+    # so the widened network begins with the old one's outputs. Optimiser and step start afresh.
+    init_from: str = ""
     net: NetConfig = field(default_factory=NetConfig)
 
     @classmethod
@@ -92,6 +96,30 @@ def pose_loss(motion_pred: torch.Tensor, motion_gt: torch.Tensor, focal: torch.T
     return err.mean()
 
 
+def warm_start(net: torch.nn.Module, checkpoint: str | Path) -> list[str]:
+    """Load a checkpoint's weights into ``net`` (see TrainConfig.init_from); returns the widened tensors."""
+    state = torch.load(checkpoint, map_location="cpu", weights_only=False)["model"]
+    own = net.state_dict()
+    widened = []
+    for name, old in state.items():
+        new = own.get(name)
+        if new is None:
+            raise ValueError(f"init_from {checkpoint}: tensor {name} is not in this network; check the net config")
+        if new.shape == old.shape:
+            own[name] = old
+        elif new.ndim == 4 and new.shape[0] == old.shape[0] and new.shape[2:] == old.shape[2:] \
+                and new.shape[1] > old.shape[1]:
+            grown = torch.zeros_like(new)
+            grown[:, : old.shape[1]] = old
+            own[name] = grown
+            widened.append(name)
+        else:
+            raise ValueError(f"init_from {checkpoint}: {name} is {tuple(old.shape)}, the network needs "
+                             f"{tuple(new.shape)}; only added input channels can be started from another network")
+    net.load_state_dict(own)
+    return widened
+
+
 class Trainer:
     """Holds the network, optimiser and data; one call of :meth:`run` trains to ``steps``."""
 
@@ -119,6 +147,10 @@ class Trainer:
 
     def resume(self) -> None:
         if not self.checkpoint_path.exists():
+            if self.cfg.init_from:
+                widened = warm_start(self.net, self.cfg.init_from)
+                print(f"started from the weights of {self.cfg.init_from}; widened inputs: {widened or 'none'}",
+                      flush=True)
             return
         state = torch.load(self.checkpoint_path, map_location="cpu", weights_only=False)
         self.net.load_state_dict(state["model"])
