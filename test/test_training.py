@@ -13,6 +13,7 @@ from blur_imu_ros.synth.render import SynthConfig  # noqa: E402
 from blur_imu_ros.synth.shards import write_dataset  # noqa: E402
 from blur_imu_ros.training.data import IMAGENET_MEAN, IMAGENET_STD  # noqa: E402
 from blur_imu_ros.training.export import export_onnx  # noqa: E402
+from blur_imu_ros.training.export import main as export_main_cli  # noqa: E402
 from blur_imu_ros.training.linear_blur import line_kernel  # noqa: E402
 from blur_imu_ros.training.network import NetConfig, WideStructureTensor  # noqa: E402
 from blur_imu_ros.training.train import TrainConfig, Trainer  # noqa: E402
@@ -139,3 +140,16 @@ def test_wide_structure_tensor_reads_the_orientation_of_a_long_blur(angle, sign)
     assert features.shape == (6, 40, 48)
     for c in (1, 4):
         assert float((features[c] * sign).median()) > 0.5
+
+
+def test_export_counts_the_steps_of_the_run_a_model_was_started_from(trained, capsys) -> None:
+    trainer, _, _, root = trained
+    cfg = dataclasses.replace(trainer.cfg, out_dir=str(root / "chain"), init_from=str(trainer.checkpoint_path))
+    follow = Trainer(cfg)
+    for _ in range(3):
+        follow.train_step()
+    follow.save()
+    assert export_main_cli(["--checkpoint", str(follow.checkpoint_path), "--output", str(root / "chain.onnx")]) == 0
+    assert "83 training steps (this run 3" in capsys.readouterr().out
+    runner = ModelRunner(root / "chain.onnx", num_threads=1)
+    assert runner.metadata.provenance["training_steps"] == "83"

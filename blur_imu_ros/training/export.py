@@ -77,6 +77,27 @@ def load_checkpoint(path: str | Path) -> tuple[BlurNet, dict]:
     return net.eval(), state
 
 
+def training_history(state: dict) -> tuple[int, float, list[str]]:
+    """Steps and seconds of a checkpoint's training including the runs it was warm-started from
+    (``init_from``, followed back through their checkpoints), and the chain of those files.
+
+    A start file that no longer exists ends the chain with a warning: its steps are then not counted.
+    """
+    steps, seconds, chain = int(state["step"]), float(state.get("train_seconds", 0.0)), []
+    source = state.get("train_config", {}).get("init_from", "")
+    while source:
+        if not Path(source).exists() or source in chain:
+            print(f"blur-imu-export: warning: start checkpoint {source} is gone; its training is not counted",
+                  file=sys.stderr)
+            break
+        chain.append(source)
+        earlier = torch.load(source, map_location="cpu", weights_only=False)
+        steps += int(earlier["step"])
+        seconds += float(earlier.get("train_seconds", 0.0))
+        source = earlier.get("train_config", {}).get("init_from", "")
+    return steps, seconds, chain
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Export a BlurNet training checkpoint to ONNX (DESIGN.md contract).")
     parser.add_argument("--checkpoint", required=True, help="training checkpoint (runs/train/last.pt)")
@@ -88,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     net, state = load_checkpoint(args.checkpoint)
     train_cfg = state.get("train_config", {})
+    steps, seconds, chain = training_history(state)
     metadata = ModelMetadata(
         input_height=INPUT_SIZE[0],
         input_width=INPUT_SIZE[1],
@@ -99,14 +121,15 @@ def main(argv: list[str] | None = None) -> int:
             "architecture": f"BlurNet {net.config.to_dict()}",
             "parameters": str(sum(p.numel() for p in net.parameters())),
             "training_data": args.training_data,
-            "training_steps": str(state["step"]),
-            "training_seconds": f"{state.get('train_seconds', 0.0):.0f}",
+            "training_steps": str(steps),
+            "training_seconds": f"{seconds:.0f}",
             "training_crop": str(train_cfg.get("crop", "")),
             "commit": git_commit(),
         },
     )
     diff = export_onnx(net, args.output, metadata)
-    print(f"wrote {args.output}: step {state['step']}, max |onnx - torch| = {diff:.2e}")
+    history = f" (this run {state['step']}, started from {' <- '.join(chain)})" if chain else ""
+    print(f"wrote {args.output}: {steps} training steps{history}, max |onnx - torch| = {diff:.2e}")
     return 0
 
 
