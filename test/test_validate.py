@@ -38,4 +38,7 @@ def test_validate_writes_model_and_oracle_figures(tmp_path, capsys) -> None:
     assert result["model_velocity"]["estimates"] == 4
     oracle = result["oracle_velocity"]["angular"]
     assert max(oracle["rmse"]) < 0.02 * max(oracle["rmse_zero_velocity"])  # GT flow + depth: the method's limit
-    assert "development split" in capsys.readouterr().out
+    model = result["model_velocity"]
+    assert len(model["angular_normalised_error_rms"]) == 3 and model["calibrated_covariance_scale"] > 0
+    out = capsys.readouterr().out
+    assert "development split" in out and "covariance_scale that calibrates it" in out

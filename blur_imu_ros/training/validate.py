@@ -126,11 +126,19 @@ class VelocityErrors:
     linear: AxisMetrics
     estimates: int
     frames: int
+    # RMS over estimates of error / reported stddev, per axis: 1 when the covariance is honest.
+    angular_normalised_rms: np.ndarray
+    linear_normalised_rms: np.ndarray
+
+    @property
+    def covariance_factor(self) -> float:
+        """Mean squared normalised error over all six axes: multiply covariance_scale by this to calibrate."""
+        return float(np.mean(np.concatenate([self.angular_normalised_rms, self.linear_normalised_rms]) ** 2))
 
 
 def velocity_errors(estimates: list[list[Estimate]], sequences: list[Sequence]) -> VelocityErrors:
     """Per-axis errors of the estimates against the GT velocities at mid-exposure."""
-    est_w, est_v, gt_w, gt_v = [], [], [], []
+    est_w, est_v, gt_w, gt_v, sd = [], [], [], [], []
     for ests, seq in zip(estimates, sequences, strict=True):
         for e in ests:
             s = seq.frames[e.frame_index].sample
@@ -138,11 +146,17 @@ def velocity_errors(estimates: list[list[Estimate]], sequences: list[Sequence]) 
             est_v.append(e.linear_velocity)
             gt_w.append(s.angular_velocity)
             gt_v.append(s.linear_velocity)
+            sd.append(np.sqrt(np.diag(e.covariance)))  # ROS order: linear, then angular
+    sd_a = np.array(sd).reshape(-1, 6)
+    z_w = (np.array(est_w) - np.array(gt_w)) / sd_a[:, 3:]
+    z_v = (np.array(est_v) - np.array(gt_v)) / sd_a[:, :3]
     return VelocityErrors(
         axis_metrics(np.array(est_w), np.array(gt_w), SIGN_MIN_ANGULAR),
         axis_metrics(np.array(est_v), np.array(gt_v), 0.2),
         len(est_w),
         sum(len(s.frames) for s in sequences),
+        np.sqrt(np.mean(z_w**2, axis=0)),
+        np.sqrt(np.mean(z_v**2, axis=0)),
     )
 
 
@@ -173,6 +187,9 @@ def validate(
         result[name + "_velocity"] = {
             "estimates": v.estimates, "frames": v.frames,
             "angular": v.angular.to_dict(), "linear": v.linear.to_dict(),
+            "angular_normalised_error_rms": v.angular_normalised_rms.tolist(),
+            "linear_normalised_error_rms": v.linear_normalised_rms.tolist(),
+            "calibrated_covariance_scale": base.covariance_scale * v.covariance_factor,
         }
     return result
 
@@ -219,6 +236,11 @@ def markdown_table(result: dict) -> str:
         "|---|---|---|---|---|---|",
         row("this model", "model_velocity"),
         row("oracle (GT flow + depth)", "oracle_velocity"),
+        "",
+        "Covariance check (RMS of error / reported stddev, 1 = honest): w x/y/z "
+        + " / ".join(f"{x:.2f}" for x in result["model_velocity"]["angular_normalised_error_rms"])
+        + ", v x/y/z " + " / ".join(f"{x:.2f}" for x in result["model_velocity"]["linear_normalised_error_rms"])
+        + f"; covariance_scale that calibrates it: {result['model_velocity']['calibrated_covariance_scale']:.3g}",
     ]
     return "\n".join(lines)
 
