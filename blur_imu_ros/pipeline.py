@@ -63,10 +63,10 @@ class PipelineConfig:
     sample_stride: int = 1
     robust_loss: str = "cauchy"
     robust_scale: float = 1.0
-    linear_velocity_prior: float = 0.0
-    angular_velocity_prior: float = 0.0
+    linear_velocity_prior: float = 0.3
+    angular_velocity_prior: float = 1.5
     ambiguity_threshold: float = 0.02
-    covariance_scale: float = 1.0
+    covariance_scale: float = 400.0
     min_angular_stddev: float = 0.02
     min_linear_stddev: float = 0.02
 

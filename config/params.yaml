@@ -44,13 +44,13 @@ blur_imu_node:
     # scale of the robust loss (px of the flow grid) (range [1e-06, 1000.0])
     robust_scale: 1.0
     # stddev of a zero-mean prior on the linear velocity in the solve (m/s); 0: no prior (range [0.0, 1000.0])
-    linear_velocity_prior: 0.0
+    linear_velocity_prior: 0.3
     # stddev of a zero-mean prior on the angular velocity in the solve (rad/s); 0: no prior (range [0.0, 1000.0])
-    angular_velocity_prior: 0.0
+    angular_velocity_prior: 1.5
     # |photometric margin| below which the direction of motion counts as ambiguous (range [0.0, 0.999])
     ambiguity_threshold: 0.02
     # factor on the least-squares covariance (range [1e-06, 1000000.0])
-    covariance_scale: 1.0
+    covariance_scale: 400.0
     # floor of the reported angular stddev (rad/s) (range [1e-09, 1000.0])
     min_angular_stddev: 0.02
     # floor of the reported linear stddev (m/s) (range [1e-09, 1000.0])

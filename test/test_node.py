@@ -336,7 +336,7 @@ def test_flood_at_four_times_the_throughput_drops_frames_and_keeps_latency_bound
 
 # -------------------------------------------------------------- parameters
 def test_parameter_change_takes_effect_on_the_next_frame_and_bad_values_are_rejected(rig) -> None:
-    r = rig(disambiguation="previous_only")
+    r = rig(disambiguation="previous_only", linear_velocity_prior=0.0, angular_velocity_prior=0.0)  # v = x / tau
     r.camera_info()
     client = AsyncParameterClient(r.tester.node, r.node.get_fully_qualified_name())
     assert client.wait_for_services(10)

@@ -79,6 +79,9 @@ class Sink:
         return [i for k, i in self.events if k == kind]
 
 
+NO_PRIOR = dict(linear_velocity_prior=0.0, angular_velocity_prior=0.0)
+
+
 class Rig:
     """A worker around a RecordingImu with a KnownMotionModel."""
 
@@ -193,7 +196,7 @@ def test_new_stream_submission_resolves_the_pending_frame_first(rig) -> None:
 
 
 def test_apply_config_takes_effect_on_the_next_frame(rig) -> None:
-    r = rig(disambiguation="previous_only")
+    r = rig(disambiguation="previous_only", **NO_PRIOR)  # velocity = motion / tau exactly
     r.submit(0, wait=True)
     assert wait_until(lambda: len(r.sink.received) == 1, 5)
     r.worker.apply_config(replace(r.vimu.config, exposure_time=2 * TAU))
@@ -261,12 +264,15 @@ def test_settings_reject_bad_values_naming_the_parameter(name, value, message) -
 
 
 def test_velocity_priors_become_per_exposure_stddevs_and_zero_means_none() -> None:
-    assert PipelineConfig().prior_stddev is None
-    cfg = PipelineConfig(exposure_time=0.02, linear_velocity_prior=0.5)
+    assert PipelineConfig(**NO_PRIOR).prior_stddev is None
+    cfg = PipelineConfig(exposure_time=0.02, linear_velocity_prior=0.5, angular_velocity_prior=0.0,
+                         covariance_scale=1.0)
     np.testing.assert_allclose(cfg.prior_stddev, [0.01, 0.01, 0.01, np.inf, np.inf, np.inf])
-    cfg = PipelineConfig(exposure_time=0.01, linear_velocity_prior=0.5, angular_velocity_prior=3.0)
+    cfg = PipelineConfig(exposure_time=0.01, linear_velocity_prior=0.5, angular_velocity_prior=3.0,
+                         covariance_scale=1.0)
     np.testing.assert_allclose(cfg.prior_stddev, [0.005] * 3 + [0.03] * 3)
-    cfg = PipelineConfig(exposure_time=0.01, angular_velocity_prior=3.0, covariance_scale=4.0)  # data worth 1/4
+    cfg = PipelineConfig(exposure_time=0.01, linear_velocity_prior=0.0, angular_velocity_prior=3.0,
+                         covariance_scale=4.0)  # data worth 1/4
     np.testing.assert_allclose(cfg.prior_stddev, [np.inf] * 3 + [0.015] * 3)
 
 

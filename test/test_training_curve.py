@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from blur_imu_ros.training.curve import main, read_log
+from blur_imu_ros.training.curve import main, read_log, step_offsets
 
 
 def write_run(folder, first_step: int, rows: int, misaligned: bool = False) -> None:
@@ -42,3 +42,9 @@ def test_folder_without_a_log_is_a_usage_error(tmp_path, capsys) -> None:
     with pytest.raises(SystemExit):
         main([str(tmp_path), "--output", str(tmp_path / "x.png")])
     assert "no train_log.csv" in capsys.readouterr().err
+
+
+def test_a_warm_started_run_continues_after_the_run_it_started_from() -> None:
+    # fresh 0-8000, resumed 8000-10000, warm start counting 0-7900 again, then that run resumed
+    runs = [[50.0, 8000.0], [8050.0, 10000.0], [50.0, 7000.0], [7050.0, 7900.0]]
+    assert step_offsets(runs) == [0.0, 0.0, 10000.0, 10000.0]

@@ -1,7 +1,8 @@
 """``blur-imu-train-curve``: the training curve of one or more run folders (train_log.csv, val_log.csv).
 
-Runs are drawn in the order given (a run resumed from another's checkpoint continues its steps), so
-the figure shows the whole history of a shipped model. Imports no torch.
+Runs are drawn in the order given, so the figure shows the whole history of a shipped model: a run
+resumed from another's checkpoint continues its steps, and a warm-started run (``init_from``), whose
+steps count from 0 again, is drawn after the previous run's last step. Imports no torch.
 """
 
 from __future__ import annotations
@@ -33,17 +34,32 @@ def read_log(path: Path) -> dict[str, list[float]]:
     return columns
 
 
+def step_offsets(steps: list[list[float]]) -> list[float]:
+    """Offset per run that makes the runs' steps one history: 0 for a run that continues the previous
+    one's count (resumed), the previous run's last step for a run that counts from 0 again (warm start)."""
+    offsets, offset, last = [], 0.0, -math.inf  # last: the previous run's last step, in its own count
+    for run in steps:
+        if run and run[0] <= last:
+            offset += last
+        offsets.append(offset)
+        last = run[-1] if run else last
+    return offsets
+
+
 def plot_runs(runs: list[Path], output: Path, title: str = "") -> None:
     """Losses (left) and validation flow EPE against the zero prediction (right) over all runs' steps."""
     fig, (ax_loss, ax_val) = plt.subplots(1, 2, figsize=(11, 4))
-    for k, run in enumerate(runs):
-        train = read_log(run / "train_log.csv")
+    logs = [read_log(run / "train_log.csv") for run in runs]
+    offsets = step_offsets([log["step"] for log in logs])
+    for k, (run, train, offset) in enumerate(zip(runs, logs, offsets, strict=True)):
+        train["step"] = [s + offset for s in train["step"]]
         for j, (key, label) in enumerate(TRAIN_SERIES):
             if key in train:
                 ax_loss.plot(train["step"], train[key], color=f"C{j}", lw=0.8, label=label if k == 0 else None)
         val_path = run / "val_log.csv"
         if val_path.exists():
             val = read_log(val_path)
+            val["step"] = [s + offset for s in val["step"]]
             ax_val.plot(val["step"], val["val_epe"], "o-", color="C0", ms=3, label="network" if k == 0 else None)
             zero_label = "zero prediction" if k == 0 else None
             ax_val.plot(val["step"], val["val_epe_zero"], "--", color="0.5", label=zero_label)
