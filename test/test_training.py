@@ -153,3 +153,11 @@ def test_export_counts_the_steps_of_the_run_a_model_was_started_from(trained, ca
     assert "83 training steps (this run 3" in capsys.readouterr().out
     runner = ModelRunner(root / "chain.onnx", num_threads=1)
     assert runner.metadata.provenance["training_steps"] == "83"
+
+
+def test_a_missing_start_checkpoint_is_a_clear_error(tmp_path, capsys) -> None:
+    from blur_imu_ros.training.train import main as train_main
+
+    (tmp_path / "cfg.yaml").write_text(f"out_dir: {tmp_path / 'out'}\ninit_from: {tmp_path / 'gone.pt'}\n")
+    assert train_main(["--config", str(tmp_path / "cfg.yaml")]) == 2
+    assert "no such checkpoint" in capsys.readouterr().err

@@ -98,6 +98,9 @@ def pose_loss(motion_pred: torch.Tensor, motion_gt: torch.Tensor, focal: torch.T
 
 def warm_start(net: torch.nn.Module, checkpoint: str | Path) -> list[str]:
     """Load a checkpoint's weights into ``net`` (see TrainConfig.init_from); returns the widened tensors."""
+    if not Path(checkpoint).is_file():
+        raise FileNotFoundError(f"init_from {checkpoint}: no such checkpoint; point init_from at a blur-imu-train "
+                                "last.pt, or remove it to train from scratch")
     state = torch.load(checkpoint, map_location="cpu", weights_only=False)["model"]
     own = net.state_dict()
     widened = []
@@ -306,7 +309,12 @@ def main(argv: list[str] | None = None) -> int:
         cfg.steps = args.steps
     if args.out is not None:
         cfg.out_dir = args.out
-    Trainer(cfg).run()
+    try:
+        trainer = Trainer(cfg)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"blur-imu-train: {exc}", file=sys.stderr)
+        return 2
+    trainer.run()
     return 0
 
 
