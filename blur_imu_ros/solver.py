@@ -17,6 +17,7 @@ separately (on demand, MotionFit.negated()).
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cache
@@ -447,11 +448,19 @@ class _Refinement:
         cov = sigma2 * _inverse_spd(normal)
         rms = math.sqrt(weighted_sq / (2.0 * float(w.sum())))
         flip = None
-        if self.rigid is not None and flipped is not None:
-            flip = lambda: flipped  # noqa: E731
-        elif self.rigid is not None:
-            flip = cache(lambda: self._flipped(f, w, normal, motion, normal0, result))
+        if self.rigid is not None:
+            # The pair (fit, flipped fit) refers to each other weakly in one direction, so that a fit
+            # nobody holds is freed at once (a reference cycle would keep its arrays until the
+            # garbage collector runs: megabytes per frame in a node).
+            known = weakref.ref(flipped) if flipped is not None else None
+            solved = cache(lambda: self._flipped(f, w, normal, motion, normal0, this()))
+
+            def flip() -> MotionFit:
+                other = known() if known is not None else None
+                return other if other is not None else solved()
+
         result = MotionFit(motion[:3].copy(), motion[3:].copy(), 0.5 * (cov + cov.T), rms, n_used, flip)
+        this = weakref.ref(result)
         return result
 
 

@@ -464,3 +464,23 @@ def test_bad_prior_raises_a_clear_error(sd):
     flow = flow_from_motion(depth, SQUARE, [0.01, 0, 0], [0, 0, 0.01])
     with pytest.raises(ValueError, match="prior_stddev"):
         solve_motion_field(flow, depth, SQUARE, prior_stddev=sd)
+
+
+def test_a_fit_and_its_flipped_fit_are_freed_without_the_garbage_collector():
+    """No reference cycle between a rigid fit and its flipped fit: dropping them frees them at once."""
+    import gc
+    import weakref
+
+    rng = np.random.default_rng(40)
+    depth = depth_map(rng)
+    flow = exact_flow(depth, SQUARE, random_motion(rng))
+    gc.disable()
+    try:
+        fit = solve_motion_field(flow, depth, SQUARE, flow_sign="per_pixel", robust_loss="cauchy")
+        other = fit.negated()
+        assert other.negated() is fit and fit.negated() is other
+        refs = weakref.ref(fit), weakref.ref(other)
+        del fit, other
+        assert refs[0]() is None and refs[1]() is None
+    finally:
+        gc.enable()
