@@ -499,7 +499,8 @@ def solve_motion_field(
     The result is the motion of the flow as given, i.e. up to blur's global sign: take the other
     sign with MotionFit.negated() (exact for both models), not by negating the vector.
     covariance = sigma^2 (A^T W A)^-1 with A the motion-field matrix, W the final weights,
-    sigma^2 = sum(w |r|^2) / (2N - 6) from the final residuals.
+    sigma^2 = sum(w |r|^2) / (2N - 6) from the final residuals; with a prior of precision P the
+    posterior sigma^2 (A^T W A + s^2 P)^-1, s^2 = sum(w |r|^2) / (2 sum(w)).
     """
     _check_options(border_crop, sample_stride, robust_loss, robust_scale, irls_iterations, flow_sign, motion_model)
     if not isinstance(intrinsics, Intrinsics):
