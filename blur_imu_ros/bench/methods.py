@@ -13,7 +13,6 @@ Every method yields one row per frame (NaN where it gave no estimate) and the wa
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -70,9 +69,8 @@ def per_frame(estimates: list[Estimate], frames: int) -> tuple[np.ndarray, np.nd
 def pipeline_run(method: str, recording: Recording, model: FlowDepthModel, config: PipelineConfig | None = None,
                  accuracy: bool = True) -> MethodRun:
     """A flow + depth model through VisualImu over the recording's frames (timed: prepare to estimate)."""
-    cfg = dataclasses.replace(config or PipelineConfig())
     start = time.perf_counter()
-    estimates = run_pipeline(recording.sequence, model, cfg)
+    estimates = run_pipeline(recording.sequence, model, config)
     seconds = time.perf_counter() - start
     return MethodRun(method, *per_frame(estimates, recording.num_frames), seconds, accuracy)
 

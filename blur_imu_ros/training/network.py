@@ -61,6 +61,12 @@ def _block(cin: int, cout: int, stride: int) -> nn.Sequential:
     )
 
 
+def _orientation_features(j: torch.Tensor) -> list[torch.Tensor]:
+    """log trace and the doubled-angle components (Jxx - Jyy, 2 Jxy) / trace of averaged products J."""
+    trace = j[:, :1] + j[:, 1:2] + 1e-4
+    return [torch.log(trace), (j[:, :1] - j[:, 1:2]) / trace, 2 * j[:, 2:] / trace]
+
+
 class StructureTensor(nn.Module):
     """Fixed multi-scale structure-tensor features of the luminance, at stride 2.
 
@@ -81,19 +87,25 @@ class StructureTensor(nn.Module):
     def channels(self) -> int:
         return 3 * len(self.scales)
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
+    def outer_products(self, image: torch.Tensor, scales: tuple[int, ...]) -> dict[int, torch.Tensor]:
+        """Per scale s: (gx^2, gy^2, gx gy) (B,3,H/s,W/s) of the luminance averaged over s x s pixels."""
         gray = (image * self.luma).sum(1, keepdim=True)
-        size = (image.shape[-2] // 2, image.shape[-1] // 2)
-        out = []
-        for s in self.scales:
+        out = {}
+        for s in scales:
             g = F.avg_pool2d(gray, s) if s > 1 else gray
             grad = F.conv2d(F.pad(g, (1, 1, 1, 1), mode="replicate"), self.kernels)
             gx, gy = grad[:, :1], grad[:, 1:]
-            j = torch.cat([gx * gx, gy * gy, gx * gy], 1)
-            j = F.avg_pool2d(j, 5, stride=1, padding=2, count_include_pad=False)
-            j = F.interpolate(j, size=size, mode="bilinear", align_corners=False)
-            trace = j[:, :1] + j[:, 1:2] + 1e-4
-            out += [torch.log(trace), (j[:, :1] - j[:, 1:2]) / trace, 2 * j[:, 2:] / trace]
+            out[s] = torch.cat([gx * gx, gy * gy, gx * gy], 1)
+        return out
+
+    def forward(self, image: torch.Tensor, products: dict[int, torch.Tensor] | None = None) -> torch.Tensor:
+        """Features (B, channels, H/2, W/2); products: outer_products of the image, if already computed."""
+        products = products if products is not None else self.outer_products(image, self.scales)
+        size = (image.shape[-2] // 2, image.shape[-1] // 2)
+        out = []
+        for s in self.scales:
+            j = F.avg_pool2d(products[s], 5, stride=1, padding=2, count_include_pad=False)
+            out += _orientation_features(F.interpolate(j, size=size, mode="bilinear", align_corners=False))
         return torch.cat(out, 1)
 
 
@@ -107,26 +119,24 @@ class WideStructureTensor(StructureTensor):
     doubled-angle components (Jxx - Jyy, 2 Jxy) / trace, whose length is the coherence.
     """
 
+    gradient_scales = (1, 2)
+
     def __init__(self, windows: tuple[int, ...]) -> None:
         super().__init__(scales=())
         self.windows = windows
 
     @property
     def channels(self) -> int:
-        return 6 * len(self.windows)
+        return 3 * len(self.gradient_scales) * len(self.windows)
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
-        gray = (image * self.luma).sum(1, keepdim=True)
+    def forward(self, image: torch.Tensor, products: dict[int, torch.Tensor] | None = None) -> torch.Tensor:
+        """Features (B, channels, H/4, W/4); products: outer_products of the image, if already computed."""
+        products = products if products is not None else self.outer_products(image, self.gradient_scales)
         out = []
-        for scale in (1, 2):
-            g = F.avg_pool2d(gray, scale) if scale > 1 else gray
-            grad = F.conv2d(F.pad(g, (1, 1, 1, 1), mode="replicate"), self.kernels)
-            gx, gy = grad[:, :1], grad[:, 1:]
-            cells = F.avg_pool2d(torch.cat([gx * gx, gy * gy, gx * gy], 1), 4 // scale)
+        for scale in self.gradient_scales:
+            cells = F.avg_pool2d(products[scale], 4 // scale)
             for w in self.windows:
-                j = F.avg_pool2d(cells, w, stride=1, padding=w // 2, count_include_pad=False)
-                trace = j[:, :1] + j[:, 1:2] + 1e-4
-                out += [torch.log(trace), (j[:, :1] - j[:, 1:2]) / trace, 2 * j[:, 2:] / trace]
+                out += _orientation_features(F.avg_pool2d(cells, w, stride=1, padding=w // 2, count_include_pad=False))
         return torch.cat(out, 1)
 
 
@@ -170,9 +180,9 @@ class BlurNet(nn.Module):
         self.register_buffer("sin2", torch.sin(2 * centres).view(1, -1, 1, 1), persistent=False)
         self.register_buffer("lengths", self.config.length_centres().view(1, -1, 1, 1), persistent=False)
 
-    def features(self, image: torch.Tensor) -> torch.Tensor:
-        """Decoder features at stride 4, (B, widths[1], H/4, W/4)."""
-        skips = [torch.cat([self.stem(image), self.structure(image)], 1)]
+    def features(self, image: torch.Tensor, products: dict[int, torch.Tensor]) -> torch.Tensor:
+        """Decoder features at stride 4, (B, widths[1], H/4, W/4); products: the structure tensor's."""
+        skips = [torch.cat([self.stem(image), self.structure(image, products)], 1)]
         for layer in self.down:
             skips.append(layer(skips[-1]))
         x = skips[-1] + self.context(skips[-1])
@@ -182,8 +192,10 @@ class BlurNet(nn.Module):
 
     def forward_logits(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Orientation logits (B,Ko,h,w), length logits (B,Kl,h,w), log-depth (B,1,h,w)."""
-        x = self.features(image)
-        logits = self.flow_head(torch.cat([x, self.wide(image)], 1) if self.wide is not None else x)
+        scales = set(self.structure.scales) | (set(self.wide.gradient_scales) if self.wide is not None else set())
+        products = self.structure.outer_products(image, tuple(sorted(scales)))  # shared by both feature sets
+        x = self.features(image, products)
+        logits = self.flow_head(torch.cat([x, self.wide(image, products)], 1) if self.wide is not None else x)
         k = self.config.orientation_bins
         return logits[:, :k], logits[:, k:], self.depth_head(x)
 

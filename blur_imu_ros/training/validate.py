@@ -75,9 +75,12 @@ def validation_sequences(
 
 
 def run_pipeline(sequence: Sequence, model, config: PipelineConfig | None = None) -> list[Estimate]:
-    """All estimates of one sequence through VisualImu (push every frame, then finish)."""
-    cfg = config or PipelineConfig()
-    cfg.exposure_time = sequence.exposure_time
+    """All estimates of one sequence through VisualImu (push every frame, then finish).
+
+    config: the estimator settings (default PipelineConfig()); the exposure time is the sequence's own,
+    set on a copy, so one config serves many sequences.
+    """
+    cfg = dataclasses.replace(config or PipelineConfig(), exposure_time=sequence.exposure_time)
     vimu = VisualImu(config=cfg, model=model)
     out: list[Estimate] = []
     for frame in sequence.frames:
@@ -174,8 +177,8 @@ def validate(
     render_s = time.perf_counter() - t0
     recorded = RecordingModel(ModelRunner(model_path, num_threads=threads))
     base = config or PipelineConfig()
-    model_est = [run_pipeline(seq, recorded, dataclasses.replace(base)) for seq in sequences]
-    oracle_est = [run_pipeline(seq, OracleModel(seq.height, seq.width), dataclasses.replace(base)) for seq in sequences]
+    model_est = [run_pipeline(seq, recorded, base) for seq in sequences]
+    oracle_est = [run_pipeline(seq, OracleModel(seq.height, seq.width), base) for seq in sequences]
     fd = flow_depth_errors(recorded, sequences)
     result = {"model": str(model_path), "split": split, "sequences": count, "frames_per_sequence": frames,
               "first_seed": SPLITS[split], "config": dataclasses.asdict(base), "presets": [s.preset for s in sequences],
