@@ -56,6 +56,27 @@ def test_bootstrap_samples_mix_into_batches_and_skip_the_pose_loss(trained) -> N
     assert all(np.isfinite(p["pose"]) and np.isfinite(p["orientation"]) for p in parts)
 
 
+def test_bf16_training_runs_the_learned_layers_in_bfloat16_and_lowers_the_loss(trained) -> None:
+    trainer, _, _, root = trained
+    cfg = dataclasses.replace(trainer.cfg, out_dir=str(root / "bf16"), bf16=True, pose_start_step=40)
+    bf16 = Trainer(cfg)
+    dtypes = {}
+
+    def record(name):
+        def hook(module, inputs, output) -> None:
+            dtypes[name] = output.dtype
+
+        return hook
+
+    bf16.net.stem.register_forward_hook(record("stem"))
+    bf16.net.structure.register_forward_hook(record("structure"))
+    parts = [bf16.train_step() for _ in range(45)]
+    assert dtypes == {"stem": torch.bfloat16, "structure": torch.float32}
+    losses = [p["loss"] for p in parts[:40]]
+    assert np.mean(losses[-8:]) < 0.85 * np.mean(losses[:8]), losses  # as the float32 run above
+    assert all(np.isfinite(p["pose"]) for p in parts[40:])
+
+
 def test_training_log_keeps_its_columns_across_the_pose_stage(trained) -> None:
     """Rows before the pose stage log pose as NaN, so every row matches the header."""
     import csv

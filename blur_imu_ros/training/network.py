@@ -180,9 +180,9 @@ class BlurNet(nn.Module):
         self.register_buffer("sin2", torch.sin(2 * centres).view(1, -1, 1, 1), persistent=False)
         self.register_buffer("lengths", self.config.length_centres().view(1, -1, 1, 1), persistent=False)
 
-    def features(self, image: torch.Tensor, products: dict[int, torch.Tensor]) -> torch.Tensor:
-        """Decoder features at stride 4, (B, widths[1], H/4, W/4); products: the structure tensor's."""
-        skips = [torch.cat([self.stem(image), self.structure(image, products)], 1)]
+    def features(self, image: torch.Tensor, structure: torch.Tensor) -> torch.Tensor:
+        """Decoder features at stride 4, (B, widths[1], H/4, W/4); structure: the image's StructureTensor features."""
+        skips = [torch.cat([self.stem(image), structure], 1)]
         for layer in self.down:
             skips.append(layer(skips[-1]))
         x = skips[-1] + self.context(skips[-1])
@@ -191,13 +191,21 @@ class BlurNet(nn.Module):
         return x
 
     def forward_logits(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Orientation logits (B,Ko,h,w), length logits (B,Kl,h,w), log-depth (B,1,h,w)."""
-        scales = set(self.structure.scales) | (set(self.wide.gradient_scales) if self.wide is not None else set())
-        products = self.structure.outer_products(image, tuple(sorted(scales)))  # shared by both feature sets
-        x = self.features(image, products)
-        logits = self.flow_head(torch.cat([x, self.wide(image, products)], 1) if self.wide is not None else x)
+        """Orientation logits (B,Ko,h,w), length logits (B,Kl,h,w), log-depth (B,1,h,w), all float32.
+
+        The fixed structure-tensor features are computed in float32 even under autocast (training
+        with ``bf16``): in bfloat16 their 8-bit mantissa would lose the small differences of the
+        gradient products that carry the blur's orientation. Only the learned layers follow autocast.
+        """
+        with torch.autocast(image.device.type, enabled=False):
+            scales = set(self.structure.scales) | (set(self.wide.gradient_scales) if self.wide is not None else set())
+            products = self.structure.outer_products(image, tuple(sorted(scales)))  # shared by both feature sets
+            structure = self.structure(image, products)
+            wide = self.wide(image, products) if self.wide is not None else None
+        x = self.features(image, structure)
+        logits = self.flow_head(torch.cat([x, wide], 1) if wide is not None else x).float()
         k = self.config.orientation_bins
-        return logits[:, :k], logits[:, k:], self.depth_head(x)
+        return logits[:, :k], logits[:, k:], self.depth_head(x).float()
 
     def readout(self, orientation_logits: torch.Tensor, length_logits: torch.Tensor) -> torch.Tensor:
         """Flow (B,2,h,w) in px from the class logits; per-pixel sign arbitrary."""

@@ -44,6 +44,9 @@ class TrainConfig:
     weight_decay: float = 1e-4
     warmup_steps: int = 300
     threads: int = 2
+    # Learned layers in bfloat16 autocast (CPU): ~1.5x the steps/s where the CPU has AVX512-BF16/AMX;
+    # the fixed structure-tensor features, losses and the pose solve stay float32.
+    bf16: bool = False
     seed: int = 0
     weight_orientation: float = 1.0
     weight_length: float = 1.0
@@ -198,7 +201,8 @@ class Trainer:
         batch = self.pool.batch(self.rng, cfg.batch_size - n_boot, cfg.crop, augment=True)
         if n_boot:
             batch = batch.cat(linear_blur_batch(self.bootstrap, self.rng, n_boot, cfg.crop))
-        orientation, length, log_depth = self.net.forward_logits(batch.image)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
+            orientation, length, log_depth = self.net.forward_logits(batch.image)
         flow_pred = self.net.readout(orientation, length)
         stride = self.net.output_stride
         flow_gt, depth_gt, valid_fraction = pool_to_grid(batch.flow, batch.depth, batch.valid, stride)
