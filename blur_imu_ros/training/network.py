@@ -150,6 +150,17 @@ class _Up(nn.Module):
         return self.fuse(torch.cat([x, skip], dim=1))
 
 
+def _softmax_means(logits: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+    """Means (B,M,h,w) of per-bin values under softmax(logits) over dim 1; values (M+1,K,1,1), last row ones.
+
+    The same as (softmax(logits) * value).sum(1) per value row, as exp, one 1x1 convolution and a
+    division: onnxruntime's channel-axis Softmax and the Mul/ReduceSum pairs cost ~9 % of the
+    network's inference time, this ~1 %.
+    """
+    moments = F.conv2d(torch.exp(logits - logits.amax(1, keepdim=True)), values)
+    return moments[:, :-1] / moments[:, -1:]
+
+
 class BlurNet(nn.Module):
     """Shared encoder, a blur-class head and a log-depth head, all at stride 4."""
 
@@ -176,9 +187,13 @@ class BlurNet(nn.Module):
             nn.Conv2d(head_in, head_in, 3, 1, 1), nn.ReLU(inplace=True), nn.Conv2d(head_in, 1, 1)
         )
         centres = self.config.orientation_centres()
-        self.register_buffer("cos2", torch.cos(2 * centres).view(1, -1, 1, 1), persistent=False)
-        self.register_buffer("sin2", torch.sin(2 * centres).view(1, -1, 1, 1), persistent=False)
-        self.register_buffer("lengths", self.config.length_centres().view(1, -1, 1, 1), persistent=False)
+        ones = torch.ones_like(centres)
+        # Per-bin values whose probability-weighted means the readout takes, as 1x1 convolution weights
+        # with a last row of ones (the softmax normaliser): (cos 2a, sin 2a, 1) and (log length, 1).
+        orientation_values = torch.stack([torch.cos(2 * centres), torch.sin(2 * centres), ones])
+        length_values = torch.stack([torch.log(self.config.length_centres()), torch.ones(self.config.length_bins)])
+        self.register_buffer("orientation_values", orientation_values[:, :, None, None], persistent=False)
+        self.register_buffer("length_values", length_values[:, :, None, None], persistent=False)
 
     def features(self, image: torch.Tensor, structure: torch.Tensor) -> torch.Tensor:
         """Decoder features at stride 4, (B, widths[1], H/4, W/4); structure: the image's StructureTensor features."""
@@ -209,13 +224,10 @@ class BlurNet(nn.Module):
 
     def readout(self, orientation_logits: torch.Tensor, length_logits: torch.Tensor) -> torch.Tensor:
         """Flow (B,2,h,w) in px from the class logits; per-pixel sign arbitrary."""
-        p = torch.softmax(orientation_logits, dim=1)
-        c = (p * self.cos2).sum(1, keepdim=True)
-        s = (p * self.sin2).sum(1, keepdim=True)
+        c, s = _softmax_means(orientation_logits, self.orientation_values).split(1, dim=1)
         angle = 0.5 * torch.atan2(s, c)
         concentration = torch.sqrt(c * c + s * s + 1e-12)
-        log_length = (torch.softmax(length_logits, dim=1) * torch.log(self.lengths)).sum(1, keepdim=True)
-        length = concentration * torch.exp(log_length)
+        length = concentration * torch.exp(_softmax_means(length_logits, self.length_values))
         return torch.cat([length * torch.cos(angle), length * torch.sin(angle)], dim=1)
 
     def depth_from_log(self, log_depth: torch.Tensor) -> torch.Tensor:
