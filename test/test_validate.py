@@ -30,15 +30,25 @@ def test_settings_override_pipeline_defaults_with_the_field_types() -> None:
 
 def test_validate_writes_model_and_oracle_figures(tmp_path, capsys) -> None:
     out = tmp_path / "v.json"
-    assert main(["--model", str(default_model_path()), "--sequences", "1", "--frames", "4", "--threads", "1",
+    assert main(["--model", str(default_model_path()), "--sequences", "2", "--frames", "3", "--threads", "1",
                  "--split", "development", "--set", "linear_velocity_prior=0.5", "--json", str(out)]) == 0
     result = json.loads(out.read_text())
     assert result["split"] == "development" and result["first_seed"] == SPLITS["development"]
     assert result["config"]["linear_velocity_prior"] == 0.5
-    assert result["model_velocity"]["estimates"] == 4
+    assert result["model_velocity"]["estimates"] == 6
     oracle = result["oracle_velocity"]["angular"]
     assert max(oracle["rmse"]) < 0.02 * max(oracle["rmse_zero_velocity"])  # GT flow + depth: the method's limit
     model = result["model_velocity"]
     assert len(model["angular_normalised_error_rms"]) == 3 and model["calibrated_covariance_scale"] > 0
+    # development sequences 0 and 1 (2 and 16 ms) fall into two exposure groups; the oracle's rotation
+    # has the true size in each
+    groups = result["oracle_velocity"]["by_exposure"]
+    assert [g["sequences"] for g in groups] == [1, 1]
+    for group, exposure in zip(groups, result["exposures_s"], strict=True):
+        low, high = group["exposure_ms"]
+        assert low <= 1000 * exposure < high
+        assert abs(group["angular_magnitude_ratio"] - 1.0) < 0.01
+    assert result["long_blur_true_px"] > 4.0 and result["long_blur_predicted_px"] > 0
     out = capsys.readouterr().out
     assert "development split" in out and "covariance_scale that calibrates it" in out
+    assert "| exposure (ms) | sequences |" in out

@@ -32,6 +32,9 @@ DEVELOPMENT_FIRST_SEED = 900_000  # above the benchmark sequences (blur_imu_ros.
 SPLITS = {"validation": VALIDATION_FIRST_SEED, "development": DEVELOPMENT_FIRST_SEED}
 PRESET_CYCLE = ("mixed", "rotation", "translation", "mixed")
 SIGN_MIN_ANGULAR = 1.0  # rad/s: sign accuracy counts frames whose dominant |w| component exceeds this
+EXPOSURE_GROUPS_MS = ((0.0, 5.0), (5.0, 12.0), (12.0, 1000.0))  # the per-exposure breakdown (ms)
+LONG_BLUR_PX = 4.0  # cells whose true blur is longer than this show how the network reads long blur
+MAGNITUDE_MIN_ANGULAR = 0.5  # rad/s: |w| of the frames whose |w_est| / |w_true| is reported
 
 
 class RecordingModel:
@@ -102,12 +105,14 @@ class FlowDepthErrors:
     epe: float  # px, sign-invariant end-point error on the output grid, valid cells
     epe_zero: float  # px, the same for a zero prediction (mean GT blur length)
     depth_absrel: float
+    long_blur_true_px: float | None  # median true blur length of the cells with more than LONG_BLUR_PX
+    long_blur_predicted_px: float | None  # median predicted length on those cells (None: no such cell)
 
 
 def flow_depth_errors(recorded: RecordingModel, sequences: list[Sequence]) -> FlowDepthErrors:
     """Network outputs against GT pooled to the output grid (sequences rendered at the model size)."""
     stride = recorded.metadata.output_stride
-    epe, zero, absrel = [], [], []
+    epe, zero, absrel, long_true, long_pred = [], [], [], [], []
     outputs = iter(recorded.outputs)
     for seq in sequences:
         for frame in seq.frames:
@@ -120,7 +125,13 @@ def flow_depth_errors(recorded: RecordingModel, sequences: list[Sequence]) -> Fl
             epe.append(err[valid])
             zero.append(np.linalg.norm(gt, axis=0)[valid])
             absrel.append((np.abs(depth - d_gt) / d_gt)[valid])
-    return FlowDepthErrors(*(float(np.mean(np.concatenate(x))) for x in (epe, zero, absrel)))
+            true_len = np.linalg.norm(gt, axis=0)
+            long = valid & (true_len > LONG_BLUR_PX)
+            long_true.append(true_len[long])
+            long_pred.append(np.linalg.norm(flow, axis=0)[long])
+    means = (float(np.mean(np.concatenate(x))) for x in (epe, zero, absrel))
+    medians = (float(np.median(np.concatenate(x))) if sum(map(len, x)) else None for x in (long_true, long_pred))
+    return FlowDepthErrors(*means, *medians)
 
 
 @dataclass
@@ -163,6 +174,32 @@ def velocity_errors(estimates: list[list[Estimate]], sequences: list[Sequence]) 
     )
 
 
+def magnitude_ratio(estimates: list[list[Estimate]], sequences: list[Sequence]) -> float:
+    """Median |w_est| / |w_true| over frames with |w_true| > MAGNITUDE_MIN_ANGULAR (1: the right size)."""
+    ratios = [
+        np.linalg.norm(e.angular_velocity) / np.linalg.norm(w)
+        for ests, seq in zip(estimates, sequences, strict=True)
+        for e in ests
+        if np.linalg.norm(w := seq.frames[e.frame_index].sample.angular_velocity) > MAGNITUDE_MIN_ANGULAR
+    ]
+    return float(np.median(ratios)) if ratios else float("nan")
+
+
+def by_exposure(estimates: list[list[Estimate]], sequences: list[Sequence]) -> list[dict]:
+    """The angular figures per exposure group of EXPOSURE_GROUPS_MS (groups without a sequence left out)."""
+    groups = []
+    for lo, hi in EXPOSURE_GROUPS_MS:
+        idx = [i for i, s in enumerate(sequences) if lo <= 1000 * s.exposure_time < hi]
+        if not idx:
+            continue
+        ests, seqs = [estimates[i] for i in idx], [sequences[i] for i in idx]
+        w = velocity_errors(ests, seqs).angular
+        groups.append({"exposure_ms": [lo, hi], "sequences": len(idx), "angular_rmse_ratio": w.rmse_ratio.tolist(),
+                       "sign_accuracy": w.sign_accuracy, "sign_compared": w.sign_compared,
+                       "angular_magnitude_ratio": magnitude_ratio(ests, seqs)})
+    return groups
+
+
 def validate(
     model_path: str | Path, count: int, frames: int, threads: int = 2, split: str = "validation",
     config: PipelineConfig | None = None,
@@ -184,7 +221,8 @@ def validate(
               "first_seed": SPLITS[split], "config": dataclasses.asdict(base), "presets": [s.preset for s in sequences],
               "exposures_s": [round(s.exposure_time, 4) for s in sequences], "render_seconds": round(render_s, 1),
               "inference_ms_median": 1000 * float(np.median(recorded.seconds)),
-              "flow_epe_px": fd.epe, "flow_epe_zero_px": fd.epe_zero, "depth_absrel": fd.depth_absrel}
+              "flow_epe_px": fd.epe, "flow_epe_zero_px": fd.epe_zero, "depth_absrel": fd.depth_absrel,
+              "long_blur_true_px": fd.long_blur_true_px, "long_blur_predicted_px": fd.long_blur_predicted_px}
     for name, ests in (("model", model_est), ("oracle", oracle_est)):
         v = velocity_errors(ests, sequences)
         result[name + "_velocity"] = {
@@ -193,6 +231,8 @@ def validate(
             "angular_normalised_error_rms": v.angular_normalised_rms.tolist(),
             "linear_normalised_error_rms": v.linear_normalised_rms.tolist(),
             "calibrated_covariance_scale": base.covariance_scale * v.covariance_factor,
+            "angular_magnitude_ratio": magnitude_ratio(ests, sequences),
+            "by_exposure": by_exposure(ests, sequences),
         }
     return result
 
@@ -221,6 +261,8 @@ def markdown_table(result: dict) -> str:
         return (f"| {name} | {fmt(w['rmse'])} | {fmt(w['rmse_ratio'])} | {fmt(lin['rmse'])} | "
                 f"{fmt(lin['rmse_ratio'])} | {sign} |")
 
+    long_blur = "none" if result["long_blur_true_px"] is None else (
+        f"median true length {result['long_blur_true_px']:.1f} px, predicted {result['long_blur_predicted_px']:.1f} px")
     zero_w = " / ".join(f"{x:.3f}" for x in result["model_velocity"]["angular"]["rmse_zero_velocity"])
     zero_v = " / ".join(f"{x:.3f}" for x in result["model_velocity"]["linear"]["rmse_zero_velocity"])
     lines = [
@@ -231,6 +273,7 @@ def markdown_table(result: dict) -> str:
         f"- flow end-point error (sign-invariant, output grid): **{result['flow_epe_px']:.2f} px** "
         f"(zero prediction: {result['flow_epe_zero_px']:.2f} px)",
         f"- depth AbsRel: **{result['depth_absrel']:.3f}**",
+        f"- cells with a true blur over {LONG_BLUR_PX:g} px: {long_blur}",
         f"- zero-velocity RMSE: w x/y/z {zero_w} rad/s, v x/y/z {zero_v} m/s",
         f"- inference: {result['inference_ms_median']:.1f} ms median (onnxruntime, CPU)",
         "",
@@ -244,7 +287,23 @@ def markdown_table(result: dict) -> str:
         + " / ".join(f"{x:.2f}" for x in result["model_velocity"]["angular_normalised_error_rms"])
         + ", v x/y/z " + " / ".join(f"{x:.2f}" for x in result["model_velocity"]["linear_normalised_error_rms"])
         + f"; covariance_scale that calibrates it: {result['model_velocity']['calibrated_covariance_scale']:.3g}",
+        "",
+        f"By exposure time (median |w_est| / |w_true| over frames with |w_true| > {MAGNITUDE_MIN_ANGULAR:g} rad/s; "
+        "1 = the right size):",
+        "",
+        "| exposure (ms) | sequences | model w ratio x/y/z | model sign accuracy | model magnitude ratio "
+        "| oracle magnitude ratio |",
+        "|---|---|---|---|---|---|",
     ]
+    for model, oracle in zip(result["model_velocity"]["by_exposure"], result["oracle_velocity"]["by_exposure"],
+                             strict=True):
+        lo, hi = model["exposure_ms"]
+        sign = "n/a" if model["sign_accuracy"] is None else \
+            f"{100 * model['sign_accuracy']:.1f} % (n={model['sign_compared']})"
+        lines.append(f"| {lo:g}-{hi:g} | {model['sequences']} | "
+                     + " / ".join(f"{x:.3f}" for x in model["angular_rmse_ratio"])
+                     + f" | {sign} | {model['angular_magnitude_ratio']:.2f} "
+                     f"| {oracle['angular_magnitude_ratio']:.2f} |")
     return "\n".join(lines)
 
 
