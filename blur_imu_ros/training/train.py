@@ -44,8 +44,9 @@ class TrainConfig:
     weight_decay: float = 1e-4
     warmup_steps: int = 300
     threads: int = 2
-    # Learned layers in bfloat16 autocast (CPU): ~1.5x the steps/s where the CPU has AVX512-BF16/AMX;
-    # the fixed structure-tensor features, losses and the pose solve stay float32.
+    # Learned layers in bfloat16 autocast (CPU, AVX512-BF16/AMX): 1.45x the steps/s on one thread here,
+    # ~1.15x on two (batch preparation is then a larger share); structure-tensor features, losses and
+    # the pose solve stay float32.
     bf16: bool = False
     seed: int = 0
     weight_orientation: float = 1.0
