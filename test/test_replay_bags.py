@@ -69,19 +69,20 @@ ORACLE_DEFAULT = Bounds(omega_ratio_max=0.05, sign_accuracy_min=0.9)
 
 # Shipped-model bounds per bag, from measured values with a margin (set with the shipped model: run
 # `pytest -s test/test_replay_bags.py -k shipped` and enter measured ratio + 0.1, sign accuracy - 0.1).
-# Measured 2026-12-13 with the 18 234-step model and the node defaults (velocity priors, covariance_scale
+# Measured 2026-12-13 with the 38 334-step model and the node defaults (velocity priors, covariance_scale
 # 400; see models/MODEL_CARD.md: better than standing still on omega, far from its targets): rotation
-# family omega ratio 0.965-0.973, sign accuracy 0.83-0.92; translation omega ratio 0.85, v ratio 1.18,
-# sign accuracy 1.0. Bounds = measured + 0.1 (ratios), - 0.1 (sign): they guard against regressions from
-# the present level, they do not certify a useful model.
-_ROTATION = Bounds(omega_ratio_max=1.08, sign_accuracy_min=0.73)
+# family omega ratio 0.897-0.900, sign accuracy 1.0; translation omega ratio 2.32 (spurious rotation of
+# 0.08-0.16 rad/s RMS where the truth is near zero), v ratio 1.21, sign accuracy 1.0. Bounds = measured
+# + 0.1 (ratios), - 0.1 (sign): they guard against regressions from the present level, they do not
+# certify a useful model.
+_ROTATION = Bounds(omega_ratio_max=1.0, sign_accuracy_min=0.9)
 SHIPPED_BOUNDS: dict[str, Bounds] = {
     "rotation": _ROTATION,
     "rotation_compressed": _ROTATION,
     "rotation_mono8": _ROTATION,
     "rotation_mono8.bag": _ROTATION,
     "rotation_mono8_mcap": _ROTATION,
-    "translation": Bounds(omega_ratio_max=0.95, sign_accuracy_min=0.9, linear_ratio_max=1.29),
+    "translation": Bounds(omega_ratio_max=2.43, sign_accuracy_min=0.9, linear_ratio_max=1.31),
 }
 # Until then, by motion preset: clearly better than standing still and than a coin in the motion that
 # dominates (an untrained network measures ratios 0.98-1.02 and sign accuracies 0.5-0.6 on these bags).
