@@ -123,9 +123,9 @@ def flow_depth_errors(recorded: RecordingModel, sequences: list[Sequence]) -> Fl
             d_gt = pooled(s.depth, stride)
             err = np.minimum(np.linalg.norm(flow - gt, axis=0), np.linalg.norm(flow + gt, axis=0))
             epe.append(err[valid])
-            zero.append(np.linalg.norm(gt, axis=0)[valid])
-            absrel.append((np.abs(depth - d_gt) / d_gt)[valid])
             true_len = np.linalg.norm(gt, axis=0)
+            zero.append(true_len[valid])
+            absrel.append((np.abs(depth - d_gt) / d_gt)[valid])
             long = valid & (true_len > LONG_BLUR_PX)
             long_true.append(true_len[long])
             long_pred.append(np.linalg.norm(flow, axis=0)[long])
@@ -251,20 +251,29 @@ def pipeline_config(settings: list[str]) -> PipelineConfig:
     return config
 
 
+def _axes(values, digits: int = 3) -> str:
+    """x / y / z figures of a table cell."""
+    return " / ".join(f"{x:.{digits}f}" for x in values)
+
+
+def _sign(figures: dict) -> str:
+    """The sign-accuracy cell of a dict with sign_accuracy (None: no frame compared) and sign_compared."""
+    if figures["sign_accuracy"] is None:
+        return "n/a"
+    return f"{100 * figures['sign_accuracy']:.1f} % (n={figures['sign_compared']})"
+
+
 def markdown_table(result: dict) -> str:
     """The validation table of the model card."""
     def row(name: str, key: str) -> str:
-        v = result[key]
-        w, lin = v["angular"], v["linear"]
-        sign = "n/a" if w["sign_accuracy"] is None else f"{100 * w['sign_accuracy']:.1f} % (n={w['sign_compared']})"
-        fmt = lambda xs: " / ".join(f"{x:.3f}" for x in xs)  # noqa: E731
-        return (f"| {name} | {fmt(w['rmse'])} | {fmt(w['rmse_ratio'])} | {fmt(lin['rmse'])} | "
-                f"{fmt(lin['rmse_ratio'])} | {sign} |")
+        w, lin = result[key]["angular"], result[key]["linear"]
+        return (f"| {name} | {_axes(w['rmse'])} | {_axes(w['rmse_ratio'])} | {_axes(lin['rmse'])} | "
+                f"{_axes(lin['rmse_ratio'])} | {_sign(w)} |")
 
     long_blur = "none" if result["long_blur_true_px"] is None else (
         f"median true length {result['long_blur_true_px']:.1f} px, predicted {result['long_blur_predicted_px']:.1f} px")
-    zero_w = " / ".join(f"{x:.3f}" for x in result["model_velocity"]["angular"]["rmse_zero_velocity"])
-    zero_v = " / ".join(f"{x:.3f}" for x in result["model_velocity"]["linear"]["rmse_zero_velocity"])
+    zero_w = _axes(result["model_velocity"]["angular"]["rmse_zero_velocity"])
+    zero_v = _axes(result["model_velocity"]["linear"]["rmse_zero_velocity"])
     lines = [
         f"Validation: {result['sequences']} sequences x {result['frames_per_sequence']} frames at 30 Hz, "
         f"{result.get('split', 'validation')} split, seeds {result['first_seed']}.., "
@@ -284,8 +293,8 @@ def markdown_table(result: dict) -> str:
         row("oracle (GT flow + depth)", "oracle_velocity"),
         "",
         "Covariance check (RMS of error / reported stddev, 1 = honest): w x/y/z "
-        + " / ".join(f"{x:.2f}" for x in result["model_velocity"]["angular_normalised_error_rms"])
-        + ", v x/y/z " + " / ".join(f"{x:.2f}" for x in result["model_velocity"]["linear_normalised_error_rms"])
+        + _axes(result["model_velocity"]["angular_normalised_error_rms"], 2)
+        + ", v x/y/z " + _axes(result["model_velocity"]["linear_normalised_error_rms"], 2)
         + f"; covariance_scale that calibrates it: {result['model_velocity']['calibrated_covariance_scale']:.3g}",
         "",
         f"By exposure time (median |w_est| / |w_true| over frames with |w_true| > {MAGNITUDE_MIN_ANGULAR:g} rad/s; "
@@ -298,12 +307,9 @@ def markdown_table(result: dict) -> str:
     for model, oracle in zip(result["model_velocity"]["by_exposure"], result["oracle_velocity"]["by_exposure"],
                              strict=True):
         lo, hi = model["exposure_ms"]
-        sign = "n/a" if model["sign_accuracy"] is None else \
-            f"{100 * model['sign_accuracy']:.1f} % (n={model['sign_compared']})"
-        lines.append(f"| {lo:g}-{hi:g} | {model['sequences']} | "
-                     + " / ".join(f"{x:.3f}" for x in model["angular_rmse_ratio"])
-                     + f" | {sign} | {model['angular_magnitude_ratio']:.2f} "
-                     f"| {oracle['angular_magnitude_ratio']:.2f} |")
+        lines.append(f"| {lo:g}-{hi:g} | {model['sequences']} | {_axes(model['angular_rmse_ratio'])} | "
+                     f"{_sign(model)} | {model['angular_magnitude_ratio']:.2f} | "
+                     f"{oracle['angular_magnitude_ratio']:.2f} |")
     return "\n".join(lines)
 
 
