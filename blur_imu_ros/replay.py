@@ -322,7 +322,8 @@ def replay(options: ReplayOptions, model: FlowDepthModel | None = None) -> Repla
             problem = str(exc).split(" (config:")[0]
             raise ReplayError(f"{problem}; check --exposure-time and the bag's metadata") from None
         model_path = opt.model or (Path(settings.model_path) if settings.model_path else None)
-        threads = opt.num_threads if opt.num_threads is not None else settings.num_threads
+        # Frames run one after another here: give the one network run the threads of all the node's workers.
+        threads = opt.num_threads if opt.num_threads is not None else settings.num_threads * settings.inference_workers
         vimu = VisualImu(config=config, model_path=model_path, providers=settings.providers, num_threads=threads,
                          model=model)
 
@@ -591,7 +592,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start", type=float, default=0.0, help="skip this many seconds from the bag's start")
     p.add_argument("--duration", type=float, default=None, help="replay only this many seconds")
     p.add_argument("--model", type=Path, default=None, help="ONNX model (default: params model_path, else shipped)")
-    p.add_argument("--num-threads", type=int, default=None, help="onnxruntime threads (default: params, else 2)")
+    p.add_argument("--num-threads", type=int, default=None,
+                   help="onnxruntime threads (default: the params' num_threads x inference_workers)")
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--debug", action="store_true", help="show tracebacks of errors")

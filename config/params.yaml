@@ -8,8 +8,10 @@ blur_imu_node:
     model_path: ""
     # onnxruntime execution providers in order of preference (CPU is always the last fallback)
     providers: ["CPUExecutionProvider"]
-    # onnxruntime intra-op threads (0: onnxruntime's default) (range [0, 256])
-    num_threads: 2
+    # onnxruntime intra-op threads per inference thread (0: onnxruntime's default) (range [0, 256])
+    num_threads: 1
+    # threads that run the network and the solve on the newest frames at the same time (one per core) (range [1, 64])
+    inference_workers: 2
     # --- Inputs (image_transport and qos_reliability are read-only)
     # subscribe to 'image' (raw) or 'image/compressed' (jpeg/png) (raw | compressed; read-only)
     image_transport: "raw"

@@ -6,6 +6,7 @@ import ast
 import math
 import sys
 import threading
+import time
 import types
 from dataclasses import fields, replace
 from pathlib import Path
@@ -42,11 +43,43 @@ class RecordingImu(VisualImu):
         super().__init__(**kwargs)
         self.pushed: list[int] = []
         self.push_threads: set[int] = set()
+        self.pushing = 0
+        self.most_pushing_at_once = 0
 
     def push_frame(self, frame):
+        self.pushing += 1
+        self.most_pushing_at_once = max(self.most_pushing_at_once, self.pushing)
         self.pushed.append(frame.index)
         self.push_threads.add(threading.get_ident())
-        return super().push_frame(frame)
+        time.sleep(0.001)  # widen the window in which a second pushing thread would overlap
+        try:
+            return super().push_frame(frame)
+        finally:
+            self.pushing -= 1
+
+
+class GatedModel(KnownMotionModel):
+    """KnownMotionModel whose k-th run waits for gates[k]; counts the runs in progress at once."""
+
+    def __init__(self, runs: int) -> None:
+        super().__init__()
+        self.gates = [threading.Event() for _ in range(runs)]
+        self.started = [threading.Event() for _ in range(runs)]
+        self._lock = threading.Lock()
+        self.running = 0
+        self.most_running_at_once = 0
+
+    def run(self, image):
+        with self._lock:
+            k = self.calls
+            self.calls += 1
+            self.running += 1
+            self.most_running_at_once = max(self.most_running_at_once, self.running)
+        self.started[k].set()
+        self.gates[k].wait(10.0)
+        with self._lock:
+            self.running -= 1
+        return self.flow.copy(), self.depth.copy()
 
 
 class Sink:
@@ -85,12 +118,12 @@ NO_PRIOR = dict(linear_velocity_prior=0.0, angular_velocity_prior=0.0)
 class Rig:
     """A worker around a RecordingImu with a KnownMotionModel."""
 
-    def __init__(self, **config) -> None:
-        self.model = KnownMotionModel()
+    def __init__(self, workers: int = 1, model: KnownMotionModel | None = None, **config) -> None:
+        self.model = model or KnownMotionModel()
         self.vimu = RecordingImu(config=PipelineConfig(exposure_time=TAU, max_frame_gap=0.3, **config),
                                  model=self.model)
         self.sink = Sink()
-        self.worker = InferenceWorker(self.vimu, self.sink)
+        self.worker = InferenceWorker(self.vimu, self.sink, workers=workers)
         self.worker.start()
 
     def submit(self, i: int, new_stream: str = "", wait: bool = False) -> None:
@@ -105,8 +138,8 @@ class Rig:
 def rig():
     made: list[Rig] = []
 
-    def build(**config) -> Rig:
-        made.append(Rig(**config))
+    def build(workers: int = 1, model: KnownMotionModel | None = None, **config) -> Rig:
+        made.append(Rig(workers, model, **config))
         return made[-1]
 
     yield build
@@ -138,7 +171,7 @@ def test_worker_infers_the_newest_frame_and_pushes_skipped_ones_in_arrival_order
     assert r.sink.of("dropped") == [1, 2]
     assert r.sink.of("inferred") == [0, 3]
     assert r.vimu.pushed == [0, 1, 2, 3]
-    assert r.vimu.push_threads == {r.worker._thread.ident}
+    assert r.vimu.push_threads == {r.worker.threads[0].ident}
     assert [e.frame_index for e in r.sink.received] == [0, 3]
     assert r.vimu.stats.frames_without_motion == 2
     assert r.worker.stats.max_pick_lag == 0 and r.worker.stats.dropped == 2 and r.worker.stats.peak_backlog == 3
@@ -168,6 +201,50 @@ def test_previous_only_mode_pushes_each_frame_after_its_inference(rig) -> None:
     assert [k for k, _ in r.sink.events] == ["inferred", "estimate"] * 3
     assert r.vimu.pushed == [0, 1, 2]
     assert all(_matches_known_motion(e) for e in r.sink.received)
+
+
+def test_two_workers_infer_two_frames_at_once_and_still_resolve_them_in_arrival_order(rig) -> None:
+    model = GatedModel(runs=2)
+    r = rig(workers=2, model=model)
+    r.submit(0)
+    assert model.started[0].wait(5)
+    r.submit(1)  # the second thread takes it while frame 0 is still inferred
+    assert model.started[1].wait(5)
+    assert model.most_running_at_once == 2
+    model.gates[1].set()  # frame 1 finishes first ...
+    assert wait_until(lambda: r.sink.of("inferred") == [1], 5)
+    assert r.sink.of("estimate") == []  # ... but frame 0's estimate needs frame 0's motion
+    model.gates[0].set()
+    assert wait_until(lambda: r.sink.of("estimate") == [0, 1], 5)  # frame 1's once the stream went idle
+    assert r.sink.of("inferred") == [1, 0] and r.sink.of("dropped") == []
+    assert r.vimu.pushed == [0, 1] and r.vimu.stats.frames_without_motion == 0
+    assert all(_matches_known_motion(e) for e in r.sink.received)
+
+
+@pytest.mark.parametrize("mode", ["three_frame", "previous_only"])
+def test_two_workers_under_load_push_every_frame_once_in_order_one_thread_at_a_time(rig, mode) -> None:
+    r = rig(workers=2, model=KnownMotionModel(delay=0.03), disambiguation=mode)
+    frames = 40
+    for i in range(frames):
+        r.submit(i)
+        time.sleep(0.004)  # frames come faster than two threads infer them: some are skipped
+    assert r.worker.wait_idle(10)
+    assert wait_until(lambda: r.sink.ended, 5)  # the idle stream ends, publishing its last frame
+    stats = r.worker.stats
+    assert r.vimu.pushed == list(range(frames))
+    assert r.vimu.most_pushing_at_once == 1
+    published = r.sink.of("estimate")
+    assert published == sorted(set(published)) == sorted(r.sink.of("inferred"))
+    assert stats.inferred == len(published) and stats.dropped == frames - stats.inferred
+    assert 0 < stats.dropped < frames - 2
+    assert r.vimu.stats.frames_without_motion == stats.dropped
+    assert all(_matches_known_motion(e) for e in r.sink.received)
+
+
+def test_worker_count_must_be_positive() -> None:
+    vimu = VisualImu(config=PipelineConfig(exposure_time=TAU), model=KnownMotionModel())
+    with pytest.raises(ValueError, match="workers=0: give the number of inference threads"):
+        InferenceWorker(vimu, Sink(), workers=0)
 
 
 def test_worker_survives_a_model_that_returns_nan(rig) -> None:

@@ -109,7 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder of recorded bags (default: test/data of the source checkout)")
     p.add_argument("--sections", default=",".join(SECTIONS),
                    help=f"comma-separated subset of {','.join(SECTIONS)} (default: all)")
-    p.add_argument("--threads", type=int, default=2, help="onnxruntime threads (as the node's num_threads)")
+    p.add_argument("--threads", type=int, default=2,
+                   help="onnxruntime threads of the one-frame-at-a-time measurements (stage costs, scaling, "
+                   "accuracy); the DDS runs use the node's defaults")
     p.add_argument("--sequences", type=int, help="rendered validation sequences (default 4; quick 2)")
     p.add_argument("--frames", type=int, help="frames per rendered sequence (default 20; quick 4)")
     p.add_argument("--size", type=_size, help="rendered frame size HxW (default 240x320; quick 96x128)")
@@ -264,15 +266,18 @@ def scaling_section(report: Report, s: Settings, runner, frames, intrinsics) -> 
 
 
 def dds_section(report: Report, s: Settings, args: argparse.Namespace, model_path: Path) -> None:
+    from ..ros.parameters import defaults
     from .scripts import node_over_dds, node_table
 
+    node = defaults()  # the node runs with its own defaults: num_threads onnxruntime threads per worker
+    threads, workers = node["num_threads"], node["inference_workers"]
     frames = {r: max(2, round(r * s.dds_seconds)) for r in s.dds_rates}
     _log(f"DDS: {', '.join(f'{frames[r]} frames at {r:g} Hz' for r in s.dds_rates)}")
-    results = node_over_dds(model_path, s.dds_rates, frames, args.threads)
+    results = node_over_dds(model_path, s.dds_rates, frames, threads, workers)
     if s.dds_memory_frames > 0:
         _log(f"DDS memory run: {s.dds_memory_frames} frames at {s.dds_memory_rate:g} Hz")
         memory = node_over_dds(model_path, (s.dds_memory_rate,), {s.dds_memory_rate: s.dds_memory_frames},
-                               args.threads)
+                               threads, workers)
         memory_text = (f"Memory over a long run ({s.dds_memory_frames} frames at {s.dds_memory_rate:g} Hz; RSS "
                        "growth = at end vs after 100 frames):")
     else:
@@ -280,7 +285,8 @@ def dds_section(report: Report, s: Settings, args: argparse.Namespace, model_pat
         memory_text = "No separate memory run (--dds-memory-frames 0): RSS growth above is over the last run."
     report.add("## Through DDS (node process, 640x480 rgb8)",
                "bench/bench_node.py's measurement: per run a fresh node (python -m blur_imu_ros.ros.node, reliable "
-               f"QoS, three_frame, {args.threads} onnxruntime threads) fed image + camera_info by a publisher "
+               f"QoS, three_frame, the node's defaults: {workers} inference threads with {threads} onnxruntime "
+               "thread(s) each) fed image + camera_info by a publisher "
                "process; this process listens to twist_with_covariance. Latency: image stamp (publication time) "
                "to estimate received (three_frame estimates wait for the next frame). Frames without estimate: "
                "skipped while inference was busy, or lost in transport. CPU: node process, in cores.",

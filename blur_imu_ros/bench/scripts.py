@@ -66,11 +66,12 @@ def run_script(name: str, args: list[str]) -> tuple[int, str]:
     return done.returncode, text
 
 
-def node_over_dds(model: Path, rates: tuple[float, ...], frames: dict[float, int], threads: int,
+def node_over_dds(model: Path, rates: tuple[float, ...], frames: dict[float, int], threads: int, workers: int,
                   disambiguation: str = "three_frame", qos: str = "reliable") -> list[dict]:
     """bench/bench_node.py's measurement (a fresh node and publisher process per run) at each rate.
 
-    frames: frames to send per rate. Returns its result dicts (rate, sent, estimates, output_hz, p50_ms,
+    frames: frames to send per rate; threads, workers: the node's num_threads and inference_workers.
+    Returns its result dicts (rate, sent, estimates, output_hz, p50_ms,
     p99_ms, first/last_quarter_p50_ms, cpu_cores, rss_100_mib, rss_end_mib, dropped, received_by_node ...).
     """
     bench_node = load_script("bench_node.py")
@@ -78,7 +79,7 @@ def node_over_dds(model: Path, rates: tuple[float, ...], frames: dict[float, int
     with tempfile.TemporaryDirectory(prefix="blur_imu_bench_ros_log_") as log_dir:
         for rate in rates:
             args = argparse.Namespace(model=str(model), frames=int(frames[rate]), disambiguation=disambiguation,
-                                      num_threads=threads, qos=qos)
+                                      num_threads=threads, workers=workers, qos=qos)
             try:
                 results.append(bench_node.run_rate(args, rate, log_dir))
             except SystemExit as exc:  # bench_node reports a node that did not start this way

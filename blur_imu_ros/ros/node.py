@@ -141,7 +141,7 @@ class BlurImuNode(Node):
         core_log.setLevel(logging.INFO)
         core_log.propagate = False
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.worker = InferenceWorker(self.vimu, self)
+        self.worker = InferenceWorker(self.vimu, self, workers=s.inference_workers)
         self.worker.start()
         self.create_timer(s.diagnostic_period, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
         meta = model.metadata
@@ -289,7 +289,7 @@ class BlurImuNode(Node):
             self.monitor.estimate(latency, estimate.ambiguous, estimate.residual_rms)
 
     def inferred(self, submission: Submission) -> None:
-        self.monitor.inference(self.worker.stats.last_inference_s)
+        self.monitor.inference(submission.inference_s)
         outputs = self.tap.last()
         if not self.settings.publish_debug or outputs is None or self._flow_pub is None:
             return

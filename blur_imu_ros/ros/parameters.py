@@ -48,8 +48,11 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("providers", ["CPUExecutionProvider"],
               "onnxruntime execution providers in order of preference (CPU is always the last fallback)",
               read_only=True),
-    ParamSpec("num_threads", 2, "onnxruntime intra-op threads (0: onnxruntime's default)", read_only=True,
-              limits=(0, 256)),
+    ParamSpec("num_threads", 1, "onnxruntime intra-op threads per inference thread (0: onnxruntime's default)",
+              read_only=True, limits=(0, 256)),
+    ParamSpec("inference_workers", 2,
+              "threads that run the network and the solve on the newest frames at the same time (one per core)",
+              read_only=True, limits=(1, 64)),
     # inputs (read-only: they choose subscriptions)
     ParamSpec("image_transport", "raw", "subscribe to 'image' (raw) or 'image/compressed' (jpeg/png)",
               read_only=True, choices=IMAGE_TRANSPORTS),
@@ -141,6 +144,7 @@ class NodeSettings:
     model_path: str
     providers: tuple[str, ...]
     num_threads: int
+    inference_workers: int
     image_transport: str
     qos_reliability: str
     max_image_pixels: int
@@ -186,6 +190,7 @@ def settings_from(values: Mapping[str, Any]) -> NodeSettings:
         model_path=str(values["model_path"]),
         providers=providers,
         num_threads=int(values["num_threads"]),
+        inference_workers=int(values["inference_workers"]),
         image_transport=values["image_transport"],
         qos_reliability=values["qos_reliability"],
         max_image_pixels=int(values["max_image_pixels"]),

@@ -1,16 +1,20 @@
 """Real-time scheduling of the pipeline: inference on the newest frame, the ring buffer in arrival order.
 
 The node's image callback prepares every frame (:meth:`VisualImu.prepare`, cheap) and hands it to
-:meth:`InferenceWorker.submit`, which never blocks. One worker thread runs
-:meth:`VisualImu.estimate_motion` on the newest submitted frame whenever it is free; a frame superseded
-while it waited is skipped for inference (counted as dropped) but still goes into the ring buffer as a
-neighbour with no motion. The worker thread is the only caller of :meth:`VisualImu.push_frame`; frames
-enter it strictly in arrival order, each once every earlier frame is settled (inferred, failed or
-skipped). In ``three_frame`` mode a frame is pushed as soon as its predecessors are settled, before its
-own inference: pushing it resolves the previous frame, whose direction check needs only this frame's
+:meth:`InferenceWorker.submit`, which never blocks. ``workers`` threads (one by default) run
+:meth:`VisualImu.estimate_motion` on the newest submitted frame whenever one of them is free; a frame
+superseded while it waited is skipped for inference (counted as dropped) but still goes into the ring
+buffer as a neighbour with no motion. Two threads with one onnxruntime thread each keep both cores of
+a small machine busy where one thread with two onnxruntime threads leaves one idle during the solve
+(numpy, mostly single-threaded): more frames per second, each a little slower.
+
+One thread at a time pushes frames into the ring buffer (:meth:`VisualImu.push_frame`), strictly in
+arrival order, each once every earlier frame is settled (inferred, failed or skipped). In
+``three_frame`` mode a frame is pushed as soon as its predecessors are settled, before its own
+inference ends: pushing it resolves the previous frame, whose direction check needs only this frame's
 gray copy, so that estimate leaves one frame interval after its image instead of one interval plus an
-inference. After ``max_frame_gap`` without a new frame the worker ends the stream
-(:meth:`VisualImu.finish`), so the last frame of a stream is published too.
+inference. After ``max_frame_gap`` without a new frame the stream ends (:meth:`VisualImu.finish`), so
+the last frame of a stream is published too.
 
 ROS-free; the node passes a :class:`WorkerSink` that publishes.
 """
@@ -42,10 +46,15 @@ class Submission:
     new_stream: str = ""  # reason to end the current stream before this frame, or ''
     received: float = field(default_factory=time.monotonic)  # s, monotonic clock
     settled: bool = False
+    inference_s: float = 0.0  # network + solve time of this frame (0 until inferred)
 
 
 class WorkerSink(Protocol):
-    """Where the worker's results go: on the worker thread, except ``dropped`` (on the submitting thread)."""
+    """Where the worker's results go: on a worker thread, except ``dropped`` (on the submitting thread).
+
+    ``estimates`` and ``stream_ended`` come from one thread at a time, in stream order; ``inferred`` and
+    ``failed`` from the thread that ran the frame, possibly at the same time as the others.
+    """
 
     def estimates(self, results: list[tuple[Estimate, Submission]]) -> None: ...
 
@@ -75,9 +84,13 @@ class WorkerStats:
 
 
 class InferenceWorker:
-    """One thread that runs the network on the newest frame and feeds the ring buffer in arrival order."""
+    """Threads that run the network on the newest frames and feed the ring buffer in arrival order."""
 
-    def __init__(self, vimu: VisualImu, sink: WorkerSink, *, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self, vimu: VisualImu, sink: WorkerSink, *, workers: int = 1, clock: Callable[[], float] = time.monotonic
+    ) -> None:
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise ValueError(f"workers={workers!r}: give the number of inference threads, >= 1")
         self.vimu = vimu
         self.sink = sink
         self.stats = WorkerStats()
@@ -85,26 +98,33 @@ class InferenceWorker:
         self._cond = threading.Condition()
         self._arrivals: deque[Submission] = deque()  # received, not yet pushed; arrival order
         self._pending: Submission | None = None  # the newest frame, waiting for inference
-        self._busy = False  # the worker holds frames (pushing or inferring)
+        self._busy = 0  # threads holding work (pushing or inferring)
+        self._pushing = False  # a thread is moving frames into the ring buffer (one at a time)
+        self._last_pushed: Submission | None = None  # the frame that entered the ring buffer last
         self._newest_index = -1
         self._stop = False
         self._last_arrival = clock()
         self._pipeline = threading.Lock()  # guards the VisualImu ring buffer and config
         self._stream_open = False  # frames pushed since the last finish/reset
         self._by_index: dict[int, Submission] = {}  # pushed frames that can still be resolved
-        self._thread = threading.Thread(target=self._run, name="blur_imu_inference", daemon=True)
+        self.threads = [
+            threading.Thread(target=self._run, name=f"blur_imu_inference_{k}", daemon=True) for k in range(workers)
+        ]
 
     # --------------------------------------------------------------- any thread
     def start(self) -> None:
-        self._thread.start()
+        for thread in self.threads:
+            thread.start()
 
     def stop(self, timeout: float = 5.0) -> None:
-        """Stop the thread (an inference in progress finishes first); pending frames are discarded."""
+        """Stop the threads (inferences in progress finish first); pending frames are discarded."""
         with self._cond:
             self._stop = True
             self._cond.notify_all()
-        if self._thread.is_alive():
-            self._thread.join(timeout)
+        deadline = time.monotonic() + timeout
+        for thread in self.threads:
+            if thread.is_alive():
+                thread.join(max(deadline - time.monotonic(), 0.0))
 
     def submit(self, submission: Submission) -> None:
         """Queue a prepared frame (O(1), never blocks on inference); supersedes a frame still waiting."""
@@ -159,34 +179,54 @@ class InferenceWorker:
         submission.settled = True
         submission.frame.tensor = _RELEASED
 
+    def _head_pushable(self, three_frame: bool) -> bool:
+        """Whether the oldest arrival may enter the ring buffer now (called with the condition held).
+
+        In three_frame mode once the frame pushed before it is settled, whatever its own state (waiting,
+        being inferred or settled): pushing it resolves that earlier frame, which needs its motion, and
+        only its gray copy. Otherwise once it is settled itself: pushing it resolves it.
+        """
+        if not self._arrivals:
+            return False
+        if three_frame:
+            return self._last_pushed is None or self._last_pushed.settled
+        return self._arrivals[0].settled
+
     def _pushable(self, three_frame: bool) -> list[Submission]:
-        """Pop the arrivals that may enter the ring buffer now (called with the condition held)."""
+        """Pop the arrivals that may enter the ring buffer now, in order (condition held, pushing role held)."""
         out: list[Submission] = []
-        while self._arrivals:
-            head = self._arrivals[0]
-            if not (head.settled or (three_frame and head is self._pending)):
-                break
-            out.append(self._arrivals.popleft())
+        while self._head_pushable(three_frame):
+            self._last_pushed = self._arrivals.popleft()
+            out.append(self._last_pushed)
         return out
 
-    def _next_work(self) -> tuple[list[Submission], Submission | None, bool] | None:
-        """Wait for work (condition held): frames to push, the frame to infer, whether to end an idle stream."""
+    def _stream_idle(self) -> bool:
+        """Nothing left to push or to infer, so the stream can end (condition held)."""
+        settled = self._last_pushed is None or self._last_pushed.settled
+        return not self._arrivals and not self._pushing and settled
+
+    def _next_work(self) -> tuple[bool, Submission | None, bool] | None:
+        """Wait for work (condition held): whether to push (the pushing role is then this thread's), the
+        frame to infer, whether to end an idle stream (with the pushing role); None when stopping."""
         while not self._stop:
-            batch = self._pushable(self.vimu.config.disambiguation == "three_frame")
+            three_frame = self.vimu.config.disambiguation == "three_frame"
+            push = not self._pushing and self._head_pushable(three_frame)
             job = self._pending
             if job is not None:
                 self.stats.max_pick_lag = max(self.stats.max_pick_lag, self._newest_index - job.frame.index)
                 self._pending = None
-            if batch or job is not None:
-                return batch, job, False
-            if not self._stream_open:
+            if push or job is not None:
+                self._pushing = self._pushing or push
+                return push, job, False
+            if not self._stream_open or not self._stream_idle():
                 self._cond.wait()
                 continue
             idle_for = self._clock() - self._last_arrival
             gap = self.vimu.config.max_frame_gap
             if idle_for >= gap:
                 self._last_arrival = self._clock()
-                return [], None, True
+                self._pushing = True
+                return False, None, True
             self._cond.wait(gap - idle_for)
         return None
 
@@ -196,31 +236,52 @@ class InferenceWorker:
                 work = self._next_work()
                 if work is None:
                     return
-                self._busy = True
-            batch, job, end_stream = work
+                self._busy += 1
+            push, job, end_stream = work
             if end_stream:
                 self._finish_idle()
-            for submission in batch:
-                self._push(submission)
+                self._release_pushing()
+            if push:
+                self._drain()
             if job is not None:
                 self._infer(job)
             with self._cond:
                 if job is not None:
                     self._settle(job)
-                self._busy = False
+                self._busy -= 1
                 self._cond.notify_all()
+
+    def _drain(self) -> None:
+        """Push every frame that may enter the ring buffer, then give up the pushing role."""
+        while True:
+            with self._cond:
+                batch = self._pushable(self.vimu.config.disambiguation == "three_frame")
+                if not batch:
+                    self._pushing = False
+                    self._cond.notify_all()
+                    return
+            for submission in batch:
+                self._push(submission)
+
+    def _release_pushing(self) -> None:
+        with self._cond:
+            self._pushing = False
+            self._cond.notify_all()
 
     def _infer(self, job: Submission) -> None:
         t0 = time.perf_counter()
         try:
             self.vimu.estimate_motion(job.frame)
         except Exception as exc:  # a model output the solver cannot use must never stop the node
-            self.stats.failed += 1
+            with self._cond:
+                self.stats.failed += 1
             self._call(self.sink.failed, job, exc)
             return
-        self.stats.inferred += 1
-        self.stats.last_inference_s = time.perf_counter() - t0
-        self.stats.inference_s_total += self.stats.last_inference_s
+        job.inference_s = time.perf_counter() - t0
+        with self._cond:
+            self.stats.inferred += 1
+            self.stats.last_inference_s = job.inference_s
+            self.stats.inference_s_total += job.inference_s
         self._call(self.sink.inferred, job)
 
     def _push(self, submission: Submission) -> None:
