@@ -339,6 +339,7 @@ class BlurImuNode(Node):
                   else "fx/fy/cx/cy parameters" if s.fallback.is_set else "none")
         extra = [
             ("backlog (frames)", str(self.worker.backlog)),
+            ("inference threads", f"{len(self.worker.threads)} x {s.num_threads} onnxruntime thread(s)"),
             ("exposure time (s)", f"{s.config.exposure_time}"),
             ("disambiguation", s.config.disambiguation),
             ("intrinsics", source),
