@@ -168,8 +168,11 @@ class Player:
                 start_rec = message.recorded_ns if start_rec is None else start_rec
                 time.sleep(max(0.0, start_wall + (message.recorded_ns - start_rec) * 1e-9 - time.monotonic()))
                 if message.topic == self.image_topic:
-                    # never more than two frames ahead of the node's output (three_frame resolves one behind)
-                    wait_until(lambda n=images: len(self.got.twist_cov) >= n - 2, 10)
+                    # Frame n once frame n-2's estimate is out: three_frame publishes it when frame n-1 enters
+                    # the ring buffer, by then taken for inference, so frame n cannot supersede it however
+                    # slowly a loaded machine infers (the node would rightly drop it: one estimate per frame
+                    # needs a node that keeps up).
+                    wait_until(lambda n=images: len(self.got.twist_cov) >= n - 1, 10)
                     images += 1
                 self.pubs[message.topic].publish(bytes(message.raw))
         return images

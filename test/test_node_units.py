@@ -241,6 +241,27 @@ def test_two_workers_under_load_push_every_frame_once_in_order_one_thread_at_a_t
     assert all(_matches_known_motion(e) for e in r.sink.received)
 
 
+def test_a_camera_paced_by_the_estimates_loses_no_frame_with_two_workers(rig) -> None:
+    # Like a bag player that keeps two frames ahead: frame k + 2 is sent from the callback that publishes
+    # frame k's estimate, i.e. while a thread is still pushing frames into the ring buffer.
+    frames = 30
+    r = rig(workers=2, model=KnownMotionModel(delay=0.002))
+    sink_estimates = r.sink.estimates
+
+    def estimates_then_next_frame(results) -> None:
+        sink_estimates(results)
+        for est, _ in results:
+            if est.frame_index + 2 < frames:
+                r.submit(est.frame_index + 2)
+
+    r.sink.estimates = estimates_then_next_frame
+    r.submit(0, wait=True)  # the first two frames as the camera starts: 1 once 0 is inferred
+    r.submit(1)
+    assert wait_until(lambda: len(r.sink.received) == frames, 10), r.sink.events
+    assert r.worker.stats.dropped == 0 and r.sink.of("dropped") == []
+    assert r.sink.of("estimate") == list(range(frames))
+
+
 def test_worker_count_must_be_positive() -> None:
     vimu = VisualImu(config=PipelineConfig(exposure_time=TAU), model=KnownMotionModel())
     with pytest.raises(ValueError, match="workers=0: give the number of inference threads"):

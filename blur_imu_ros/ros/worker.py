@@ -211,10 +211,7 @@ class InferenceWorker:
         while not self._stop:
             three_frame = self.vimu.config.disambiguation == "three_frame"
             push = not self._pushing and self._head_pushable(three_frame)
-            job = self._pending
-            if job is not None:
-                self.stats.max_pick_lag = max(self.stats.max_pick_lag, self._newest_index - job.frame.index)
-                self._pending = None
+            job = self._take_pending()
             if push or job is not None:
                 self._pushing = self._pushing or push
                 return push, job, False
@@ -230,6 +227,13 @@ class InferenceWorker:
             self._cond.wait(gap - idle_for)
         return None
 
+    def _take_pending(self) -> Submission | None:
+        """The frame waiting for inference, now this thread's job (condition held); None if there is none."""
+        job, self._pending = self._pending, None
+        if job is not None:
+            self.stats.max_pick_lag = max(self.stats.max_pick_lag, self._newest_index - job.frame.index)
+        return job
+
     def _run(self) -> None:
         while True:
             with self._cond:
@@ -242,7 +246,7 @@ class InferenceWorker:
                 self._finish_idle()
                 self._release_pushing()
             if push:
-                self._drain()
+                job = self._drain(job)
             if job is not None:
                 self._infer(job)
             with self._cond:
@@ -251,15 +255,22 @@ class InferenceWorker:
                 self._busy -= 1
                 self._cond.notify_all()
 
-    def _drain(self) -> None:
-        """Push every frame that may enter the ring buffer, then give up the pushing role."""
+    def _drain(self, job: Submission | None) -> Submission | None:
+        """Push every frame that may enter the ring buffer, then give up the pushing role; returns the job.
+
+        A frame pushed while it still waits for inference becomes this thread's job if it has none: its
+        push publishes the previous frame's estimate, on which a paced camera (or a bag player) may send
+        the next frame at once, which would otherwise supersede it before another thread took it.
+        """
         while True:
             with self._cond:
                 batch = self._pushable(self.vimu.config.disambiguation == "three_frame")
                 if not batch:
                     self._pushing = False
                     self._cond.notify_all()
-                    return
+                    return job
+                if job is None and any(submission is self._pending for submission in batch):
+                    job = self._take_pending()
             for submission in batch:
                 self._push(submission)
 
