@@ -407,10 +407,11 @@ def test_ctrl_c_leaves_a_readable_bag_csv_and_metrics_of_the_part_processed(
     out, table, rep = work / "interrupted", work / "interrupted.csv", work / "interrupted_report"
     options = ReplayOptions(input=bag, image_topic=IMAGE, output=out, csv=table, report=rep, progress=False,
                             gt_imu_topic="/ground_truth/imu")
+    before = signal.getsignal(signal.SIGINT)  # default_int_handler, or SIG_IGN when pytest runs in the background
     result = replay(options, model=_InterruptAfter(model_path, 6))
     assert result.status == "interrupted" and result.exit_code == 130
     metrics = json.loads((rep / "metrics.json").read_text())
     assert metrics["status"] == "interrupted"
     assert metrics["frames_in"] == 6  # the frame being processed is finished, then the replay stops
     assert metrics["estimates_out"] == 6 == len(read_csv(table)) == len(read_bag(out)["/imu/data_raw"])
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is restored
+    assert signal.getsignal(signal.SIGINT) is before  # the handler is restored
