@@ -79,8 +79,6 @@ class WorkerStats:
     pushed: int = 0
     peak_backlog: int = 0  # most frames received but not yet in the ring buffer at once
     max_pick_lag: int = 0  # most frames newer than the one picked for inference (0: always the newest)
-    last_inference_s: float = 0.0  # network + solve time of the last inferred frame
-    inference_s_total: float = 0.0
 
 
 class InferenceWorker:
@@ -291,8 +289,6 @@ class InferenceWorker:
         job.inference_s = time.perf_counter() - t0
         with self._cond:
             self.stats.inferred += 1
-            self.stats.last_inference_s = job.inference_s
-            self.stats.inference_s_total += job.inference_s
         self._call(self.sink.inferred, job)
 
     def _push(self, submission: Submission) -> None:
