@@ -186,9 +186,11 @@ class InferenceWorker:
         """
         if not self._arrivals:
             return False
-        if three_frame:
-            return self._last_pushed is None or self._last_pushed.settled
-        return self._arrivals[0].settled
+        return self._last_pushed_settled() if three_frame else self._arrivals[0].settled
+
+    def _last_pushed_settled(self) -> bool:
+        """Whether the frame that entered the ring buffer last has its motion or will have none (condition held)."""
+        return self._last_pushed is None or self._last_pushed.settled
 
     def _pushable(self, three_frame: bool) -> list[Submission]:
         """Pop the arrivals that may enter the ring buffer now, in order (condition held, pushing role held)."""
@@ -200,12 +202,11 @@ class InferenceWorker:
 
     def _stream_idle(self) -> bool:
         """Nothing left to push or to infer, so the stream can end (condition held)."""
-        settled = self._last_pushed is None or self._last_pushed.settled
-        return not self._arrivals and not self._pushing and settled
+        return not self._arrivals and not self._pushing and self._last_pushed_settled()
 
     def _next_work(self) -> tuple[bool, Submission | None, bool] | None:
         """Wait for work (condition held): whether to push (the pushing role is then this thread's), the
-        frame to infer, whether to end an idle stream (with the pushing role); None when stopping."""
+        frame to infer, whether to end an idle stream first (then with the pushing role); None when stopping."""
         while not self._stop:
             three_frame = self.vimu.config.disambiguation == "three_frame"
             push = not self._pushing and self._head_pushable(three_frame)
@@ -221,7 +222,7 @@ class InferenceWorker:
             if idle_for >= gap:
                 self._last_arrival = self._clock()
                 self._pushing = True
-                return False, None, True
+                return True, None, True
             self._cond.wait(gap - idle_for)
         return None
 
@@ -242,7 +243,6 @@ class InferenceWorker:
             push, job, end_stream = work
             if end_stream:
                 self._finish_idle()
-                self._release_pushing()
             if push:
                 job = self._drain(job)
             if job is not None:
@@ -271,11 +271,6 @@ class InferenceWorker:
                     job = self._take_pending()
             for submission in batch:
                 self._push(submission)
-
-    def _release_pushing(self) -> None:
-        with self._cond:
-            self._pushing = False
-            self._cond.notify_all()
 
     def _infer(self, job: Submission) -> None:
         t0 = time.perf_counter()
