@@ -11,7 +11,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export ROS_LOG_DIR ?= $(CURDIR)/$(VENV)/ros_log
 export AMENT_PREFIX_PATH := $(abspath $(VENV))$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
 
-.PHONY: install test demo lint bench clean
+.PHONY: install test demo lint bench clean official-check
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -38,7 +38,18 @@ lint: install
 	$(VENV)/bin/ruff check blur_imu_ros test bench
 
 clean:
-	rm -rf build *.egg-info $(VENV)
+	rm -rf build *.egg-info $(VENV) $(OFFICIAL_VENV)
 
 bench: install
 	nice -n 10 $(VENV)/bin/blur-imu-bench
+
+# The official-checkpoint converter against the real official package, in a venv of its own: the
+# official iaai.model imports torchvision, and this machine's disk has a matching pair only for torch
+# 2.14.1 (not the train extra's 2.13.0). OFFICIAL_SRC: a clone of github.com/jerredchen/image-as-an-imu.
+OFFICIAL_VENV ?= .venv-official
+official-check:
+	@test -n "$(OFFICIAL_SRC)" || { echo "set OFFICIAL_SRC to a clone of https://github.com/jerredchen/image-as-an-imu"; exit 2; }
+	test -x $(OFFICIAL_VENV)/bin/python || python3 -m venv $(OFFICIAL_VENV)
+	$(OFFICIAL_VENV)/bin/python -m pip install --quiet torch==2.14.1 torchvision==0.29.1 onnx pytest
+	$(OFFICIAL_VENV)/bin/python -m pip install --quiet . $(OFFICIAL_SRC)
+	$(OFFICIAL_VENV)/bin/pytest -q -rs test/test_official_export.py
