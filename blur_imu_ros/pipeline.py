@@ -1,10 +1,22 @@
-"""The per-frame pipeline: image -> network -> motion-field solve -> direction check.
+"""The per-frame pipeline: image -> network -> motion-field solve -> registration and direction of time.
 
 One implementation serves the node, the replay tool, the benchmarks and the tests.
 Offline users call :meth:`VisualImu.push` and :meth:`VisualImu.finish`; the real-time
 node splits the work into :meth:`VisualImu.prepare` (every frame, cheap),
 :meth:`VisualImu.estimate_motion` (the network and solver, on the newest frame when the
 worker is free) and :meth:`VisualImu.push_frame` (the three-frame ring buffer).
+
+Three estimators (``PipelineConfig.estimator``):
+
+- ``blur``: the paper's method, the frame's own blur flow and depth, the sign from the photometric check
+  against the neighbours (:mod:`.disambiguation`);
+- ``frames``: the frame's registrations to its neighbours alone (:mod:`.registration`), with the network's
+  (or the measured) depth for translation, solved by :func:`.fused.solve_fused` without the blur term;
+- ``fused``: one robust solve over both. A registration between two blurred frames relates their
+  mid-exposure poses; with a rolling shutter each tracked pixel gets its own row's time.
+
+When a neighbour or its registration is missing the solve uses what remains (one neighbour; for ``fused``
+then the blur alone with the photometric check), and ``Estimate.mode`` says which it was.
 """
 
 from __future__ import annotations
@@ -13,7 +25,7 @@ import logging
 import math
 import time
 from collections import deque
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Protocol
 
@@ -21,9 +33,11 @@ import cv2
 import numpy as np
 
 from .disambiguation import DirectionCheck, gray_small, resolve_direction
+from .fused import BlurSamples, Correspondences, FusedConfig, FusedFit, bilinear, solve_fused
 from .intrinsics import Intrinsics
 from .model import ModelMetadata, ModelRunner, default_model_path
-from .preprocess import crop_resize, normalize
+from .preprocess import crop_resize, crop_to_aspect, normalize
+from .registration import Registration, register
 from .solver import MotionFit, flow_from_motion, solve_motion_field
 
 LOG = logging.getLogger("blur_imu_ros")
@@ -31,14 +45,26 @@ LOG = logging.getLogger("blur_imu_ros")
 EXPOSURE_STAMPS = ("start", "middle", "end")
 DISAMBIGUATION_MODES = ("three_frame", "previous_only", "none")
 ROBUST_LOSSES = ("none", "huber", "cauchy")
+ESTIMATORS = ("fused", "blur", "frames")
+# Estimate.mode: what an estimate was solved from.
+MODE_TWO_NEIGHBOURS = "two_neighbours"  # registrations to both neighbours (+ the blur for fused)
+MODE_ONE_NEIGHBOUR = "one_neighbour"  # one registration (+ the blur for fused)
+MODE_BLUR = "blur"  # the frame's blur alone, sign from the photometric check
+MODES = (MODE_TWO_NEIGHBOURS, MODE_ONE_NEIGHBOUR, MODE_BLUR)
+# The direction check reported for estimates whose direction of time comes from the registrations.
+_REGISTERED = DirectionCheck(sign=1, margin=1.0, error_forward=math.nan, error_backward=math.nan, ambiguous=False)
 
 
 @dataclass
 class PipelineConfig:
     """Settings of the estimator (the node's run-time parameters map onto these).
 
+    estimator: "fused" (blur + registrations to the neighbours), "blur" (the frame's blur alone, the
+        paper's method) or "frames" (the registrations alone).
     exposure_time: shutter open time tau (s).
-    exposure_stamp: what an image's stamp marks: shutter "start", "middle" or "end".
+    exposure_stamp: what an image's stamp marks: shutter "start", "middle" or "end" (of the first row).
+    readout_time: rolling shutter: the last row's exposure starts this long (s) after the first row's;
+        0 = global shutter. Estimates are stamped at the middle row's mid-exposure.
     disambiguation: "three_frame" (previous and next frame), "previous_only", "none".
     max_frame_gap: a longer interval between stamps (s) starts a new stream.
     border_crop: fraction of the flow grid dropped at each border before the solve.
@@ -55,8 +81,10 @@ class PipelineConfig:
         (rad/s, m/s), so covariances are never zero.
     """
 
+    estimator: str = "fused"
     exposure_time: float = 0.01
     exposure_stamp: str = "start"
+    readout_time: float = 0.0
     disambiguation: str = "three_frame"
     max_frame_gap: float = 0.5
     border_crop: float = 0.05
@@ -74,7 +102,9 @@ class PipelineConfig:
         """Raise ValueError naming the bad setting and its allowed range."""
         checks = [
             (math.isfinite(self.exposure_time) and 0 < self.exposure_time <= 1.0, "exposure_time must be in (0, 1] s"),
+            (self.estimator in ESTIMATORS, f"estimator must be one of {ESTIMATORS}"),
             (self.exposure_stamp in EXPOSURE_STAMPS, f"exposure_stamp must be one of {EXPOSURE_STAMPS}"),
+            (math.isfinite(self.readout_time) and 0 <= self.readout_time <= 1.0, "readout_time must be in [0, 1] s"),
             (self.disambiguation in DISAMBIGUATION_MODES, f"disambiguation must be one of {DISAMBIGUATION_MODES}"),
             (self.max_frame_gap > 0, "max_frame_gap must be > 0 s"),
             (0 <= self.border_crop < 0.5, "border_crop must be in [0, 0.5)"),
@@ -106,8 +136,15 @@ class PipelineConfig:
 
     @property
     def stamp_to_middle(self) -> float:
-        """Offset (s) from an image stamp to the middle of its exposure."""
-        return {"start": 0.5, "middle": 0.0, "end": -0.5}[self.exposure_stamp] * self.exposure_time
+        """Offset (s) from an image stamp to the middle row's mid-exposure."""
+        return {"start": 0.5, "middle": 0.0, "end": -0.5}[self.exposure_stamp] * self.exposure_time + (
+            0.5 * self.readout_time
+        )
+
+    @property
+    def fused(self) -> FusedConfig:
+        """The fused solve's settings: the velocity priors as they are (the solve weighs real noise)."""
+        return FusedConfig(linear_prior=self.linear_velocity_prior, angular_prior=self.angular_velocity_prior)
 
 
 class FlowDepthModel(Protocol):
@@ -120,13 +157,20 @@ class FlowDepthModel(Protocol):
 
 @dataclass
 class FrameMotion:
-    """Network + solver result for one frame; its sign is still arbitrary."""
+    """Network + solver result for one frame; its sign is still arbitrary.
+
+    flow (2,h,w) px of the output grid and depth (h,w) m on it (measured depth where the frame has one),
+    grid_intrinsics: the output grid's.
+    """
 
     fit: MotionFit
     check_flow: np.ndarray  # (2,h,w) flow of the fit at the check resolution (px there)
     exposure_time: float  # s, the tau the fit was divided by
     inference_s: float
     solve_s: float
+    flow: np.ndarray
+    depth: np.ndarray
+    grid_intrinsics: Intrinsics
 
 
 @dataclass
@@ -140,7 +184,11 @@ class Frame:
     tensor: np.ndarray  # (1,3,H,W) network input
     intrinsics: Intrinsics  # at network input resolution
     check_gray: np.ndarray  # (h,w) float32 gray copy for the direction check
+    track_gray: np.ndarray  # (H,W) uint8 gray copy at network input resolution, for the registration
+    row_time: tuple[float, float]  # (a, b): row r of the network input is seen at mid_stamp + a*r + b (s)
+    depth: np.ndarray | None = None  # (H,W) measured depth at network input resolution (m, NaN = none)
     motion: FrameMotion | None = None
+    registration: Registration | None = None  # from the previous frame of the stream into this one
 
 
 @dataclass(frozen=True)
@@ -157,6 +205,8 @@ class Estimate:
     residual_rms: float  # px of the network's output grid
     inference_s: float
     solve_s: float
+    mode: str = MODE_BLUR  # what it was solved from (MODES)
+    fused_s: float = 0.0  # s spent in the registration-based solve (0 for the blur alone)
 
     @property
     def ambiguous(self) -> bool:
@@ -174,6 +224,9 @@ class PipelineStats:
     resets: int = 0
     rejected: int = 0
     last_reset_reason: str = ""
+    modes: dict[str, int] = field(default_factory=lambda: dict.fromkeys(MODES, 0))
+    registration_failures: int = 0  # registrations with too few tracks (or a solve they could not support)
+    last_registration_failure: str = ""
 
 
 @dataclass
@@ -211,12 +264,23 @@ class VisualImu:
         self._next_index = 0
 
     # ------------------------------------------------------------------ stages
-    def prepare(self, rgb: np.ndarray, stamp: float, intrinsics: Intrinsics) -> Frame:
-        """Validate and preprocess one image (cheap; every frame). Raises ValueError on bad input."""
+    def prepare(
+        self, rgb: np.ndarray, stamp: float, intrinsics: Intrinsics, depth: np.ndarray | None = None
+    ) -> Frame:
+        """Validate and preprocess one image (cheap; every frame). Raises ValueError on bad input.
+
+        depth: optional measured depth (H,W) in metres registered to the image (0 or NaN: no measurement);
+        it replaces the network's depth in every solve.
+        """
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8 or rgb.shape[0] < 8 or rgb.shape[1] < 8:
             raise ValueError(f"expected an HxWx3 uint8 RGB image of at least 8x8, got {rgb.dtype} {rgb.shape}")
         if not math.isfinite(stamp):
             raise ValueError(f"image stamp {stamp} is not finite")
+        if depth is not None and (depth.ndim != 2 or depth.shape != rgb.shape[:2]):
+            raise ValueError(
+                f"depth image {depth.shape} does not match the colour image {rgb.shape[:2]}: give depth registered "
+                "to the colour camera (an RGB-D camera's aligned depth topic)"
+            )
         intrinsics.validate()
         meta = self.model.metadata
         small, model_intr = crop_resize(rgb, intrinsics, *self.input_shape)
@@ -228,9 +292,32 @@ class VisualImu:
             tensor=normalize(small, meta.mean, meta.std),
             intrinsics=model_intr,
             check_gray=gray_small(small, self.check_shape),
+            track_gray=cv2.cvtColor(small, cv2.COLOR_RGB2GRAY),
+            row_time=self._row_time(rgb.shape[0], rgb.shape[1]),
+            depth=None if depth is None else self._input_depth(depth),
         )
         self._next_index += 1
         return frame
+
+    def _row_time(self, height: int, width: int) -> tuple[float, float]:
+        """(a, b) with row r of the network input exposed a*r + b seconds after the middle row (rolling shutter)."""
+        readout = self.config.readout_time
+        if readout == 0:
+            return 0.0, 0.0
+        y0, _, h, _ = crop_to_aspect(height, width, *self.input_shape)
+        sy = self.input_shape[0] / h
+        # input row r is sensor row (r + 0.5) / sy - 0.5 + y0; the middle row is (height - 1) / 2
+        a = readout / (height * sy)
+        return a, readout * ((0.5 / sy - 0.5 + y0) - (height - 1) / 2.0) / height
+
+    def _input_depth(self, depth: np.ndarray) -> np.ndarray:
+        """Measured depth (m) cropped and resized to the network input; 0, negative and NaN become NaN."""
+        d = np.asarray(depth, dtype=np.float32)
+        with np.errstate(invalid="ignore"):
+            d = np.where(np.isfinite(d) & (d > 0), d, np.nan).astype(np.float32)
+        y0, x0, h, w = crop_to_aspect(d.shape[0], d.shape[1], *self.input_shape)
+        # nearest neighbour: no depth is invented across a depth edge or a hole
+        return cv2.resize(d[y0 : y0 + h, x0 : x0 + w], self.input_shape[::-1], interpolation=cv2.INTER_NEAREST)
 
     def estimate_motion(self, frame: Frame) -> FrameMotion:
         """Run the network and the least-squares solve on a prepared frame (sets frame.motion)."""
@@ -243,8 +330,12 @@ class VisualImu:
             raise ValueError("the model returned no finite flow/depth (NaN or Inf): check the model file")
         stride = meta.output_stride
         grid_intr = frame.intrinsics.scale(1.0 / stride, 1.0 / stride)
+        flow = flow / stride
+        network_depth = depth
+        if frame.depth is not None:
+            depth = self._grid_depth(frame.depth, depth.shape, stride)
         fit = solve_motion_field(
-            flow / stride,
+            flow,
             depth,
             grid_intr,
             border_crop=cfg.border_crop,
@@ -255,12 +346,23 @@ class VisualImu:
             prior_stddev=cfg.prior_stddev,
         )
         h, w = self.check_shape
-        check_depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_LINEAR)
+        # the check's flow field needs every pixel: the network's depth fills holes of a measured one
+        dense = depth if frame.depth is None else np.where(np.isfinite(depth), depth, network_depth)
+        check_depth = cv2.resize(dense, (w, h), interpolation=cv2.INTER_LINEAR)
         check_intr = frame.intrinsics.scale(w / self.input_shape[1], h / self.input_shape[0])
         check_flow = flow_from_motion(check_depth, check_intr, fit.translation, fit.rotation)
         t2 = time.perf_counter()
-        frame.motion = FrameMotion(fit, check_flow.astype(np.float32), cfg.exposure_time, t1 - t0, t2 - t1)
+        frame.motion = FrameMotion(
+            fit, check_flow.astype(np.float32), cfg.exposure_time, t1 - t0, t2 - t1, flow, depth, grid_intr
+        )
         return frame.motion
+
+    @staticmethod
+    def _grid_depth(depth: np.ndarray, shape: tuple[int, ...], stride: int) -> np.ndarray:
+        """Measured depth (network input resolution, NaN = none) at the output grid's pixel centres."""
+        h, w = shape[-2:]
+        v, u = np.mgrid[0:h, 0:w]
+        return bilinear(depth, (u.ravel() + 0.5) * stride - 0.5, (v.ravel() + 0.5) * stride - 0.5).reshape(h, w)
 
     # ------------------------------------------------------------- ring buffer
     def push(self, rgb: np.ndarray, stamp: float, intrinsics: Intrinsics) -> list[Estimate]:
@@ -286,6 +388,11 @@ class VisualImu:
                 self.stats.resets += 1
                 self.stats.last_reset_reason = reason
                 out += self.finish()
+        if self._buffer and self.config.estimator != "blur" and self.config.disambiguation != "none":
+            frame.registration = register(self._buffer[-1].track_gray, frame.track_gray)
+            if not frame.registration.ok:
+                self.stats.registration_failures += 1
+                self.stats.last_registration_failure = frame.registration.reason
         self._buffer.append(frame)
         if self.config.disambiguation == "three_frame":
             if len(self._buffer) >= 2:
@@ -325,6 +432,31 @@ class VisualImu:
         if motion is None:
             self.stats.frames_without_motion += 1
             return []
+        if self.config.disambiguation == "none":
+            previous = following = None
+        estimate = None
+        if self.config.estimator != "blur":
+            estimate = self._registered_estimate(frame, motion, previous, following)
+        if estimate is None and self.config.estimator != "frames":
+            estimate = self._blur_estimate(frame, motion, previous, following)
+        if estimate is None:
+            self.stats.frames_without_motion += 1
+            return []
+        self._resolver.last_velocity = np.concatenate([estimate.linear_velocity, estimate.angular_velocity])
+        self.stats.estimates_out += 1
+        self.stats.modes[estimate.mode] += 1
+        return [estimate]
+
+    def _floored(self, covariance: np.ndarray) -> np.ndarray:
+        cfg = self.config
+        floor = np.array([cfg.min_linear_stddev] * 3 + [cfg.min_angular_stddev] * 3) ** 2
+        covariance = covariance + np.diag(floor)
+        return 0.5 * (covariance + covariance.T)
+
+    def _blur_estimate(
+        self, frame: Frame, motion: FrameMotion, previous: Frame | None, following: Frame | None
+    ) -> Estimate:
+        """The frame's blur alone, its direction of time from the photometric check against the neighbours."""
         cfg = self.config
         tau = motion.exposure_time
         fit = motion.fit
@@ -332,8 +464,6 @@ class VisualImu:
         prior = None
         if self._resolver.last_velocity is not None:
             prior = 1 if float(velocity @ self._resolver.last_velocity) >= 0 else -1
-        if cfg.disambiguation == "none":
-            previous = following = None
         check = resolve_direction(
             frame.check_gray,
             motion.check_flow,
@@ -347,28 +477,88 @@ class VisualImu:
         )
         velocity = check.sign * velocity
         covariance = fit.covariance * (cfg.covariance_scale / tau**2)
-        floor = np.array([cfg.min_linear_stddev] * 3 + [cfg.min_angular_stddev] * 3) ** 2
-        covariance = covariance + np.diag(floor)
         if check.ambiguous:
             # With the sign unknown the estimate is +-v: its spread about the reported v is v v^T.
             covariance = covariance + np.outer(velocity, velocity)
             self.stats.ambiguous += 1
-        self._resolver.last_velocity = velocity
-        self.stats.estimates_out += 1
-        return [
-            Estimate(
-                stamp=frame.mid_stamp,
-                image_stamp=frame.stamp,
-                frame_index=frame.index,
-                angular_velocity=velocity[3:].copy(),
-                linear_velocity=velocity[:3].copy(),
-                covariance=0.5 * (covariance + covariance.T),
-                direction=check,
-                residual_rms=fit.residual_rms,
-                inference_s=motion.inference_s,
-                solve_s=motion.solve_s,
-            )
-        ]
+        return Estimate(
+            stamp=frame.mid_stamp,
+            image_stamp=frame.stamp,
+            frame_index=frame.index,
+            angular_velocity=velocity[3:].copy(),
+            linear_velocity=velocity[:3].copy(),
+            covariance=self._floored(covariance),
+            direction=check,
+            residual_rms=fit.residual_rms,
+            inference_s=motion.inference_s,
+            solve_s=motion.solve_s,
+        )
+
+    def _registered_estimate(
+        self, frame: Frame, motion: FrameMotion, previous: Frame | None, following: Frame | None
+    ) -> Estimate | None:
+        """The solve over the registrations to the neighbours (and the blur for ``fused``); None without any."""
+        t0 = time.perf_counter()
+        sides = []
+        if previous is not None and frame.registration is not None and frame.registration.ok:
+            sides.append((frame.registration.reversed(), previous))
+        if following is not None and following.registration is not None and following.registration.ok:
+            sides.append((following.registration, following))
+        if not sides:
+            return None
+        terms = [self._correspondences(frame, motion, reg, other) for reg, other in sides]
+        blur = self._blur_samples(motion) if self.config.estimator == "fused" else None
+        try:
+            fit = solve_fused(terms, frame.intrinsics, blur, self.config.fused)
+        except ValueError as err:
+            self.stats.registration_failures += 1
+            self.stats.last_registration_failure = str(err)
+            return None
+        return self._fused_estimate(frame, motion, fit, len(sides), time.perf_counter() - t0)
+
+    def _correspondences(self, frame: Frame, motion: FrameMotion, reg: Registration, other: Frame) -> Correspondences:
+        """Frame's tracked pixels (network input px), their depth and the time to the other frame's view of them."""
+        points, targets = reg.points_a, reg.points_b
+        if frame.depth is not None:
+            depth = bilinear(frame.depth, points[:, 0], points[:, 1])
+        else:
+            stride = self.model.metadata.output_stride
+            depth = bilinear(motion.depth, (points[:, 0] + 0.5) / stride - 0.5, (points[:, 1] + 0.5) / stride - 0.5)
+        a, _ = frame.row_time
+        dt = (other.mid_stamp - frame.mid_stamp) + a * (targets[:, 1] - points[:, 1])
+        return Correspondences(points, targets, depth, dt)
+
+    def _blur_samples(self, motion: FrameMotion) -> BlurSamples:
+        """The blur flow's grid pixels for the fused solve (border crop and stride as for the blur solve)."""
+        cfg = self.config
+        h, w = motion.depth.shape
+        r0, c0 = round(cfg.border_crop * h), round(cfg.border_crop * w)
+        v, u = np.mgrid[r0 : h - r0 : cfg.sample_stride, c0 : w - c0 : cfg.sample_stride]
+        flow = motion.flow[:, v, u].reshape(2, -1).astype(np.float64)
+        depth = motion.depth[v, u].ravel().astype(np.float64)
+        with np.errstate(invalid="ignore"):
+            keep = np.isfinite(flow).all(axis=0) & np.isfinite(depth) & (depth > 0)
+        per_pixel = self.model.metadata.flow_sign == "per_pixel"
+        return BlurSamples(u.ravel()[keep].astype(np.float64), v.ravel()[keep].astype(np.float64), flow[:, keep],
+                           depth[keep], motion.grid_intrinsics, motion.exposure_time, per_pixel)  # fmt: skip
+
+    def _fused_estimate(
+        self, frame: Frame, motion: FrameMotion, fit: FusedFit, neighbours: int, seconds: float
+    ) -> Estimate:
+        return Estimate(
+            stamp=frame.mid_stamp,
+            image_stamp=frame.stamp,
+            frame_index=frame.index,
+            angular_velocity=fit.angular,
+            linear_velocity=fit.linear,
+            covariance=self._floored(fit.covariance),
+            direction=_REGISTERED,
+            residual_rms=fit.track_sigma,
+            inference_s=motion.inference_s,
+            solve_s=motion.solve_s,
+            mode=MODE_TWO_NEIGHBOURS if neighbours == 2 else MODE_ONE_NEIGHBOUR,
+            fused_s=seconds,
+        )
 
 
-__all__ = ["Estimate", "Frame", "FrameMotion", "PipelineConfig", "PipelineStats", "VisualImu"]
+__all__ = ["ESTIMATORS", "MODES", "Estimate", "Frame", "FrameMotion", "PipelineConfig", "PipelineStats", "VisualImu"]

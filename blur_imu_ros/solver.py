@@ -88,7 +88,7 @@ def _motion_field_terms(x, y, inv_depth, fx: float, fy: float) -> tuple[tuple, .
     )
 
 
-def _design(x: np.ndarray, y: np.ndarray, inv_depth: np.ndarray, fx: float, fy: float) -> np.ndarray:
+def motion_field_design(x: np.ndarray, y: np.ndarray, inv_depth: np.ndarray, fx: float, fy: float) -> np.ndarray:
     """Motion-field matrix at normalised coordinates x, y (N,) and inverse depth (N,), laid out
     (6,2,N): [motion component, flow component (u, v), pixel], so that .reshape(6, 2N) is A^T."""
     a = np.empty((6, 2, x.size))
@@ -106,7 +106,7 @@ def motion_field_matrix(u, v, inv_depth, intrinsics: Intrinsics) -> np.ndarray:
     if not u.size == v.size == inv_depth.size:
         raise ValueError(f"u, v and inv_depth need equal sizes, got {u.size}, {v.size}, {inv_depth.size}")
     k = intrinsics
-    return _design((u - k.cx) / k.fx, (v - k.cy) / k.fy, inv_depth, k.fx, k.fy).transpose(2, 1, 0)
+    return motion_field_design((u - k.cx) / k.fx, (v - k.cy) / k.fy, inv_depth, k.fx, k.fy).transpose(2, 1, 0)
 
 
 def flow_from_motion(depth: np.ndarray, intrinsics: Intrinsics, translation, rotation) -> np.ndarray:
@@ -508,7 +508,7 @@ def solve_motion_field(
     intrinsics.validate()
     prior = _prior_precision(prior_stddev)
     x, y, f, z, w_user = _samples(flow, depth, valid, weights, border_crop, sample_stride, intrinsics)
-    a = _design(x, y, 1.0 / z, intrinsics.fx, intrinsics.fy)
+    a = motion_field_design(x, y, 1.0 / z, intrinsics.fx, intrinsics.fy)
     rigid = _RigidProjection(x, y, z, intrinsics.fx, intrinsics.fy) if motion_model == "rigid" else None
     per_pixel = flow_sign == "per_pixel"
     steps = 0 if (robust_loss == "none" and rigid is None and not per_pixel and prior is None) else irls_iterations

@@ -24,6 +24,8 @@ blur_imu_node:
     exposure_time: 0.01
     # what an image's header.stamp marks: the shutter opening (start), middle or end of the exposure (start | middle | end)
     exposure_stamp: "start"
+    # rolling shutter: time (s) from the first row's exposure start to the last row's (datasheet line time x rows); 0: global shutter (range [0.0, 1.0])
+    readout_time: 0.0
     # fallback focal length x (px) when no calibrated camera_info arrives; 0: unset (range [0.0, 10000000.0])
     fx: 0.0
     # fallback focal length y (px); 0: unset (range [0.0, 10000000.0])
@@ -33,6 +35,8 @@ blur_imu_node:
     # fallback principal point y (px); -1: image centre (height-1)/2 (range [-1.0, 10000000.0])
     cy: -1.0
     # --- Estimator (changeable at run time)
+    # fused: the frame's blur and its registrations to the neighbouring frames in one solve; blur: the frame's blur alone (the paper's method); frames: the registrations alone (fused | blur | frames)
+    estimator: "fused"
     # direction-of-time check: previous and next frame, previous only, or none (three_frame | previous_only | none)
     disambiguation: "three_frame"
     # a longer interval between image stamps (s) starts a new stream (range [0.001, 3600.0])

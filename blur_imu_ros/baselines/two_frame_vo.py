@@ -38,6 +38,7 @@ import cv2
 import numpy as np
 
 from ..intrinsics import Intrinsics
+from ..registration import TrackerConfig, track_corners
 
 ESSENTIAL = "essential"
 ROTATION = "rotation"
@@ -88,6 +89,12 @@ class VoConfig:
             if not ok:
                 raise ValueError(f"{message} (VoConfig: {self})")
 
+    @property
+    def tracker(self) -> TrackerConfig:
+        """The shared corner tracker's settings (min_tracks is checked per model here, not by the tracker)."""
+        return TrackerConfig(self.max_corners, self.corner_quality, self.corner_distance, self.corner_block,
+                             self.lk_window, self.lk_levels, self.max_fb_error)  # fmt: skip
+
 
 @dataclass(frozen=True)
 class PairMotion:
@@ -136,20 +143,7 @@ def camera_matrix(k: Intrinsics) -> np.ndarray:
 
 def track(gray_a: np.ndarray, gray_b: np.ndarray, config: VoConfig) -> tuple[np.ndarray, np.ndarray]:
     """Corners of a and where they are in b, (N,2) float32 px each, forward-backward checked."""
-    corners = cv2.goodFeaturesToTrack(gray_a, config.max_corners, config.corner_quality, config.corner_distance,
-                                      blockSize=config.corner_block)
-    if corners is None:
-        return np.zeros((0, 2), np.float32), np.zeros((0, 2), np.float32)
-    lk = dict(winSize=(config.lk_window, config.lk_window), maxLevel=config.lk_levels,
-              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))  # fmt: skip
-    p_b, status, _ = cv2.calcOpticalFlowPyrLK(gray_a, gray_b, corners, None, **lk)
-    p_back, status_back, _ = cv2.calcOpticalFlowPyrLK(gray_b, gray_a, p_b, None, **lk)
-    h, w = gray_a.shape
-    fb = np.linalg.norm((p_back - corners).reshape(-1, 2), axis=1)
-    pb = p_b.reshape(-1, 2)
-    inside = (pb[:, 0] >= 0) & (pb[:, 0] <= w - 1) & (pb[:, 1] >= 0) & (pb[:, 1] <= h - 1)
-    good = (status.ravel() == 1) & (status_back.ravel() == 1) & (fb < config.max_fb_error) & inside
-    return corners.reshape(-1, 2)[good], pb[good]
+    return track_corners(gray_a, gray_b, config.tracker)
 
 
 def _bearings(points: np.ndarray, k: Intrinsics) -> np.ndarray:

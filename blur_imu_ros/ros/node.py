@@ -148,7 +148,8 @@ class BlurImuNode(Node):
         self.get_logger().info(
             f"ready: {self._image_sub.topic_name} ({s.image_transport}, {s.qos_reliability}) -> imu/data_raw, twist, "
             f"twist_with_covariance; network input {meta.input_height}x{meta.input_width}, exposure_time "
-            f"{s.config.exposure_time} s ({s.config.exposure_stamp}), disambiguation {s.config.disambiguation}"
+            f"{s.config.exposure_time} s ({s.config.exposure_stamp}), estimator {s.config.estimator}, disambiguation "
+            f"{s.config.disambiguation}"
         )
 
     # ------------------------------------------------------------ start-up
@@ -341,7 +342,11 @@ class BlurImuNode(Node):
             ("backlog (frames)", str(self.worker.backlog)),
             ("inference threads", f"{len(self.worker.threads)} x {s.num_threads} onnxruntime thread(s)"),
             ("exposure time (s)", f"{s.config.exposure_time}"),
+            ("estimator", s.config.estimator),
             ("disambiguation", s.config.disambiguation),
+            ("estimates by mode", ", ".join(f"{m} {n}" for m, n in self.vimu.stats.modes.items())),
+            ("registration failures", str(self.vimu.stats.registration_failures)),
+            ("last registration failure", self.vimu.stats.last_registration_failure or "none"),
             ("intrinsics", source),
             ("input topic", self._image_sub.topic_name),
             *((f"subscribers {pub.topic_name}", str(pub.get_subscription_count()))

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..intrinsics import Intrinsics
 from ..messages import rotation_from_parameter
-from ..pipeline import DISAMBIGUATION_MODES, EXPOSURE_STAMPS, ROBUST_LOSSES, PipelineConfig
+from ..pipeline import DISAMBIGUATION_MODES, ESTIMATORS, EXPOSURE_STAMPS, ROBUST_LOSSES, PipelineConfig
 
 NODE_NAME = "blur_imu_node"
 IMAGE_TRANSPORTS = ("raw", "compressed")
@@ -66,12 +66,18 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("exposure_stamp", _cfg("exposure_stamp"),
               "what an image's header.stamp marks: the shutter opening (start), middle or end of the exposure",
               choices=EXPOSURE_STAMPS),
+    ParamSpec("readout_time", _cfg("readout_time"),
+              "rolling shutter: time (s) from the first row's exposure start to the last row's (datasheet line "
+              "time x rows); 0: global shutter", limits=(0.0, 1.0)),
     ParamSpec("fx", 0.0, "fallback focal length x (px) when no calibrated camera_info arrives; 0: unset",
               limits=(0.0, 1e7)),
     ParamSpec("fy", 0.0, "fallback focal length y (px); 0: unset", limits=(0.0, 1e7)),
     ParamSpec("cx", -1.0, "fallback principal point x (px); -1: image centre (width-1)/2", limits=(-1.0, 1e7)),
     ParamSpec("cy", -1.0, "fallback principal point y (px); -1: image centre (height-1)/2", limits=(-1.0, 1e7)),
     # estimator (PipelineConfig)
+    ParamSpec("estimator", _cfg("estimator"),
+              "fused: the frame's blur and its registrations to the neighbouring frames in one solve; blur: the "
+              "frame's blur alone (the paper's method); frames: the registrations alone", choices=ESTIMATORS),
     ParamSpec("disambiguation", _cfg("disambiguation"),
               "direction-of-time check: previous and next frame, previous only, or none", choices=DISAMBIGUATION_MODES),
     ParamSpec("max_frame_gap", _cfg("max_frame_gap"),

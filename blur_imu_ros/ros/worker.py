@@ -145,11 +145,13 @@ class InferenceWorker:
     def apply_config(self, config: PipelineConfig) -> None:
         """Swap the estimator's settings between two ring-buffer steps.
 
-        A change of ``disambiguation`` starts a new stream (the buffer was filled under the old mode's
-        rules), which loses the estimate of a frame still waiting for its next neighbour.
+        A change of ``disambiguation`` or ``estimator`` starts a new stream (the buffer was filled under the
+        old mode's rules), which loses the estimate of a frame still waiting for its next neighbour.
         """
         with self._pipeline:
-            if config.disambiguation != self.vimu.config.disambiguation and self._stream_open:
+            old = self.vimu.config
+            changed = (config.disambiguation, config.estimator) != (old.disambiguation, old.estimator)
+            if changed and self._stream_open:
                 self.vimu.reset()
                 self._stream_open = False
                 self._by_index.clear()

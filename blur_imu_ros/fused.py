@@ -1,0 +1,423 @@
+"""One robust least squares over a frame's own blur and its displacements to the neighbouring frames.
+
+Unknown: the camera's twist xi = [v (m/s), w (rad/s)] in its optical frame, constant in the camera's own
+frame over the window [mid-exposure of frame k-1, mid-exposure of frame k+1]. Under a constant body twist
+the pose after a time s is exp(s xi^) in SE(3): rotation R = exp([w s]x) and translation V(w s) v s.
+
+Two families of equations in xi:
+
+- **inter-frame** (:class:`Correspondences`): a pixel p of frame k with depth d, tracked to q in a
+  neighbour seen dt seconds later (dt < 0 for the previous frame; per pixel, so that a rolling shutter's
+  row times enter), must satisfy q = proj(R^T (d K^-1 p - t)) with (R, t) = exp(dt xi^): exact rotation
+  and projection, no small-motion approximation. Residuals in px of the frame's image.
+- **blur** (:class:`BlurSamples`): the frame's own blur flow f_i over the exposure tau is the motion
+  field of the motion tau xi (paper Eq. 5-6; linear, as the motion inside one exposure is small), up to
+  blur's sign, per pixel or for the whole field. The pixels are oriented to agree with the current
+  prediction, so the inter-frame terms fix the direction of time. Residuals in px of the flow grid.
+
+Each family's noise sigma is estimated from its own residuals at every step (median residual length,
+floored), so the weights follow what the frame shows: a blur field that the network reads badly, or
+tracks smeared by heavy blur, weigh less. IRLS with a Cauchy loss at ``robust_scale`` sigmas, Gauss-Newton
+steps with a numerical Jacobian for the inter-frame family, an optional zero-mean Gaussian prior on xi.
+The covariance is the inverse of the final weighted normal matrix.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .intrinsics import Intrinsics
+from .solver import motion_field_design, motion_field_matrix
+
+# Median length of a 2-D Gaussian residual in units of its per-component sigma is sqrt(2 ln 2); 1-D: 0.6745.
+_MEDIAN_TO_SIGMA = 1.0 / math.sqrt(2.0 * math.log(2.0))
+MIN_TRACKS = 6
+_PINNED = 1e12  # prior precision (s/m)^2 that holds the linear velocity at 0 in the rotation-only model
+
+
+@dataclass(frozen=True)
+class FusedConfig:
+    """Settings of the fused solve.
+
+    robust_scale: Cauchy scale in units of each family's estimated sigma.
+    min_track_sigma / min_blur_sigma: floors of the families' sigmas (px of their images).
+    max_iterations / tolerance: Gauss-Newton steps and the step size (m/s, rad/s) that ends them.
+    linear_prior / angular_prior: standard deviations (m/s, rad/s) of a zero-mean prior on v and w; 0 = none.
+    blur_length_weight / blur_orientation_weight: factors on the information of the blur's length (along
+        each pixel's blur) and orientation (across it) families; a network's errors are correlated over the
+        frame, so its N pixels carry less than N independent measurements would. 0 leaves a family out.
+    log_depth_sigma: standard deviation of the depth map's log depth at the tracked points. Measured on the
+        rendered validation sequences, the demo bag and 30 ms sweep sequences, the frames estimator's w error
+        grows as the depths are freed (0.02: w/zero 0.07-0.23; 0.1: 0.06-0.24; 0.25: 0.07-0.38), even with
+        the network's depth (AbsRel ~0.5): its depth still separates translation from rotation better than
+        two 33 ms baselines do, so the default holds the depths nearly fixed.
+    """
+
+    robust_scale: float = 2.4
+    min_track_sigma: float = 0.2
+    min_blur_sigma: float = 0.2
+    max_iterations: int = 10
+    tolerance: float = 1e-5
+    linear_prior: float = 0.0
+    angular_prior: float = 0.0
+    blur_length_weight: float = 0.1
+    blur_orientation_weight: float = 0.1
+    log_depth_sigma: float = 0.02
+
+    def validate(self) -> None:
+        """Raise ValueError naming the bad setting."""
+        checks = [
+            (self.robust_scale > 0, "robust_scale must be > 0 sigmas"),
+            (self.min_track_sigma > 0 and self.min_blur_sigma > 0, "sigma floors must be > 0 px"),
+            (self.max_iterations >= 1 and self.tolerance > 0, "max_iterations must be >= 1, tolerance > 0"),
+            (self.linear_prior >= 0 and self.angular_prior >= 0, "priors must be >= 0 (0 = no prior)"),
+            (self.log_depth_sigma > 0, "log_depth_sigma must be > 0"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(f"{message} (FusedConfig: {self})")
+
+
+@dataclass(frozen=True)
+class Correspondences:
+    """Pixels of frame k and where a neighbour sees them.
+
+    points (N,2) px in frame k's image (intrinsics of that image); targets (N,2) px in the neighbour's image
+    (same camera); depth (N,) m of the points in frame k; dt (N,) s from the instant frame k saw each point
+    to the instant the neighbour saw it (negative for the previous frame).
+    """
+
+    points: np.ndarray
+    targets: np.ndarray
+    depth: np.ndarray
+    dt: np.ndarray
+
+    def usable(self) -> Correspondences:
+        """The correspondences with finite, positive depth and finite coordinates."""
+        with np.errstate(invalid="ignore"):
+            keep = (np.isfinite(self.depth) & (self.depth > 0) & np.isfinite(self.points).all(axis=1)
+                    & np.isfinite(self.targets).all(axis=1) & np.isfinite(self.dt) & (self.dt != 0))  # fmt: skip
+        return Correspondences(self.points[keep], self.targets[keep], self.depth[keep], self.dt[keep])
+
+
+@dataclass(frozen=True)
+class BlurSamples:
+    """The frame's blur flow on its grid: pixel coordinates u, v (N,) px of the grid, flow (2,N) px of the
+    grid over the exposure, depth (N,) m, the grid's intrinsics, the exposure time tau (s), and whether each
+    pixel's sign is its own (``per_pixel``) or the field's (``consistent``)."""
+
+    u: np.ndarray
+    v: np.ndarray
+    flow: np.ndarray
+    depth: np.ndarray
+    intrinsics: Intrinsics
+    exposure_time: float
+    per_pixel: bool
+
+
+@dataclass(frozen=True)
+class FusedFit:
+    """The twist of the camera over the window, optical frame: linear (3,) m/s, angular (3,) rad/s.
+
+    covariance (6,6): linear then angular, (m/s)^2 and (rad/s)^2. track_sigma / blur_sigma: the families'
+    estimated noise (px; NaN when absent); tracks / blur_pixels: how many of each entered the solve;
+    iterations: Gauss-Newton steps taken. translation_observed: False when the tracks showed no parallax
+    beyond their noise: the motion was solved as a rotation (linear 0, its covariance the full model's).
+    """
+
+    linear: np.ndarray
+    angular: np.ndarray
+    covariance: np.ndarray
+    track_sigma: float
+    blur_sigma: float
+    tracks: int
+    blur_pixels: int
+    iterations: int
+    translation_observed: bool
+
+    @property
+    def vector(self) -> np.ndarray:
+        return np.concatenate([self.linear, self.angular])
+
+
+def bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Values (N,) of a float image (H,W) at pixel coordinates u, v (N,), NaN outside the image."""
+    maps = np.column_stack([u, v]).astype(np.float32)[:, None, :]
+    out = cv2.remap(image.astype(np.float32, copy=False), maps, None, cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_CONSTANT, borderValue=float("nan"))  # fmt: skip
+    return out.reshape(-1).astype(np.float64)
+
+
+def se3_exp(linear: np.ndarray, angular: np.ndarray, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Poses exp(dt xi^) of a constant body twist after times dt (N,): rotations (N,3,3), translations (N,3) m."""
+    phi = np.outer(dt, angular)  # (N,3) rad
+    rho = np.outer(dt, linear)  # (N,3) m
+    theta2 = np.einsum("ij,ij->i", phi, phi)
+    theta = np.sqrt(theta2)
+    small = theta < 1e-6
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)  # sin t / t
+    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / safe**2)  # (1 - cos t) / t^2
+    c = np.where(small, 1.0 / 6.0 - theta2 / 120.0, (safe - np.sin(safe)) / safe**3)  # (t - sin t) / t^3
+    k = np.zeros((len(dt), 3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -phi[:, 2], phi[:, 1], -phi[:, 0]
+    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = phi[:, 2], -phi[:, 1], phi[:, 0]
+    k2 = k @ k
+    eye = np.eye(3)[None]
+    rot = eye + a[:, None, None] * k + b[:, None, None] * k2
+    jac = eye + b[:, None, None] * k + c[:, None, None] * k2
+    return rot, np.einsum("nij,nj->ni", jac, rho)
+
+
+class _InterFrame:
+    """One neighbour's correspondences: predicted pixels under a twist, and their linearisation.
+
+    Each point's inverse depth rho is an unknown of its own, held near the depth map's value by a prior on
+    log depth (``log_depth_sigma``): a wrong depth map then bends the translation's scale, which it sets,
+    rather than the rotation, which the tracks' epipolar geometry fixes without it.
+    """
+
+    def __init__(self, c: Correspondences, intrinsics: Intrinsics, log_depth_sigma: float) -> None:
+        k = intrinsics
+        self.k = k
+        self.dt = c.dt
+        self.targets = c.targets.T  # (2,N)
+        x = (c.points[:, 0] - k.cx) / k.fx
+        y = (c.points[:, 1] - k.cy) / k.fy
+        self.bearings = np.column_stack([x, y, np.ones_like(x)])  # (N,3), z = 1
+        self.prior_rho = 1.0 / c.depth
+        self.rho = self.prior_rho.copy()
+        self.rho_precision = 1.0 / (log_depth_sigma * self.prior_rho) ** 2
+
+    def copy(self) -> _InterFrame:
+        other = object.__new__(_InterFrame)
+        other.__dict__.update(self.__dict__)
+        other.rho = self.rho.copy()
+        return other
+
+    def linearise(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Residual targets - prediction (2,N) px (NaN behind the camera), d prediction / d xi (6,2,N) and
+        d prediction / d rho (2,N).
+
+        d / d xi is the motion field at the predicted point times dt (a small extra motion at the
+        neighbour's pose): exact to first order in the rotation over dt, enough for the steps to converge to
+        the exact residual's solution.
+        """
+        k = self.k
+        rot, t = se3_exp(xi[:3], xi[3:], self.dt)
+        points = self.bearings / self.rho[:, None]
+        moved = np.einsum("nji,nj->ni", rot, points - t)  # R^T (X - t)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv_z = np.where(moved[:, 2] > 1e-6, 1.0 / moved[:, 2], np.nan)
+        xp, yp = moved[:, 0] * inv_z, moved[:, 1] * inv_z
+        pred = np.stack([k.fx * xp + k.cx, k.fy * yp + k.cy])
+        jac_xi = motion_field_design(xp, yp, inv_z, k.fx, k.fy) * self.dt
+        d_moved = -np.einsum("nji,nj->ni", rot, self.bearings) / (self.rho**2)[:, None]
+        jac_rho = np.stack([k.fx * (d_moved[:, 0] - xp * d_moved[:, 2]) * inv_z,
+                            k.fy * (d_moved[:, 1] - yp * d_moved[:, 2]) * inv_z])  # fmt: skip
+        return self.targets - pred, jac_xi, jac_rho
+
+
+class _Blur:
+    """One component of the blur flow's equations, flow_i = +-A_i (tau xi), A the grid's motion-field matrix.
+
+    Each pixel's residual is split along its observed blur (``along``: the length, which a network can
+    misread as a whole) and across it (``across``: the orientation, blind to length), each a family of
+    its own with its own noise.
+    """
+
+    def __init__(self, b: BlurSamples, component: str) -> None:
+        a = motion_field_matrix(b.u, b.v, 1.0 / b.depth, b.intrinsics)  # (N,2,6)
+        self.jac = a.transpose(2, 1, 0) * b.exposure_time  # (6,2,N) d flow / d xi
+        self.flow = b.flow
+        length = np.hypot(b.flow[0], b.flow[1])
+        self.unit = b.flow / np.maximum(length, 1e-12)
+        if component == "across":
+            self.unit = np.stack([-self.unit[1], self.unit[0]])
+        self.length = length if component == "along" else np.zeros_like(length)
+        self.per_pixel = b.per_pixel
+
+    def linearise(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray, None]:
+        """Residual (1,N) px of the flow oriented to agree with the prediction, its Jacobian (6,1,N), and
+        None: no depth unknowns."""
+        pred = np.tensordot(xi, self.jac, axes=1)
+        dot = self.flow[0] * pred[0] + self.flow[1] * pred[1]
+        sign = np.where(dot < 0, -1.0, 1.0) if self.per_pixel else (-1.0 if dot.sum() < 0 else 1.0)
+        unit = self.unit * sign
+        jac = (self.jac[:, 0] * unit[0] + self.jac[:, 1] * unit[1])[:, None, :]
+        return (self.length - (pred[0] * unit[0] + pred[1] * unit[1]))[None], jac, None
+
+
+def _sigma(r: np.ndarray, floor: float) -> float:
+    """Robust per-component noise (px) from the residual lengths of (c,N) residuals, c = 1 or 2."""
+    to_sigma = _MEDIAN_TO_SIGMA if r.shape[0] == 2 else 1.0 / 0.6745
+    return max(floor, float(np.median(np.sqrt((r * r).sum(axis=0)))) * to_sigma)
+
+
+def _kabsch_rotation(terms: list[_InterFrame]) -> np.ndarray:
+    """Angular velocity (3,) rad/s of the rotation-only fit of each term's bearings, averaged over their dt."""
+    num = np.zeros(3)
+    den = 0.0
+    for term in terms:
+        k = term.k
+        src = term.bearings / np.linalg.norm(term.bearings, axis=1, keepdims=True)
+        dst = np.column_stack([(term.targets[0] - k.cx) / k.fx, (term.targets[1] - k.cy) / k.fy,
+                               np.ones(term.targets.shape[1])])  # fmt: skip
+        dst /= np.linalg.norm(dst, axis=1, keepdims=True)
+        u, _, vt = np.linalg.svd(dst.T @ src)
+        m = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt  # dst = M src, M = R^T
+        dt = float(np.mean(term.dt))
+        num += -cv2.Rodrigues(m)[0].ravel() * dt
+        den += dt * dt
+    return num / den
+
+
+def _finite_residuals(terms: list, xi: np.ndarray) -> np.ndarray:
+    r = np.concatenate([t.linearise(xi)[0] for t in terms], axis=1)
+    return r[:, np.isfinite(r).all(axis=0)]
+
+
+def _gauss_newton(
+    families: list[tuple[list, float, float]],
+    xi: np.ndarray,
+    prior: np.ndarray,
+    cfg: FusedConfig,
+    sigma_floor: float | None,
+) -> tuple[np.ndarray, np.ndarray, list[float], int]:
+    """Robust Gauss-Newton over the families [(terms, sigma, weight)] from xi (weight: information factor).
+
+    Inter-frame terms carry per-point inverse depths, eliminated by their Schur complement at each step
+    and updated in the terms. sigma_floor None: every family's sigma stays as given; otherwise the (single)
+    family's sigma is re-estimated from its residuals at every step, floored there. Returns xi, the normal
+    matrix of xi with the depths marginalised (the inverse covariance), the sigmas and the steps taken.
+    """
+    sigmas = [sigma for _, sigma, _ in families]
+    normal = np.diag(prior)
+    steps = 0
+    while steps < cfg.max_iterations:
+        steps += 1
+        normal = np.diag(prior)
+        rhs = -prior * xi
+        depth_updates = []
+        for k, (terms, _, weight) in enumerate(families):
+            linear = [t.linearise(xi) for t in terms]
+            if sigma_floor is not None:
+                r_all = np.concatenate([r for r, _, _ in linear], axis=1)
+                sigmas[k] = _sigma(r_all[:, np.isfinite(r_all).all(axis=0)], sigma_floor)
+            s = sigmas[k]
+            for term, (r, jac, jac_rho) in zip(terms, linear, strict=True):
+                finite = np.isfinite(r).all(axis=0) & np.isfinite(jac).all(axis=(0, 1))
+                r = np.where(finite, r, 0.0)
+                jac = np.where(finite, jac, 0.0)
+                w = finite * weight / (1.0 + (r * r).sum(axis=0) / (cfg.robust_scale * s) ** 2) / s**2
+                jw = jac * w
+                normal = normal + jw.reshape(6, -1) @ jac.reshape(6, -1).T
+                rhs = rhs + jw.reshape(6, -1) @ r.reshape(-1)
+                if jac_rho is None:
+                    continue
+                jac_rho = np.where(finite, jac_rho, 0.0)
+                h_xr = np.einsum("jcn,cn->jn", jw, jac_rho)  # (6,N)
+                h_rr = (jac_rho * jac_rho * w).sum(axis=0) + term.rho_precision  # (N,)
+                g_r = (jac_rho * r * w).sum(axis=0) - term.rho_precision * (term.rho - term.prior_rho)
+                normal = normal - (h_xr / h_rr) @ h_xr.T
+                rhs = rhs - h_xr @ (g_r / h_rr)
+                depth_updates.append((term, h_xr, h_rr, g_r))
+        try:
+            step = np.linalg.solve(normal, rhs)
+        except np.linalg.LinAlgError:
+            raise ValueError("the inter-frame correspondences do not determine the motion (degenerate)") from None
+        xi = xi + step
+        for term, h_xr, h_rr, g_r in depth_updates:
+            term.rho = np.maximum(term.rho + (g_r - step @ h_xr) / h_rr, 1e-3 * term.prior_rho)
+        if float(np.max(np.abs(step))) < cfg.tolerance:
+            break
+    return xi, normal, sigmas, steps
+
+
+def _robust_cost(terms: list, xi: np.ndarray, sigma: float, cfg: FusedConfig) -> float:
+    """The Cauchy cost of the terms' residuals at xi in chi-square units (about sum |r/sigma|^2 when small)."""
+    r = np.concatenate([t.linearise(xi)[0] for t in terms], axis=1)
+    u2 = (r * r).sum(axis=0) / sigma**2
+    c2 = cfg.robust_scale**2
+    return float(np.sum(c2 * np.log1p(np.where(np.isfinite(u2), u2, 1e6) / c2)))
+
+
+def _inverse(normal: np.ndarray) -> np.ndarray:
+    """Covariance from a normal matrix; ValueError when it is (nearly) singular."""
+    scale = 1.0 / np.sqrt(np.diag(normal))
+    vals, vecs = np.linalg.eigh(normal * np.outer(scale, scale))
+    if not vals[0] > 1e-12 * vals[-1]:
+        raise ValueError("the inter-frame correspondences do not determine the motion (degenerate)")
+    return (vecs / vals) @ vecs.T * np.outer(scale, scale)
+
+
+def solve_fused(
+    correspondences: list[Correspondences],
+    intrinsics: Intrinsics,
+    blur: BlurSamples | None = None,
+    config: FusedConfig | None = None,
+) -> FusedFit:
+    """The camera's twist from inter-frame correspondences (one set per neighbour) and, optionally, its blur.
+
+    intrinsics: of the image the correspondences' pixels are in. Two stages: the correspondences alone
+    (their sigma re-estimated at every step), then, with a blur, both families from that solution with each
+    family's sigma measured there and held: a family cannot shed its weight by drifting away from its own
+    data. Raises ValueError when fewer than MIN_TRACKS usable correspondences remain or the equations do not
+    determine the twist.
+    """
+    cfg = config or FusedConfig()
+    cfg.validate()
+    terms = [_InterFrame(c, intrinsics, cfg.log_depth_sigma) for c in (c.usable() for c in correspondences)
+             if len(c.dt)]  # fmt: skip
+    n_tracks = sum(len(t.dt) for t in terms)
+    if n_tracks < MIN_TRACKS:
+        raise ValueError(f"only {n_tracks} inter-frame correspondences with a valid depth (need >= {MIN_TRACKS})")
+    prior = np.array([1.0 / cfg.linear_prior**2 if cfg.linear_prior else 0.0] * 3
+                     + [1.0 / cfg.angular_prior**2 if cfg.angular_prior else 0.0] * 3)  # fmt: skip
+    start = np.concatenate([np.zeros(3), _kabsch_rotation(terms)])
+    xi, normal, (track_sigma,), steps = _gauss_newton([(terms, cfg.min_track_sigma, 1.0)], start, prior, cfg,
+                                                      cfg.min_track_sigma)  # fmt: skip
+    covariance = _inverse(normal)
+    # Model selection: a rotation alone (v pinned at 0) unless translation lowers the robust cost by more
+    # than its three parameters' BIC penalty; a rotating camera's tracks otherwise trade t_x / w_y noise.
+    pinned = prior + np.array([_PINNED] * 3 + [0.0] * 3)
+    rotating = [t.copy() for t in terms]
+    xi_rot, _, _, more = _gauss_newton([(rotating, track_sigma, 1.0)], start, pinned, cfg, None)
+    steps += more
+    gain = _robust_cost(rotating, xi_rot, track_sigma, cfg) - _robust_cost(terms, xi, track_sigma, cfg)
+    translation = gain > 3.0 * math.log(2.0 * n_tracks)
+    if not translation:
+        xi, prior, terms = xi_rot, pinned, rotating
+    blur_sigma = math.nan
+    weights = (("along", cfg.blur_length_weight), ("across", cfg.blur_orientation_weight))
+    use_blur = blur is not None and blur.flow.shape[1] >= MIN_TRACKS and any(w for _, w in weights)
+    if use_blur:
+        track_sigma = _sigma(_finite_residuals(terms, xi), cfg.min_track_sigma)
+        families = [(terms, track_sigma, 1.0)]
+        for component, weight in weights:
+            if weight:
+                term = _Blur(blur, component)
+                families.append(([term], _sigma(_finite_residuals([term], xi), cfg.min_blur_sigma), weight))
+        blur_sigma = families[1][1]
+        xi, normal, _, more = _gauss_newton(families, xi, prior, cfg, None)
+        steps += more
+        if translation:
+            covariance = _inverse(normal)
+    return FusedFit(
+        linear=xi[:3].copy(),
+        angular=xi[3:].copy(),
+        covariance=0.5 * (covariance + covariance.T),
+        track_sigma=track_sigma,
+        blur_sigma=blur_sigma,
+        tracks=n_tracks,
+        blur_pixels=blur.flow.shape[1] if use_blur else 0,
+        iterations=steps,
+        translation_observed=translation,
+    )
+
+
+__all__ = ["BlurSamples", "Correspondences", "FusedConfig", "FusedFit", "bilinear", "se3_exp", "solve_fused"]

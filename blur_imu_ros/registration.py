@@ -1,0 +1,112 @@
+"""Registration of two neighbouring frames: corners tracked from one into the other (OpenCV).
+
+Shi-Tomasi corners of frame a (``goodFeaturesToTrack``) are tracked into frame b with pyramidal
+Lucas-Kanade (``calcOpticalFlowPyrLK``) and tracked back; a track whose round trip misses its corner by
+more than ``max_fb_error`` px, or that leaves the image, is dropped. Both the fused estimator and the
+classical VO baseline use this one tracker.
+
+A blurred frame is the time average of the scene over its exposure, so a registration of two blurred
+frames relates their mid-exposure poses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Corner detection and LK tracking (pixels of the images registered).
+
+    max_corners / corner_quality / corner_distance / corner_block: goodFeaturesToTrack. Few strong corners
+        track blurred frames better than many weak ones, which smear along the blur (on rendered sequences
+        with 30 ms exposures: w error 0.014-0.037 vs 0.04-0.07 rad/s for 300 corners at quality 0.005).
+    lk_window / lk_levels: calcOpticalFlowPyrLK window side and pyramid levels (a motion of up to about
+        lk_window * 2**lk_levels / 2 px is found).
+    max_fb_error: forward-backward round-trip error above which a track is dropped (px).
+    min_tracks: fewer good tracks than this make the registration a failure.
+    """
+
+    max_corners: int = 150
+    corner_quality: float = 0.02
+    corner_distance: float = 7.0
+    corner_block: int = 7
+    lk_window: int = 21
+    lk_levels: int = 4
+    max_fb_error: float = 1.0
+    min_tracks: int = 12
+
+    def validate(self) -> None:
+        """Raise ValueError naming the bad setting."""
+        checks = [
+            (self.max_corners >= 8, "max_corners must be >= 8"),
+            (0 < self.corner_quality < 1, "corner_quality must be in (0, 1)"),
+            (self.corner_distance > 0 and self.corner_block >= 3, "corner_distance must be > 0, corner_block >= 3"),
+            (self.lk_window >= 5 and self.lk_levels >= 0, "lk_window must be >= 5 px and lk_levels >= 0"),
+            (self.max_fb_error > 0, "max_fb_error must be > 0 px"),
+            (self.min_tracks >= 3, "min_tracks must be >= 3"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(f"{message} (TrackerConfig: {self})")
+
+
+@dataclass(frozen=True)
+class Registration:
+    """Corresponding pixels of frames a and b (float64 px, (N,2) each); ok False with the reason when too few."""
+
+    points_a: np.ndarray
+    points_b: np.ndarray
+    ok: bool
+    reason: str = ""
+
+    @property
+    def tracks(self) -> int:
+        return len(self.points_a)
+
+    def reversed(self) -> Registration:
+        """The same correspondences seen from frame b."""
+        return Registration(self.points_b, self.points_a, self.ok, self.reason)
+
+
+def track_corners(gray_a: np.ndarray, gray_b: np.ndarray, config: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Corners of a and where they are in b, (N,2) float32 px each, forward-backward checked.
+
+    gray_a, gray_b: uint8 gray images of one size.
+    """
+    if gray_a.shape != gray_b.shape or gray_a.dtype != np.uint8 or gray_b.dtype != np.uint8 or gray_a.ndim != 2:
+        raise ValueError(
+            f"registration needs two uint8 gray images of one size, got {gray_a.dtype} {gray_a.shape} and "
+            f"{gray_b.dtype} {gray_b.shape}"
+        )
+    empty = np.zeros((0, 2), np.float32)
+    corners = cv2.goodFeaturesToTrack(gray_a, config.max_corners, config.corner_quality, config.corner_distance,
+                                      blockSize=config.corner_block)  # fmt: skip
+    if corners is None:
+        return empty, empty
+    lk = dict(winSize=(config.lk_window, config.lk_window), maxLevel=config.lk_levels,
+              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))  # fmt: skip
+    p_b, status, _ = cv2.calcOpticalFlowPyrLK(gray_a, gray_b, corners, None, **lk)
+    p_back, status_back, _ = cv2.calcOpticalFlowPyrLK(gray_b, gray_a, p_b, None, **lk)
+    h, w = gray_a.shape
+    fb = np.linalg.norm((p_back - corners).reshape(-1, 2), axis=1)
+    pb = p_b.reshape(-1, 2)
+    inside = (pb[:, 0] >= 0) & (pb[:, 0] <= w - 1) & (pb[:, 1] >= 0) & (pb[:, 1] <= h - 1)
+    good = (status.ravel() == 1) & (status_back.ravel() == 1) & (fb < config.max_fb_error) & inside
+    return corners.reshape(-1, 2)[good], pb[good]
+
+
+def register(gray_a: np.ndarray, gray_b: np.ndarray, config: TrackerConfig | None = None) -> Registration:
+    """Register frame a to frame b (uint8 gray, one size): their corresponding pixels, or a failure and why."""
+    cfg = config or TrackerConfig()
+    p_a, p_b = track_corners(gray_a, gray_b, cfg)
+    n = len(p_a)
+    ok = n >= cfg.min_tracks
+    reason = "" if ok else f"{n} good tracks < {cfg.min_tracks} (texture-poor or heavily blurred frames)"
+    return Registration(p_a.astype(np.float64), p_b.astype(np.float64), ok, reason)
+
+
+__all__ = ["Registration", "TrackerConfig", "register", "track_corners"]
