@@ -48,6 +48,10 @@ _LAYOUTS: dict[str, _Layout] = {
 SUPPORTED_ENCODINGS: tuple[str, ...] = tuple(_LAYOUTS)
 """sensor_msgs/Image encodings that :func:`decode_image` accepts."""
 
+# Depth images (REP 118): 16-bit unsigned millimetres, or 32-bit float metres.
+_DEPTH_LAYOUTS: dict[str, _Layout] = {"16UC1": _Layout(2, 1), "mono16": _Layout(2, 1), "32FC1": _Layout(4, 1)}
+SUPPORTED_DEPTH_ENCODINGS: tuple[str, ...] = tuple(_DEPTH_LAYOUTS)
+
 SUPPORTED_COMPRESSED_FORMATS: tuple[str, ...] = ("jpeg", "png")
 
 _FROM_RGB = {
@@ -70,13 +74,13 @@ def _as_uint8(data: Any) -> np.ndarray:
         return np.asarray(data, dtype=np.uint8).reshape(-1)
 
 
-def _rows(msg: Any) -> tuple[np.ndarray, str]:
+def _rows(msg: Any, layouts: dict[str, _Layout] = _LAYOUTS) -> tuple[np.ndarray, str]:
     """Validate an Image message and return its pixel rows (height, width * bytes_per_pixel) with padding removed."""
     encoding = str(msg.encoding)
-    layout = _LAYOUTS.get(encoding)
+    layout = layouts.get(encoding)
     if layout is None:
         raise ImageDecodeError(
-            f"unsupported image encoding {encoding!r}; supported: {', '.join(SUPPORTED_ENCODINGS)}. "
+            f"unsupported image encoding {encoding!r}; supported: {', '.join(layouts)}. "
             "Convert the stream (e.g. with image_proc) or publish one of these encodings"
         )
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
@@ -117,6 +121,21 @@ def decode_image(msg: Any) -> np.ndarray:
     # hand it unpadded rows (a view when there is no padding, one copy otherwise). Byte order is moot for 8-bit data.
     unpadded = _Unpadded(height, width, encoding, 0, np.ascontiguousarray(rows).reshape(-1))
     return np.ascontiguousarray(image_to_cvimage(unpadded, "rgb8"))
+
+
+def decode_depth(msg: Any) -> np.ndarray:
+    """Decode a depth sensor_msgs/Image (16UC1 / mono16 in millimetres, 32FC1 in metres) into (H, W) float32
+    metres; pixels without a measurement (0, NaN, Inf, negative) become NaN."""
+    rows, encoding = _rows(msg, _DEPTH_LAYOUTS)
+    height, width = rows.shape[0], int(msg.width)
+    big = bool(msg.is_bigendian)
+    if encoding == "32FC1":
+        depth = np.ascontiguousarray(rows).view(">f4" if big else "<f4").reshape(height, width).astype(np.float32)
+    else:
+        mm = np.ascontiguousarray(rows).view(">u2" if big else "<u2").reshape(height, width)
+        depth = mm.astype(np.float32) * np.float32(1e-3)
+    with np.errstate(invalid="ignore"):
+        return np.where(np.isfinite(depth) & (depth > 0), depth, np.float32(np.nan)).astype(np.float32)
 
 
 @dataclass(frozen=True)

@@ -56,8 +56,10 @@ class Rig:
         Rig.count += 1
         namespace = f"/t{Rig.count}"
         self.model = model or KnownMotionModel()
+        # estimator "blur": the known-motion model's flow is the frames' whole motion (the test textures do
+        # not move with it, so a registration would contradict it)
         overrides = {"exposure_time": TAU, "qos_reliability": "reliable", "max_frame_gap": 0.3,
-                     "diagnostic_period": 0.1, **params}
+                     "diagnostic_period": 0.1, "estimator": "blur", **params}
         self.node = BlurImuNode(model=self.model, context=context, namespace=namespace,
                                 parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
         self.tester = Probe(context, "tester", namespace)

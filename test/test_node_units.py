@@ -120,6 +120,8 @@ class Rig:
 
     def __init__(self, workers: int = 1, model: KnownMotionModel | None = None, **config) -> None:
         self.model = model or KnownMotionModel()
+        # estimator "blur": the test textures do not move with the known motion
+        config = {"estimator": "blur", **config}
         self.vimu = RecordingImu(config=PipelineConfig(exposure_time=TAU, max_frame_gap=0.3, **config),
                                  model=self.model)
         self.sink = Sink()
@@ -263,7 +265,7 @@ def test_a_camera_paced_by_the_estimates_loses_no_frame_with_two_workers(rig) ->
 
 
 def test_worker_count_must_be_positive() -> None:
-    vimu = VisualImu(config=PipelineConfig(exposure_time=TAU), model=KnownMotionModel())
+    vimu = VisualImu(config=PipelineConfig(exposure_time=TAU, estimator="blur"), model=KnownMotionModel())
     with pytest.raises(ValueError, match="workers=0: give the number of inference threads"):
         InferenceWorker(vimu, Sink(), workers=0)
 
