@@ -24,7 +24,9 @@ from .disambiguation import DirectionCheck, gray_small, resolve_direction
 from .intrinsics import Intrinsics
 from .model import ModelMetadata, ModelRunner, default_model_path
 from .preprocess import crop_resize, normalize
+from .rolling_shutter import network_row_offsets
 from .solver import MotionFit, flow_from_motion, solve_motion_field
+from .undistort import Distortion, Undistorter
 
 LOG = logging.getLogger("blur_imu_ros")
 
@@ -53,6 +55,8 @@ class PipelineConfig:
         the fit's residual suggests).
     min_angular_stddev / min_linear_stddev: floors of the reported standard deviations
         (rad/s, m/s), so covariances are never zero.
+    readout_time: rolling shutter (s): row r's exposure starts readout_time * r / height after row 0's;
+        estimates are stamped at the middle row's mid-exposure. 0: global shutter.
     """
 
     exposure_time: float = 0.01
@@ -69,6 +73,7 @@ class PipelineConfig:
     covariance_scale: float = 400.0
     min_angular_stddev: float = 0.02
     min_linear_stddev: float = 0.02
+    readout_time: float = 0.0
 
     def validate(self) -> None:
         """Raise ValueError naming the bad setting and its allowed range."""
@@ -86,6 +91,8 @@ class PipelineConfig:
             (0 <= self.ambiguity_threshold < 1, "ambiguity_threshold must be in [0, 1)"),
             (self.covariance_scale > 0, "covariance_scale must be > 0"),
             (self.min_angular_stddev > 0 and self.min_linear_stddev > 0, "minimum standard deviations must be > 0"),
+            (math.isfinite(self.readout_time) and 0 <= self.readout_time < 1.0,
+             "readout_time must be in [0, 1) s (0 = global shutter)"),
         ]
         for ok, message in checks:
             if not ok:
@@ -106,8 +113,12 @@ class PipelineConfig:
 
     @property
     def stamp_to_middle(self) -> float:
-        """Offset (s) from an image stamp to the middle of its exposure."""
-        return {"start": 0.5, "middle": 0.0, "end": -0.5}[self.exposure_stamp] * self.exposure_time
+        """Offset (s) from an image stamp to the middle of its exposure (of its middle row, rolling shutter).
+
+        The stamp marks the first row's exposure; a rolling shutter exposes the middle row readout_time / 2 later.
+        """
+        offset = {"start": 0.5, "middle": 0.0, "end": -0.5}[self.exposure_stamp] * self.exposure_time
+        return offset + 0.5 * self.readout_time
 
 
 class FlowDepthModel(Protocol):
@@ -141,6 +152,9 @@ class Frame:
     intrinsics: Intrinsics  # at network input resolution
     check_gray: np.ndarray  # (h,w) float32 gray copy for the direction check
     motion: FrameMotion | None = None
+    readout_time: float = 0.0  # s, rolling-shutter readout of the raw image (0: global shutter)
+    row_offsets: np.ndarray | None = None  # (H,) s, mid-exposure of each network-input row minus mid_stamp
+    distortion: Distortion | None = None  # the lens model the image was undistorted with (None: pinhole input)
 
 
 @dataclass(frozen=True)
@@ -209,17 +223,24 @@ class VisualImu:
         self._buffer: deque[Frame] = deque(maxlen=3)
         self._resolver = _Resolver()
         self._next_index = 0
+        self._undistort = Undistorter()
 
     # ------------------------------------------------------------------ stages
-    def prepare(self, rgb: np.ndarray, stamp: float, intrinsics: Intrinsics) -> Frame:
-        """Validate and preprocess one image (cheap; every frame). Raises ValueError on bad input."""
+    def prepare(self, rgb: np.ndarray, stamp: float, intrinsics: Intrinsics,
+                distortion: Distortion | None = None) -> Frame:
+        """Validate and preprocess one image (cheap; every frame). Raises ValueError on bad input.
+
+        intrinsics and distortion are the raw image's (camera_info K and D); a distorted image is first
+        remapped to its pinhole image (cached map), whose intrinsics the frame carries.
+        """
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8 or rgb.shape[0] < 8 or rgb.shape[1] < 8:
             raise ValueError(f"expected an HxWx3 uint8 RGB image of at least 8x8, got {rgb.dtype} {rgb.shape}")
         if not math.isfinite(stamp):
             raise ValueError(f"image stamp {stamp} is not finite")
         intrinsics.validate()
         meta = self.model.metadata
-        small, model_intr = crop_resize(rgb, intrinsics, *self.input_shape)
+        pinhole, pinhole_intr, lens = self._undistort(rgb, intrinsics, distortion)
+        small, model_intr = crop_resize(pinhole, pinhole_intr, *self.input_shape)
         frame = Frame(
             index=self._next_index,
             stamp=float(stamp),
@@ -228,6 +249,9 @@ class VisualImu:
             tensor=normalize(small, meta.mean, meta.std),
             intrinsics=model_intr,
             check_gray=gray_small(small, self.check_shape),
+            readout_time=self.config.readout_time,
+            row_offsets=network_row_offsets(self.config.readout_time, rgb.shape[:2], self.input_shape, lens),
+            distortion=None if lens is None else lens.distortion,
         )
         self._next_index += 1
         return frame

@@ -450,7 +450,9 @@ class _Run:
 
     def camera_info(self, msg: Any) -> None:
         k = msg.k if hasattr(msg, "k") else msg.K  # ROS 2 / ROS 1 field name
-        notice = self.intrinsics.update([float(v) for v in np.asarray(k).reshape(-1)], msg.width, msg.height)
+        d, p = (msg.d, msg.p) if hasattr(msg, "d") else (msg.D, msg.P)
+        notice = self.intrinsics.update([float(v) for v in np.asarray(k).reshape(-1)], msg.width, msg.height,
+                                        msg.distortion_model, np.asarray(d).reshape(-1), np.asarray(p).reshape(-1))
         if notice:
             LOG.warning("%s: %s", PROG, notice)
 
@@ -469,9 +471,11 @@ class _Run:
             t1 = time.perf_counter()
             stamp = stamp_seconds(msg)
             self.stamps.check(stamp, self.vimu.config.max_frame_gap)
-            intrinsics = self.intrinsics.for_image(rgb.shape[1], rgb.shape[0], self.settings.fallback)
+            rectified = self.settings.input_rectified
+            intrinsics = self.intrinsics.for_image(rgb.shape[1], rgb.shape[0], self.settings.fallback, rectified)
+            lens = self.intrinsics.lens(rectified)
             try:
-                frame = self.vimu.prepare(rgb, stamp, intrinsics)
+                frame = self.vimu.prepare(rgb, stamp, intrinsics, lens)
                 self.vimu.estimate_motion(frame)
             except ValueError as exc:
                 raise InputError("bad_image", str(exc)) from None
@@ -540,6 +544,8 @@ class _Run:
             "exposure_time": config.exposure_time,
             "exposure_stamp": config.exposure_stamp,
             "disambiguation": config.disambiguation,
+            "readout_time": config.readout_time,
+            "lens_distortion": self.intrinsics.describe_lens(self.settings.input_rectified),
             "model": model_name,
             "timing": {
                 "wall_s": wall,

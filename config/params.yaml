@@ -32,6 +32,10 @@ blur_imu_node:
     cx: -1.0
     # fallback principal point y (px); -1: image centre (height-1)/2 (range [-1.0, 10000000.0])
     cy: -1.0
+    # the images are already rectified (image_proc's image_rect): no undistortion, intrinsics from camera_info P; false: undo camera_info's distortion (plumb_bob, rational_polynomial, equidistant)
+    input_rectified: false
+    # rolling-shutter readout (s): row r starts readout_time*r/height after row 0 (line time x rows); 0: global shutter (range [0.0, 0.999])
+    readout_time: 0.0
     # --- Estimator (changeable at run time)
     # direction-of-time check: previous and next frame, previous only, or none (three_frame | previous_only | none)
     disambiguation: "three_frame"

@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from ..intrinsics import Intrinsics
+from ..undistort import Distortion, parse_distortion
 from .parameters import FallbackIntrinsics
 
 # reason keys of rejected frames (diagnostics counters)
@@ -26,8 +27,9 @@ STAMP_BACK = "stamp_backwards"
 BAD_IMAGE = "bad_image"
 MODEL_OUTPUT = "model_output"  # NaN / Inf (or otherwise unusable) flow or depth
 INFERENCE = "inference_error"  # onnxruntime failed on the frame
+DISTORTION = "unsupported_distortion"  # camera_info's distortion model or D cannot be used
 REASONS = (TOO_LARGE, ENCODING, EMPTY, DATA_SIZE, DECODE, CAMERA_INFO_SIZE, BAD_INTRINSICS, NO_INTRINSICS,
-           STAMP_REPEAT, STAMP_BACK, BAD_IMAGE, MODEL_OUTPUT, INFERENCE)
+           STAMP_REPEAT, STAMP_BACK, BAD_IMAGE, MODEL_OUTPUT, INFERENCE, DISTORTION)
 
 
 class InputError(ValueError):
@@ -55,34 +57,82 @@ class CameraInfo:
     k: tuple[float, ...]
     width: int
     height: int
+    distortion_model: str = ""
+    d: tuple[float, ...] = ()
+    p: tuple[float, ...] = ()  # 3x4 projection matrix: the intrinsics of the rectified image
 
     @property
     def calibrated(self) -> bool:
         return len(self.k) == 9 and self.k[0] != 0
 
+    def rectified_intrinsics(self) -> Intrinsics:
+        """Intrinsics of the rectified image (image_proc's image_rect): P's, or K's when P is unset."""
+        if len(self.p) == 12 and self.p[0] != 0:
+            return Intrinsics(self.p[0], self.p[5], self.p[2], self.p[6])
+        return Intrinsics(self.k[0], self.k[4], self.k[2], self.k[5])
+
 
 class IntrinsicsSource:
     """Intrinsics for each image: the latest calibrated camera_info of the image's size, else fx fy cx cy.
 
-    ``notices`` collects one-time messages (camera_info uncalibrated) for the node to log once.
+    The camera_info's lens distortion comes with it (:meth:`lens`); with ``rectified`` (image_rect input)
+    the intrinsics are the projection matrix P's and there is no distortion to undo.
     """
 
     def __init__(self, camera_info_topic: str = "camera_info") -> None:
         self.topic = camera_info_topic
         self.latest: CameraInfo | None = None
         self._told_uncalibrated = False
+        self._lens: Distortion | None = None
+        self._lens_error = ""
 
-    def update(self, k: Sequence[float], width: int, height: int) -> str | None:
+    def update(self, k: Sequence[float], width: int, height: int, distortion_model: str = "",
+               d: Sequence[float] = (), p: Sequence[float] = ()) -> str | None:
         """Store a camera_info; returns a message to log once when it is uncalibrated (K[0] == 0)."""
-        self.latest = CameraInfo(tuple(float(v) for v in k), int(width), int(height))
+        info = CameraInfo(tuple(float(v) for v in k), int(width), int(height), str(distortion_model),
+                          tuple(float(v) for v in d), tuple(float(v) for v in p))
+        if self.latest is None or (info.distortion_model, info.d) != (self.latest.distortion_model, self.latest.d):
+            try:
+                self._lens, self._lens_error = parse_distortion(info.distortion_model, info.d), ""
+            except ValueError as exc:
+                self._lens, self._lens_error = None, f"{exc} (camera_info on {self.topic})"
+        self.latest = info
         if self.latest.calibrated or self._told_uncalibrated:
             return None
         self._told_uncalibrated = True
         return (f"camera_info on {self.topic} has K[0] == 0: the camera is uncalibrated; using the fx, fy, cx, cy "
                 "parameters instead (calibrate the camera for better estimates)")
 
-    def for_image(self, width: int, height: int, fallback: FallbackIntrinsics) -> Intrinsics:
-        """Validated intrinsics (px) for a width x height image; InputError when there are none usable."""
+    def lens(self, rectified: bool = False) -> Distortion | None:
+        """The distortion to undo on images with the latest calibrated camera_info (None: pinhole input).
+
+        InputError(DISTORTION) when camera_info's model or D cannot be used (unless ``rectified``).
+        """
+        if rectified or self.latest is None or not self.latest.calibrated:
+            return None
+        if self._lens_error:
+            raise InputError(DISTORTION, self._lens_error)
+        return self._lens
+
+    def describe_lens(self, rectified: bool = False) -> str:
+        """What the node does about lens distortion, for diagnostics."""
+        if rectified:
+            return "none: input_rectified is set (image_rect; intrinsics from camera_info P)"
+        if self.latest is None or not self.latest.calibrated:
+            return "none: no calibrated camera_info (pinhole fx/fy/cx/cy parameters)"
+        if self._lens_error:
+            return f"error: {self._lens_error}"
+        if self._lens is None:
+            model = self.latest.distortion_model or "unset"
+            return f"none: camera_info distortion_model {model} with zero D"
+        return f"undistorting: {self._lens.describe()}"
+
+    def for_image(self, width: int, height: int, fallback: FallbackIntrinsics, rectified: bool = False
+                  ) -> Intrinsics:
+        """Validated intrinsics (px) for a width x height image; InputError when there are none usable.
+
+        They are those of the raw image (camera_info K), or of the rectified image (P) with ``rectified``.
+        """
         info = self.latest
         if info is not None and info.calibrated:
             if info.width and info.height and (info.width, info.height) != (width, height):
@@ -91,7 +141,8 @@ class IntrinsicsSource:
                     f"image is {width}x{height} but camera_info on {self.topic} is {info.width}x{info.height}; "
                     "remap camera_info to the one of this image stream (or publish camera_info for this resolution)",
                 )
-            intrinsics = Intrinsics(info.k[0], info.k[4], info.k[2], info.k[5])
+            intrinsics = info.rectified_intrinsics() if rectified else Intrinsics(info.k[0], info.k[4], info.k[2],
+                                                                                   info.k[5])
         elif fallback.is_set:
             intrinsics = fallback.at(width, height)
         else:

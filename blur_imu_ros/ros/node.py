@@ -207,7 +207,8 @@ class BlurImuNode(Node):
 
     # -------------------------------------------------------------- inputs
     def _on_camera_info(self, msg: CameraInfo) -> None:
-        notice = self._intrinsics.update(list(msg.k), msg.width, msg.height)
+        notice = self._intrinsics.update(list(msg.k), msg.width, msg.height, msg.distortion_model, list(msg.d),
+                                         list(msg.p))
         if notice:
             self.get_logger().warning(notice)
         early, self._early = self._early, None
@@ -254,7 +255,8 @@ class BlurImuNode(Node):
         verdict = self._stamps.check(stamp, s.config.max_frame_gap)
         height, width = rgb.shape[:2]
         try:
-            intrinsics = self._intrinsics.for_image(width, height, s.fallback)
+            intrinsics = self._intrinsics.for_image(width, height, s.fallback, s.input_rectified)
+            lens = self._intrinsics.lens(s.input_rectified)
         except InputError as exc:
             if exc.reason != inputs.NO_INTRINSICS or self._intrinsics.latest is not None:
                 raise
@@ -264,7 +266,7 @@ class BlurImuNode(Node):
                 raise
             return
         try:
-            frame = self.vimu.prepare(rgb, stamp, intrinsics)
+            frame = self.vimu.prepare(rgb, stamp, intrinsics, lens)
         except ValueError as exc:
             raise InputError(inputs.BAD_IMAGE, str(exc)) from None
         self._stamps.accept(stamp)
@@ -343,6 +345,8 @@ class BlurImuNode(Node):
             ("exposure time (s)", f"{s.config.exposure_time}"),
             ("disambiguation", s.config.disambiguation),
             ("intrinsics", source),
+            ("lens distortion", self._intrinsics.describe_lens(s.input_rectified)),
+            ("readout time (s)", f"{s.config.readout_time}"),
             ("input topic", self._image_sub.topic_name),
             *((f"subscribers {pub.topic_name}", str(pub.get_subscription_count()))
               for pub in (self._imu_pub, self._twist_pub, self._twist_cov_pub)),

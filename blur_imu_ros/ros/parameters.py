@@ -71,6 +71,12 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("fy", 0.0, "fallback focal length y (px); 0: unset", limits=(0.0, 1e7)),
     ParamSpec("cx", -1.0, "fallback principal point x (px); -1: image centre (width-1)/2", limits=(-1.0, 1e7)),
     ParamSpec("cy", -1.0, "fallback principal point y (px); -1: image centre (height-1)/2", limits=(-1.0, 1e7)),
+    ParamSpec("input_rectified", False,
+              "the images are already rectified (image_proc's image_rect): no undistortion, intrinsics from "
+              "camera_info P; false: undo camera_info's distortion (plumb_bob, rational_polynomial, equidistant)"),
+    ParamSpec("readout_time", _cfg("readout_time"),
+              "rolling-shutter readout (s): row r starts readout_time*r/height after row 0 (line time x rows); "
+              "0: global shutter", limits=(0.0, 0.999)),
     # estimator (PipelineConfig)
     ParamSpec("disambiguation", _cfg("disambiguation"),
               "direction-of-time check: previous and next frame, previous only, or none", choices=DISAMBIGUATION_MODES),
@@ -149,6 +155,7 @@ class NodeSettings:
     qos_reliability: str
     max_image_pixels: int
     fallback: FallbackIntrinsics
+    input_rectified: bool
     frame_id: str
     rotation: np.ndarray  # (3,3) optical frame -> output frame
     publish_debug: bool
@@ -195,6 +202,7 @@ def settings_from(values: Mapping[str, Any]) -> NodeSettings:
         qos_reliability=values["qos_reliability"],
         max_image_pixels=int(values["max_image_pixels"]),
         fallback=FallbackIntrinsics(*(float(values[k]) for k in ("fx", "fy", "cx", "cy"))),
+        input_rectified=bool(values["input_rectified"]),
         frame_id=str(values["frame_id"]),
         rotation=rotation_from_parameter(list(values["output_frame_rotation"])),
         publish_debug=bool(values["publish_debug"]),
