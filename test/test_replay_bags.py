@@ -83,6 +83,10 @@ SHIPPED_BOUNDS: dict[str, Bounds] = {
     "rotation_mono8.bag": _ROTATION,
     "rotation_mono8_mcap": _ROTATION,
     "translation": Bounds(omega_ratio_max=2.43, sign_accuracy_min=0.9, linear_ratio_max=1.31),
+    # the rotation recording through a plumb_bob lens (undone from camera_info) and a rolling shutter (its
+    # readout_time set), measured 2026-12-18: omega ratio 0.881 and 0.926, sign accuracy 0.917 both
+    "distorted": Bounds(omega_ratio_max=0.98, sign_accuracy_min=0.8),
+    "rolling_shutter": Bounds(omega_ratio_max=1.03, sign_accuracy_min=0.8),
 }
 # Until then, by motion preset: clearly better than standing still and than a coin in the motion that
 # dominates (an untrained network measures ratios 0.98-1.02 and sign accuracies 0.5-0.6 on these bags).
@@ -131,11 +135,18 @@ class GroundTruthOracle:
 
 
 def replay_bag(bag: Path, model, tmp: Path, name: str) -> tuple[dict, Path]:
+    """Replay with the default parameters, and the recording's rolling-shutter readout_time where it has one."""
     seq = sequence_of(bag)
     topics = seq["topics"]
     out = tmp / f"{name}.csv"
+    params = None
+    if seq.get("readout_time"):
+        data = yaml.safe_load((Path(__file__).resolve().parents[1] / "config" / "params.yaml").read_text())
+        data["blur_imu_node"]["ros__parameters"]["readout_time"] = seq["readout_time"]
+        params = tmp / f"{name}_params.yaml"
+        params.write_text(yaml.safe_dump(data))
     result = replay(ReplayOptions(
-        input=bag, image_topic=topics["image"], csv=out, progress=False,
+        input=bag, image_topic=topics["image"], csv=out, progress=False, params=params,
         gt_imu_topic=topics["ground_truth_imu"], gt_twist_topic=topics["ground_truth_twist"],
     ), model=model)
     assert result.status == "complete", result.error

@@ -3,7 +3,8 @@
 Topics (frame_id camera_optical_frame):
 - /camera/image_raw (sensor_msgs/Image, rgb8 or mono8), or with compressed=True only
   /camera/image_raw/compressed (sensor_msgs/CompressedImage, jpeg); header.stamp = shutter opening
-- /camera/camera_info (sensor_msgs/CameraInfo, plumb_bob, no distortion), same stamp
+- /camera/camera_info (sensor_msgs/CameraInfo), same stamp: the sequence's lens model and coefficients
+  (plumb_bob with zero D for a pinhole camera)
 - /ground_truth/imu (sensor_msgs/Imu): angular velocity at mid-exposure, stamped there;
   orientation_covariance[0] = -1 and linear_acceleration_covariance[0] = -1 (neither is given)
 - /ground_truth/twist (geometry_msgs/TwistStamped): linear and angular velocity, same stamp
@@ -83,9 +84,12 @@ class _Messages:
         pmat = np.array([k.fx, 0, k.cx, 0, 0, k.fy, k.cy, 0, 0, 0, 1, 0], np.float64)
         roi = self.t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
         names = ("D", "K", "R", "P") if self.ros1 else ("d", "k", "r", "p")
-        mats = dict(zip(names, (np.zeros(5), kmat, np.eye(3).ravel(), pmat), strict=True))
+        lens = seq.distortion
+        d = np.zeros(5) if lens is None else np.array(lens.coefficients, np.float64)
+        mats = dict(zip(names, (d, kmat, np.eye(3).ravel(), pmat), strict=True))
         return self.t["sensor_msgs/msg/CameraInfo"](
-            header=self.header(stamp_ns), height=seq.height, width=seq.width, distortion_model="plumb_bob",
+            header=self.header(stamp_ns), height=seq.height, width=seq.width,
+            distortion_model="plumb_bob" if lens is None else lens.model,
             binning_x=0, binning_y=0, roi=roi, **mats,
         )  # fmt: skip
 
@@ -125,6 +129,9 @@ def sequence_info(seq: Sequence, *, encoding: str, compressed: bool, storage: st
         "width": int(seq.width),
         "height": int(seq.height),
         "intrinsics": {"fx": float(k.fx), "fy": float(k.fy), "cx": float(k.cx), "cy": float(k.cy)},
+        "distortion": None if seq.distortion is None else {"model": seq.distortion.model,
+                                                           "coefficients": list(seq.distortion.coefficients)},
+        "readout_time": float(seq.readout_time),
         "encoding": encoding,
         "compressed": bool(compressed),
         "storage": storage,

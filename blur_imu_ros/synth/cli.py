@@ -3,7 +3,7 @@
   blur-imu-synth samples --out DIR --count N [--seed S] [--workers 2] [--size 320x224]
   blur-imu-synth sequence --out BAG --frames N [--fps 30] [--seed S] [--preset mixed]
       [--exposure 0.01] [--size 320x240] [--storage sqlite3|mcap|ros1] [--encoding rgb8|mono8]
-      [--compressed] [--camera camera.yaml]
+      [--compressed] [--camera camera.yaml] [--lens MODEL=K1,K2,...] [--readout-time S]
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from pathlib import Path
 import yaml
 
 from blur_imu_ros.intrinsics import Intrinsics
+from blur_imu_ros.undistort import Distortion, parse_distortion
 
 from .bags import ENCODINGS, write_bag
 from .render import SynthConfig
@@ -33,6 +34,18 @@ def parse_size(text: str) -> tuple[int, int]:
     if w < 8 or h < 8:
         raise argparse.ArgumentTypeError(f"size {text!r} too small; use at least 8x8")
     return w, h
+
+
+def parse_lens(text: str) -> Distortion:
+    """'MODEL=K1,K2,...' (camera_info's distortion_model and D) -> Distortion."""
+    model, _, coeffs = text.partition("=")
+    try:
+        lens = parse_distortion(model.strip(), [float(v) for v in coeffs.split(",")] if coeffs else [])
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--lens {text!r}: {exc}") from None
+    if lens is None:
+        raise argparse.ArgumentTypeError(f"--lens {text!r} has no non-zero coefficient; leave it out for a pinhole")
+    return lens
 
 
 def load_camera(path: str | Path) -> tuple[Intrinsics, int, int]:
@@ -92,7 +105,8 @@ def _sequence(args: argparse.Namespace) -> int:
     if args.exposure is not None and args.exposure < 0:
         raise SystemExit("--exposure must be >= 0 seconds (0: sharp frames)")
     start = time.perf_counter()
-    seq = render_sequence(args.seed, cfg, args.frames, args.fps, args.preset, args.exposure, intr)
+    seq = render_sequence(args.seed, cfg, args.frames, args.fps, args.preset, args.exposure, intr,
+                          distortion=args.lens, readout_time=args.readout_time)
     rendered = time.perf_counter() - start
     command = "blur-imu-synth " + " ".join(shlex.quote(a) for a in args.argv)
     info = write_bag(seq, args.out, storage=args.storage, encoding=args.encoding, compressed=args.compressed,
@@ -125,6 +139,11 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--exposure", type=float, default=None, help="exposure time in s (default: random 2-30 ms)")
     q.add_argument("--size", type=parse_size, default=None, help="WIDTHxHEIGHT (default 320x240 or the camera's)")
     q.add_argument("--camera", help="YAML with fx fy cx cy width height (or a ROS calibration file)")
+    q.add_argument("--lens", type=parse_lens, default=None,
+                   help="distorted lens, camera_info's model and D: plumb_bob=k1,k2,p1,p2,k3, "
+                   "rational_polynomial=k1,k2,p1,p2,k3,k4,k5,k6 or equidistant=k1,k2,k3,k4 (default: pinhole)")
+    q.add_argument("--readout-time", type=float, default=0.0,
+                   help="rolling shutter: row r opens readout_time*r/height s after row 0 (default 0: global)")
     q.add_argument("--storage", choices=["sqlite3", "mcap", "ros1"], default="sqlite3")
     q.add_argument("--encoding", choices=ENCODINGS, default="rgb8")
     q.add_argument("--compressed", action="store_true", help="write /camera/image_raw/compressed (jpeg) instead")

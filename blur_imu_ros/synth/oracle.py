@@ -13,6 +13,7 @@ import numpy as np
 import yaml
 
 from blur_imu_ros.intrinsics import Intrinsics
+from blur_imu_ros.undistort import Distortion
 
 from .bags import SEQUENCE_FILE
 from .render import SynthConfig
@@ -32,9 +33,12 @@ def rerender(bag: str | Path) -> tuple[Sequence, dict]:
         raise FileNotFoundError(f"{path} not found: only recordings made by blur-imu-synth can be re-rendered")
     info = yaml.safe_load(path.read_text())
     k = info["intrinsics"]
+    lens = info.get("distortion")  # recordings made before lenses and rolling shutters have neither key
     seq = render_sequence(
         info["seed"], SynthConfig(height=info["height"], width=info["width"]), info["num_frames"], info["fps"],
         info["preset"], info["exposure_time"], Intrinsics(k["fx"], k["fy"], k["cx"], k["cy"]), info["start_ns"],
+        None if lens is None else Distortion(lens["model"], tuple(lens["coefficients"])),
+        info.get("readout_time", 0.0),
     )  # fmt: skip
     return seq, info
 

@@ -15,7 +15,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from blur_imu_ros.intrinsics import Intrinsics
+from blur_imu_ros.undistort import Distortion
 
+from .cameras import LensCanvas, render_rolling_exposure
 from .render import Sample, SynthConfig, random_intrinsics, render_exposure, sample_from_exposure
 from .scene import random_camera_orientation, random_scene
 from .sensor import Sensor
@@ -44,12 +46,14 @@ PRESETS = {
 
 @dataclass
 class Frame:
-    stamp_ns: int  # shutter opening, ns since the epoch
-    sample: Sample  # image + ground truth of this exposure
+    stamp_ns: int  # shutter opening (of the first row), ns since the epoch
+    sample: Sample  # image + ground truth of this exposure (of the middle row with a rolling shutter)
+    readout_time: float = 0.0  # s, rolling shutter: row r opens readout_time * r / height after row 0
 
     @property
     def mid_exposure_ns(self) -> int:
-        return self.stamp_ns + round(self.sample.exposure_time * 5e8)
+        """Middle of the exposure of the middle row (ns): where the ground truth is sampled."""
+        return self.stamp_ns + round((self.sample.exposure_time + self.readout_time) * 5e8)
 
 
 @dataclass
@@ -62,6 +66,8 @@ class Sequence:
     fps: float
     seed: int
     preset: str
+    distortion: Distortion | None = None  # lens of the raw images (None: pinhole)
+    readout_time: float = 0.0  # s, rolling shutter (0: global shutter)
 
 
 def _sinusoids(rng: np.random.Generator, peak_speed: float, freq: tuple[float, float], position: bool) -> SinusoidSum:
@@ -96,12 +102,17 @@ def render_sequence(
     exposure_time: float | None = None,
     intrinsics: Intrinsics | None = None,
     start_ns: int = DEFAULT_START_NS,
+    distortion: Distortion | None = None,
+    readout_time: float = 0.0,
 ) -> Sequence:
     """Render num_frames blurred frames of one camera moving through one scene; deterministic per seed.
 
     config gives the image size (height, width), the sub-frame rule and the sensor ranges;
     intrinsics default to random ones as for training samples, exposure_time (s) to a random
-    value in config.exposure_range.
+    value in config.exposure_range. distortion: the images are those of this lens with camera
+    matrix `intrinsics` (synth.cameras.LensCanvas); readout_time (s): a rolling shutter whose row r
+    opens readout_time * r / height after row 0. The scene, motion and sensor stay those of the
+    same seed without them.
     """
     cfg = config or SynthConfig()
     cfg.validate()
@@ -111,6 +122,10 @@ def render_sequence(
         raise ValueError(f"fps {fps} out of range; use a frame rate between 1 and 1000 Hz (e.g. 30)")
     if num_frames < 1:
         raise ValueError("num_frames must be >= 1")
+    if not 0 <= readout_time < 1.0 / fps:
+        raise ValueError(f"readout_time {readout_time} s must be >= 0 and shorter than the frame interval {1 / fps} s")
+    if distortion is not None and readout_time > 0:
+        raise ValueError("rendering a rolling shutter through a distorted lens is not supported; choose one")
     rng = np.random.default_rng(seed)
     atlas = texture_atlas(cfg.texture_seed, cfg.procedural_textures, cfg.photo_textures)
     lo, hi = cfg.exposure_range
@@ -128,18 +143,27 @@ def render_sequence(
     offset0 = offsets.value(np.zeros(1))[0]
     position = replace(offsets, offset=p_start - offset0)
     traj = Trajectory(
-        r0, p_start, omega.value, duration, 1e-3, world_position=position.value, world_velocity=position.derivative
+        r0, p_start, omega.value, duration + readout_time, 1e-3, world_position=position.value,
+        world_velocity=position.derivative,
     )
     # a raw video camera: colour, no JPEG (bag writers compress on request)
     sensor = replace(Sensor.random(rng, cfg.sensor), jpeg_quality=0, gray=False)
+    lens = None if distortion is None else LensCanvas.create(intr, distortion, cfg.width, cfg.height)
     frames: list[Frame] = []
     gain = None
     for i in range(num_frames):
         t0 = i / fps
-        exp = render_exposure(scene, traj, t0, tau, intr, cfg.height, cfg.width, atlas, cfg.max_step_px,
-                              cfg.max_subframes)
+        if readout_time > 0:
+            exp = render_rolling_exposure(scene, traj, t0, tau, readout_time, intr, cfg.height, cfg.width, atlas,
+                                          cfg.max_step_px, cfg.max_subframes)
+        elif lens is not None:
+            exp = lens.exposure(render_exposure(scene, traj, t0, tau, lens.intrinsics, lens.height, lens.width,
+                                                atlas, cfg.max_step_px, cfg.max_subframes), cfg.height, cfg.width)
+        else:
+            exp = render_exposure(scene, traj, t0, tau, intr, cfg.height, cfg.width, atlas, cfg.max_step_px,
+                                  cfg.max_subframes)
         if gain is None:
             gain = sensor.exposure_gain(exp.linear)  # auto exposure locked after the first frame
-        sample = sample_from_exposure(exp, traj, tau, intr, sensor, rng, gain=gain, t0=t0)
-        frames.append(Frame(start_ns + round(i * 1e9 / fps), sample))
-    return Sequence(frames, intr, cfg.width, cfg.height, tau, float(fps), seed, preset)
+        sample = sample_from_exposure(exp, traj, tau, intr, sensor, rng, gain=gain, t0=t0 + 0.5 * readout_time)
+        frames.append(Frame(start_ns + round(i * 1e9 / fps), sample, readout_time))
+    return Sequence(frames, intr, cfg.width, cfg.height, tau, float(fps), seed, preset, distortion, readout_time)

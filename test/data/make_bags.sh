@@ -21,6 +21,12 @@ synth sequence --out rotation_mono8.bag --seed 101 --preset rotation --exposure 
 synth sequence --out translation --seed 7 --preset translation --exposure 0.020 "${common[@]}"
 # near-static camera, short exposure, another scene
 synth sequence --out static --seed 303 --preset static --exposure 0.006 "${common[@]}"
+# the rotation recording through real cameras (rotation_compressed is their pinhole, global-shutter twin):
+# a moderate barrel lens (camera_info plumb_bob D) and a rolling shutter read out in 30 ms
+synth sequence --out distorted --seed 101 --preset rotation --exposure 0.012 --compressed \
+    --lens plumb_bob=-0.15,0.02,0,0,0 "${common[@]}"
+synth sequence --out rolling_shutter --seed 101 --preset rotation --exposure 0.012 --compressed \
+    --readout-time 0.030 "${common[@]}"
 du -sh "$here"
 
 # the longer demo recording that `make demo` replays (10 s, jpeg like image_transport's compressed stream)
