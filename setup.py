@@ -48,6 +48,7 @@ setup(
             "blur-imu-train-curve = blur_imu_ros.training.curve:main",
             "blur-imu-export-official = blur_imu_ros.training.official:main",
             "blur-imu-bench = blur_imu_ros.bench:main",
+            "blur-imu-flow = blur_imu_ros.flow_cli:main",
         ],
     },
 )
