@@ -26,7 +26,7 @@ from .model import ModelMetadata, ModelRunner, default_model_path
 from .preprocess import crop_resize, normalize
 from .rolling_shutter import network_row_offsets
 from .solver import MotionFit, flow_from_motion, solve_motion_field
-from .undistort import Distortion, Undistorter
+from .undistort import Distortion, Undistorter, output_scale
 
 LOG = logging.getLogger("blur_imu_ros")
 
@@ -239,7 +239,8 @@ class VisualImu:
             raise ValueError(f"image stamp {stamp} is not finite")
         intrinsics.validate()
         meta = self.model.metadata
-        pinhole, pinhole_intr, lens = self._undistort(rgb, intrinsics, distortion)
+        scale = output_scale(rgb.shape[:2], self.input_shape)
+        pinhole, pinhole_intr, lens = self._undistort(rgb, intrinsics, distortion, scale)
         small, model_intr = crop_resize(pinhole, pinhole_intr, *self.input_shape)
         frame = Frame(
             index=self._next_index,
@@ -250,7 +251,8 @@ class VisualImu:
             intrinsics=model_intr,
             check_gray=gray_small(small, self.check_shape),
             readout_time=self.config.readout_time,
-            row_offsets=network_row_offsets(self.config.readout_time, rgb.shape[:2], self.input_shape, lens),
+            row_offsets=network_row_offsets(self.config.readout_time, rgb.shape[0], pinhole.shape[:2],
+                                            self.input_shape, lens),
             distortion=None if lens is None else lens.distortion,
         )
         self._next_index += 1

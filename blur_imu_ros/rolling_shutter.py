@@ -24,24 +24,26 @@ def raw_row_offsets(readout_time: float, raw_rows: np.ndarray, raw_height: int) 
     return readout_time * (np.asarray(raw_rows, np.float64) / raw_height - 0.5)
 
 
-def network_row_offsets(readout_time: float, raw_shape: tuple[int, int], input_shape: tuple[int, int],
-                        undistort: UndistortMap | None = None, column: float | None = None) -> np.ndarray:
+def network_row_offsets(readout_time: float, raw_height: int, pinhole_shape: tuple[int, int],
+                        input_shape: tuple[int, int], undistort: UndistortMap | None = None,
+                        column: float | None = None) -> np.ndarray:
     """(H,) mid-exposure time (s) of each row of the network input minus the frame's (the middle row's).
 
-    raw_shape: (height, width) of the camera image; input_shape: (H, W) of the network input, which is the
-    centre crop to the input's aspect of the (undistorted) image, resized (preprocess.crop_resize). With a
-    lens distortion a pinhole row samples several raw rows; the rows are taken at pinhole column `column`
-    (px; default the principal point's), exact there and to first order nearby. Zeros when readout_time = 0.
+    raw_height: rows of the camera image; pinhole_shape: (height, width) of the image that is cropped and
+    resized to the network input (the camera image itself, or its undistorted pinhole image made by
+    `undistort`); input_shape: (H, W) of the network input (preprocess.crop_resize: centre crop to its
+    aspect, resize). A pinhole row of a distorted camera samples several raw rows: they are taken at pinhole
+    column `column` (px; default the principal point's), exact there and to first order nearby. Zeros when
+    readout_time = 0.
     """
     out_h, out_w = input_shape
     if readout_time == 0:
         return np.zeros(out_h)
-    height, width = raw_shape
-    y0, _, h, _ = crop_to_aspect(height, width, out_h, out_w)
+    y0, _, h, _ = crop_to_aspect(*pinhole_shape, out_h, out_w)
     rows = y0 + (np.arange(out_h) + 0.5) * (h / out_h) - 0.5  # pinhole-image rows of the input's rows
     if undistort is not None:
         rows = undistort.source_rows(rows, undistort.intrinsics.cx if column is None else column)
-    return raw_row_offsets(readout_time, rows, height)
+    return raw_row_offsets(readout_time, rows, raw_height)
 
 
 __all__ = ["network_row_offsets", "raw_row_offsets"]

@@ -145,21 +145,26 @@ class UndistortMap:
     map2: np.ndarray
     raw: Intrinsics  # camera matrix of the raw image (px)
     distortion: Distortion
+    raw_size: tuple[int, int]  # (width, height) of the raw image
     intrinsics: Intrinsics  # of the pinhole image (px)
-    size: tuple[int, int]  # (width, height) of both images
+    size: tuple[int, int]  # (width, height) of the pinhole image
 
     @classmethod
-    def build(cls, intrinsics: Intrinsics, distortion: Distortion, width: int, height: int) -> UndistortMap:
-        new = pinhole_intrinsics(intrinsics, distortion, width, height)
+    def build(cls, intrinsics: Intrinsics, distortion: Distortion, width: int, height: int,
+              size: tuple[int, int] | None = None) -> UndistortMap:
+        """The map of a width x height raw image to its pinhole image of `size` (width, height; default the
+        raw size: a smaller one resamples as it undistorts, for an image that is downscaled next anyway)."""
+        out_w, out_h = size or (width, height)
+        new = pinhole_intrinsics(intrinsics, distortion, width, height).scale(out_w / width, out_h / height)
         k, d, k_new = _matrix(intrinsics), np.array(distortion.coefficients), _matrix(new)
         if distortion.model == "equidistant":
-            map1, map2 = cv2.fisheye.initUndistortRectifyMap(k, d, np.eye(3), k_new, (width, height), cv2.CV_16SC2)
+            map1, map2 = cv2.fisheye.initUndistortRectifyMap(k, d, np.eye(3), k_new, (out_w, out_h), cv2.CV_16SC2)
         else:
-            map1, map2 = cv2.initUndistortRectifyMap(k, d, None, k_new, (width, height), cv2.CV_16SC2)
-        return cls(map1, map2, intrinsics, distortion, new, (width, height))
+            map1, map2 = cv2.initUndistortRectifyMap(k, d, None, k_new, (out_w, out_h), cv2.CV_16SC2)
+        return cls(map1, map2, intrinsics, distortion, (width, height), new, (out_w, out_h))
 
     def apply(self, image: np.ndarray) -> np.ndarray:
-        """The pinhole image (same size and dtype) of a raw image, bilinear."""
+        """The pinhole image (of ``size``, same dtype) of a raw image, bilinear."""
         return cv2.remap(image, self.map1, self.map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
     def source_rows(self, rows: np.ndarray, column: float) -> np.ndarray:
@@ -170,30 +175,42 @@ class UndistortMap:
         return distort_points(norm, self.raw, self.distortion)[:, 1]
 
 
+def output_scale(raw_shape: tuple[int, int], input_shape: tuple[int, int], oversample: float = 2.0) -> float:
+    """Scale (<= 1) of the pinhole image for a network input of input_shape (H, W): the remap keeps
+    `oversample` times the input's resolution, so the area resize after it still averages and the remap's
+    cost follows the network's resolution rather than the camera's."""
+    return min(1.0, oversample * max(input_shape[0] / raw_shape[0], input_shape[1] / raw_shape[1]))
+
+
 class Undistorter:
     """Remaps raw images of one camera at a time to pinhole images; the map is rebuilt only when the camera
-    (intrinsics, distortion or image size) changes. Not thread-safe: one per image stream."""
+    (intrinsics, distortion, image size or output scale) changes. Not thread-safe: one per image stream."""
 
     def __init__(self) -> None:
         self._map: UndistortMap | None = None
 
-    def map_for(self, intrinsics: Intrinsics, distortion: Distortion, width: int, height: int) -> UndistortMap:
+    def map_for(self, intrinsics: Intrinsics, distortion: Distortion, width: int, height: int,
+                scale: float = 1.0) -> UndistortMap:
         """The cached map of this camera (built on the first call and after a change)."""
+        size = (max(8, round(width * scale)), max(8, round(height * scale)))
         m = self._map
-        if m is None or (m.raw, m.distortion, m.size) != (intrinsics, distortion, (width, height)):
-            self._map = m = UndistortMap.build(intrinsics, distortion, width, height)
+        if m is None or (m.raw, m.distortion, m.raw_size, m.size) != (intrinsics, distortion, (width, height), size):
+            self._map = m = UndistortMap.build(intrinsics, distortion, width, height, size)
         return m
 
-    def __call__(self, image: np.ndarray, intrinsics: Intrinsics, distortion: Distortion | None
-                 ) -> tuple[np.ndarray, Intrinsics, UndistortMap | None]:
-        """(pinhole image, its intrinsics, the map used or None): the input itself without distortion."""
+    def __call__(self, image: np.ndarray, intrinsics: Intrinsics, distortion: Distortion | None,
+                 scale: float = 1.0) -> tuple[np.ndarray, Intrinsics, UndistortMap | None]:
+        """(pinhole image, its intrinsics, the map used or None): the input itself without distortion.
+
+        scale (<= 1): the pinhole image's size relative to the raw image's (see :func:`output_scale`).
+        """
         if distortion is None or distortion.is_identity:
             return image, intrinsics, None
-        m = self.map_for(intrinsics, distortion, image.shape[1], image.shape[0])
+        m = self.map_for(intrinsics, distortion, image.shape[1], image.shape[0], scale)
         return m.apply(image), m.intrinsics, m
 
 
 __all__ = [
     "COEFFICIENTS", "SUPPORTED_MODELS", "Distortion", "UndistortMap", "Undistorter", "distort_points",
-    "parse_distortion", "pinhole_intrinsics", "undistort_points",
+    "output_scale", "parse_distortion", "pinhole_intrinsics", "undistort_points",
 ]

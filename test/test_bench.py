@@ -12,7 +12,7 @@ from blur_imu_ros.bench.accuracy import SweepPoint, crossover, score
 from blur_imu_ros.bench.cli import build_parser, settings_from
 from blur_imu_ros.bench.methods import MethodRun, oracle_run, vo_run
 from blur_imu_ros.bench.recordings import BagImage, Recording, load_bag, rendered_recording
-from blur_imu_ros.bench.stages import STAGES, stage_costs
+from blur_imu_ros.bench.stages import BENCH_LENS, STAGES, stage_costs
 from blur_imu_ros.evaluation import GroundTruth, Series
 from blur_imu_ros.synth.sequence import Frame, Sequence
 
@@ -88,10 +88,11 @@ def test_rendered_benchmark_seeds_stay_clear_of_training():
 def test_stage_costs_split_each_frame_into_its_stages():
     model = KnownMotionModel()
     frames = [texture(k) for k in range(4)]
-    times = stage_costs(model, frames, INTRINSICS, 6)
+    times = stage_costs(model, frames, INTRINSICS, 6, distortion=BENCH_LENS)
     assert times.frames == 6 and model.calls == 6 + 5  # after 5 warm-up frames
     parts = np.sum([times.seconds[s] for s in STAGES if s != "total"], axis=0)
     np.testing.assert_allclose(parts, times.seconds["total"], rtol=1e-9, atol=1e-9)
+    assert min(times.seconds["undistort"]) > 0
 
 
 def test_quick_settings_and_bad_options():

@@ -26,7 +26,14 @@ from blur_imu_ros.rolling_shutter import network_row_offsets
 from blur_imu_ros.ros.inputs import DISTORTION, InputError, IntrinsicsSource
 from blur_imu_ros.ros.parameters import FallbackIntrinsics
 from blur_imu_ros.synth.cameras import LensCanvas, hat_window_weights
-from blur_imu_ros.undistort import Distortion, Undistorter, UndistortMap, parse_distortion, pinhole_intrinsics
+from blur_imu_ros.undistort import (
+    Distortion,
+    Undistorter,
+    UndistortMap,
+    output_scale,
+    parse_distortion,
+    pinhole_intrinsics,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "test" / "data"
@@ -96,6 +103,20 @@ def test_undistortion_inverts_the_renderers_lens(lens: Distortion) -> None:
     assert np.abs(raw - expected).mean() > 5 * err.mean()  # the lens does move the pixels
 
 
+def test_undistorting_to_a_smaller_pinhole_image_equals_undistorting_then_resizing() -> None:
+    k2 = Intrinsics(2 * K.fx, 2 * K.fy, 2 * K.cx + 0.5, 2 * K.cy + 0.5)  # the camera at 640x480
+    canvas = LensCanvas.create(k2, LENSES[0], 640, 480)
+    raw = canvas.raw(_smooth_texture(canvas.height, canvas.width))
+    full, full_k, _ = Undistorter()(raw, k2, LENSES[0])
+    half, half_k, m = Undistorter()(raw, k2, LENSES[0], scale=0.5)
+    assert half.shape == (240, 320, 3) and m.size == (320, 240) and m.raw_size == (640, 480)
+    assert half_k == full_k.scale(0.5, 0.5)
+    err = np.abs(half - cv2.resize(full, (320, 240), interpolation=cv2.INTER_AREA))[4:-4, 4:-4]
+    assert err.mean() < 0.003, err.mean()
+    assert output_scale((480, 640), (224, 320)) == 1.0
+    assert output_scale((1440, 1920), (224, 320)) == pytest.approx(1 / 3)  # twice the input's 320 of 1920 columns
+
+
 def test_pincushion_lens_gets_a_longer_focal_length_so_no_pixel_is_left_without_a_source() -> None:
     lens = Distortion("plumb_bob", (0.1, 0.0, 0.0, 0.0, 0.0))
     new = pinhole_intrinsics(K, lens, 320, 240)
@@ -132,11 +153,11 @@ def test_rolling_shutter_stamps_the_middle_row_and_gives_each_network_row_its_of
     # 320x240 is the input's aspect: input row r is raw row 2r + 0.5, exposed 0.03 * (2r + 0.5) / 240 s after row 0
     np.testing.assert_allclose(rows, 0.03 * ((2 * np.arange(120) + 0.5) / 240 - 0.5))
     # a tall image: the crop keeps its middle 240 rows (from row 120), input row r is raw row 120 + 2r + 0.5
-    tall = network_row_offsets(0.03, (480, 320), (120, 160))
+    tall = network_row_offsets(0.03, 480, (480, 320), (120, 160))
     np.testing.assert_allclose(tall, 0.03 * ((120 + 2 * np.arange(120) + 0.5) / 480 - 0.5))
     lens = Undistorter().map_for(K, LENSES[0], 320, 240)  # barrel: the pinhole's top rows sample raw rows lower
-    assert network_row_offsets(0.03, (240, 320), (120, 160), lens)[0] > rows[0]
-    assert not network_row_offsets(0.0, (240, 320), (120, 160)).any()
+    assert network_row_offsets(0.03, 240, (240, 320), (120, 160), lens)[0] > rows[0]
+    assert not network_row_offsets(0.0, 240, (240, 320), (120, 160)).any()
 
 
 def test_rolling_shutter_row_weights_integrate_each_rows_exposure() -> None:

@@ -231,32 +231,35 @@ def stage_frames(s: Settings) -> tuple[list[np.ndarray], object]:
 
 
 def stages_section(report: Report, s: Settings, runner, frames, intrinsics) -> None:
-    from .stages import resized, stage_costs, stage_table
+    from .stages import BENCH_LENS, resized, stage_costs, stage_table
 
     _log("stage costs at 640x480")
     vga, k = resized(frames, intrinsics, 480, 640)
-    times = stage_costs(runner, vga, k, s.stage_frames)
+    times = stage_costs(runner, vga, k, s.stage_frames, distortion=BENCH_LENS)
     report.add("## Stage costs per frame (640x480 rgb8)",
                f"{times.frames} frames after {5} warm-up frames; network input "
                f"{runner.metadata.input_height}x{runner.metadata.input_width}, {times.fps:.1f} frames/s "
-               "sequentially (the node overlaps nothing but decoding with inference).", stage_table(times))
+               "sequentially (the node overlaps nothing but decoding with inference). undistort: camera_info's "
+               f"lens ({BENCH_LENS.describe()}) remapped to a pinhole image (0 with input_rectified or zero D).",
+               stage_table(times))
     report.data["stages"] = times.to_dict()
 
 
 def scaling_section(report: Report, s: Settings, runner, frames, intrinsics) -> None:
     from ..pipeline import PipelineConfig
-    from .stages import resized, resolution_table, stage_costs, stride_table
+    from .stages import BENCH_LENS, resized, resolution_table, stage_costs, stride_table
 
     results = []
     for h, w in s.resolutions:
         _log(f"scaling: {w}x{h}")
         frames_hw, k = resized(frames, intrinsics, h, w)
-        results.append(stage_costs(runner, frames_hw, k, s.stage_frames))
+        results.append(stage_costs(runner, frames_hw, k, s.stage_frames, distortion=BENCH_LENS))
     vga, k = resized(frames, intrinsics, 480, 640)
     strides = []
     for stride in s.strides:
         _log(f"scaling: sample_stride {stride}")
-        strides.append((stride, stage_costs(runner, vga, k, s.stage_frames, PipelineConfig(sample_stride=stride))))
+        strides.append((stride, stage_costs(runner, vga, k, s.stage_frames, PipelineConfig(sample_stride=stride),
+                                            distortion=BENCH_LENS)))
     report.add("## Scaling", "Cost per frame against input resolution (rgb8; the network input stays "
                f"{runner.metadata.input_height}x{runner.metadata.input_width}):", resolution_table(results),
                "Against sample_stride (640x480; the solve uses every k-th point of the flow grid):",

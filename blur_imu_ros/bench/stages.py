@@ -1,6 +1,8 @@
 """Per-frame cost of each stage of the pipeline, and how it scales with input resolution and sample_stride.
 
-One frame goes through what the node does with it: decode the sensor_msgs/Image (rgb8), preprocess
+One frame goes through what the node does with it: decode the sensor_msgs/Image (rgb8), undistort (the
+camera_info lens remapped to a pinhole image, :class:`~blur_imu_ros.undistort.Undistorter`, the step
+:meth:`VisualImu.prepare` starts with; 0 without a lens), preprocess
 (:meth:`VisualImu.prepare`: crop, resize, normalise, gray copy), inference (the ONNX model), solve (the
 motion-field least squares and the fitted flow for the direction check), disambiguation
 (:meth:`VisualImu.push_frame`: ring buffer and the photometric direction check) and message building
@@ -23,10 +25,13 @@ from ..decoding import decode_image, encode_image
 from ..intrinsics import Intrinsics
 from ..messages import build_messages, rclpy_types, rosbags_types
 from ..pipeline import FlowDepthModel, PipelineConfig, VisualImu
+from ..undistort import Distortion, Undistorter, output_scale
 from .tables import markdown_table, number, percentile_ms
 
-STAGES = ("decode", "preprocess", "inference", "solve", "disambiguation", "messages", "total")
+STAGES = ("decode", "undistort", "preprocess", "inference", "solve", "disambiguation", "messages", "total")
 WARMUP = 5  # frames not counted (onnxruntime's first runs, caches)
+BENCH_LENS = Distortion("plumb_bob", (-0.15, 0.02, 0.0, 0.0, 0.0))
+"""The lens of the stage runs: a moderate wide-angle barrel distortion, as camera_info would carry it."""
 
 
 @dataclass
@@ -82,10 +87,15 @@ def resized(frames: Sequence[np.ndarray], intrinsics: Intrinsics, height: int, w
 
 
 def stage_costs(model: FlowDepthModel, frames: Sequence[np.ndarray], intrinsics: Intrinsics, count: int,
-                config: PipelineConfig | None = None, fps: float = 30.0) -> StageTimes:
-    """Time each stage on ``count`` frames (cycling through ``frames``, all of one size) after a warm-up."""
+                config: PipelineConfig | None = None, fps: float = 30.0,
+                distortion: Distortion | None = None) -> StageTimes:
+    """Time each stage on ``count`` frames (cycling through ``frames``, all of one size) after a warm-up.
+
+    distortion: the frames' lens, undone as prepare() would (timed on its own as "undistort").
+    """
     cfg = dataclasses.replace(config or PipelineConfig())
     vimu = VisualImu(config=cfg, model=model)
+    undistort = Undistorter()
     types = message_types()
     messages = [image_message(f) for f in frames]
     rotation = np.eye(3)
@@ -95,7 +105,10 @@ def stage_costs(model: FlowDepthModel, frames: Sequence[np.ndarray], intrinsics:
         t0 = time.perf_counter()
         rgb = decode_image(msg)
         t1 = time.perf_counter()
-        frame = vimu.prepare(rgb, k / fps, intrinsics)
+        scale = output_scale(rgb.shape[:2], vimu.input_shape)
+        pinhole, pinhole_intrinsics, _ = undistort(rgb, intrinsics, distortion, scale)
+        t1u = time.perf_counter()
+        frame = vimu.prepare(pinhole, k / fps, pinhole_intrinsics)
         t2 = time.perf_counter()
         motion = vimu.estimate_motion(frame)
         t3 = time.perf_counter()
@@ -106,8 +119,9 @@ def stage_costs(model: FlowDepthModel, frames: Sequence[np.ndarray], intrinsics:
         t5 = time.perf_counter()
         if k < WARMUP:
             continue
-        for stage, seconds in zip(STAGES, (t1 - t0, t2 - t1, motion.inference_s, (t3 - t2) - motion.inference_s,
-                                           t4 - t3, t5 - t4, t5 - t0), strict=True):
+        solve = (t3 - t2) - motion.inference_s
+        for stage, seconds in zip(STAGES, (t1 - t0, t1u - t1, t2 - t1u, motion.inference_s, solve, t4 - t3, t5 - t4,
+                                           t5 - t0), strict=True):
             times.seconds[stage].append(seconds)
     return times
 
