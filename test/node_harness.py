@@ -126,12 +126,14 @@ def image_msg(rgb: np.ndarray, stamp: float, frame_id: str = "camera_optical_fra
 
 
 def camera_info_msg(intrinsics: Intrinsics = INTRINSICS, size: tuple[int, int] = IMAGE_SIZE,
-                    k: list[float] | None = None, frame_id: str = "camera_optical_frame"):
+                    k: list[float] | None = None, frame_id: str = "camera_optical_frame",
+                    distortion_model: str = "plumb_bob", d: list[float] | None = None):
     from sensor_msgs.msg import CameraInfo
 
     i = intrinsics
-    msg = CameraInfo(height=size[0], width=size[1], distortion_model="plumb_bob")
+    msg = CameraInfo(height=size[0], width=size[1], distortion_model=distortion_model)
     msg.k = k if k is not None else [i.fx, 0.0, i.cx, 0.0, i.fy, i.cy, 0.0, 0.0, 1.0]
+    msg.d = [0.0] * 5 if d is None else d
     msg.header.frame_id = frame_id
     return msg
 

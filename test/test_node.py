@@ -168,6 +168,8 @@ def test_estimates_follow_rep145_one_per_frame_at_mid_exposure(rig) -> None:
     assert values["estimates published"] == "6" and values["frames received"] == "6"
     assert values["dropped frames"] == "0" and values["intrinsics"] == "camera_info"
     assert values["inference threads"] == "2 x 1 onnxruntime thread(s)"  # the defaults: one per core of two
+    assert values["lens distortion"] == "none: camera_info distortion_model plumb_bob with zero D"
+    assert values["readout time (s)"] == "0.0"
 
 
 def test_compressed_input_gives_the_same_estimates_and_survives_corrupt_data(rig) -> None:
@@ -207,6 +209,7 @@ BAD_INPUTS = [
     ("too_large", "too_large", "exceeds max_image_pixels=20000"),
     ("camera_info_size", "camera_info_size", "but camera_info on"),
     ("nan_intrinsics", "bad_intrinsics", "not finite"),
+    ("distortion_model", "unsupported_distortion", "'fisheye624' is not supported (supported: plumb_bob"),
     ("repeated_stamp", "stamp_repeated", "repeats the previous image's"),
     ("backwards_stamp", "stamp_backwards", "older than the previous image's"),
     ("nan_model_output", "model_output", "NaN or Inf"),
@@ -251,6 +254,9 @@ def test_bad_input_is_skipped_logged_counted_and_the_next_frame_estimated(bad_ri
     elif case == "nan_intrinsics":
         r.camera_info(k=[float("nan"), 0.0, 63.5, 0.0, 100.0, 47.5, 0.0, 0.0, 1.0])
         pub(image_msg(rgb, stamp))
+    elif case == "distortion_model":
+        r.camera_info(distortion_model="fisheye624", d=[0.1] * 6)
+        pub(image_msg(rgb, stamp))
     elif case == "repeated_stamp":
         pub(image_msg(rgb, r.last_stamp))
     elif case == "backwards_stamp":
@@ -265,7 +271,7 @@ def test_bad_input_is_skipped_logged_counted_and_the_next_frame_estimated(bad_ri
     if reason is not None:
         assert wait_until(lambda: r.node.monitor.rejected[reason] == before.get(reason, 0) + 1), r.node.monitor.rejected
         assert r.node.monitor.last_error.startswith(reason)
-    if case in ("no_intrinsics", "camera_info_size", "nan_intrinsics"):
+    if case in ("no_intrinsics", "camera_info_size", "nan_intrinsics", "distortion_model"):
         r.camera_info()  # a good camera_info again
     if case == "no_intrinsics":
         up_to_sign(vec(r.estimate_at(stamp + DT).angular_velocity), OMEGA)  # the image that waited
@@ -399,6 +405,29 @@ def test_fallback_intrinsics_are_used_without_camera_info(rig) -> None:
     r = rig(fx=INTRINSICS.fx, fy=INTRINSICS.fy, disambiguation="previous_only")
     up_to_sign(vec(r.estimate_at(r.frame(0)).angular_velocity), OMEGA)  # cx, cy = -1: the image centre
     r.camera_info(k=[0.0] * 9)  # uncalibrated camera_info: still the parameters
+    up_to_sign(vec(r.estimate_at(r.frame(1)).angular_velocity), OMEGA)
+    assert not r.node.monitor.rejected
+
+
+def test_camera_info_lens_is_undone_and_readout_time_moves_the_stamp(rig) -> None:
+    r = rig(readout_time=0.02, disambiguation="previous_only")
+    r.camera_info(d=[-0.1, 0.01, 0.0, 0.0, 0.0])
+    stamp = r.frame(0)
+    imu = r.estimate_at(stamp)
+    assert stamp_of(imu) == pytest.approx(stamp + TAU / 2 + 0.01, abs=1e-9)  # the middle row's mid-exposure
+    up_to_sign(vec(imu.angular_velocity), OMEGA)
+
+    def lens() -> str:
+        status = r.tester.last_status()
+        return "" if status is None else status_values(status)["lens distortion"]
+
+    assert wait_until(lambda: lens().startswith("undistorting"))
+    assert lens() == "undistorting: plumb_bob (-0.1, 0.01, 0, 0, 0)"
+    client = AsyncParameterClient(r.tester.node, r.node.get_fully_qualified_name())
+    assert client.wait_for_services(10)
+    future = client.set_parameters([Parameter("input_rectified", value=True)])  # image_rect: not undistorted twice
+    assert wait_until(future.done, 10) and future.result().results[0].successful
+    assert wait_until(lambda: lens().startswith("none: input_rectified is set"))
     up_to_sign(vec(r.estimate_at(r.frame(1)).angular_velocity), OMEGA)
     assert not r.node.monitor.rejected
 
