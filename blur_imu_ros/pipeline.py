@@ -154,7 +154,6 @@ class Frame:
     motion: FrameMotion | None = None
     readout_time: float = 0.0  # s, rolling-shutter readout of the raw image (0: global shutter)
     row_offsets: np.ndarray | None = None  # (H,) s, mid-exposure of each network-input row minus mid_stamp
-    distortion: Distortion | None = None  # the lens model the image was undistorted with (None: pinhole input)
 
 
 @dataclass(frozen=True)
@@ -253,7 +252,6 @@ class VisualImu:
             readout_time=self.config.readout_time,
             row_offsets=network_row_offsets(self.config.readout_time, rgb.shape[0], pinhole.shape[:2],
                                             self.input_shape, lens),
-            distortion=None if lens is None else lens.distortion,
         )
         self._next_index += 1
         return frame

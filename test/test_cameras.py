@@ -26,6 +26,7 @@ from blur_imu_ros.rolling_shutter import network_row_offsets
 from blur_imu_ros.ros.inputs import DISTORTION, InputError, IntrinsicsSource
 from blur_imu_ros.ros.parameters import FallbackIntrinsics
 from blur_imu_ros.synth.cameras import LensCanvas, hat_window_weights
+from blur_imu_ros.synth.oracle import rerender
 from blur_imu_ros.undistort import (
     Distortion,
     Undistorter,
@@ -188,6 +189,23 @@ def test_recordings_carry_their_lens_and_rolling_shutter() -> None:
     opens = [stamp_seconds(m) for m in _messages(ROLLING, "/camera/image_raw/compressed")]
     mids = [stamp_seconds(m) for m in _messages(ROLLING, "/ground_truth/twist")]
     np.testing.assert_allclose(np.subtract(mids, opens), (0.012 + 0.03) / 2, atol=1e-6)  # middle row's mid-exposure
+
+
+@pytest.mark.parametrize("bag", [DISTORTED, ROLLING], ids=["distorted", "rolling_shutter"])
+def test_recordings_render_again_from_their_sequence_yaml(bag: Path) -> None:
+    seq, _ = rerender(bag)
+    assert seq.readout_time == (0.03 if bag == ROLLING else 0.0)
+    assert (seq.distortion is not None) == (bag == DISTORTED)
+    images = _messages(bag, "/camera/image_raw/compressed")
+    twists = _messages(bag, "/ground_truth/twist")
+    for frame, image, twist in zip(seq.frames, images, twists, strict=True):
+        bgr = cv2.cvtColor(frame.sample.image, cv2.COLOR_RGB2BGR)
+        _, jpeg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 90])
+        again = cv2.cvtColor(cv2.imdecode(jpeg, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB).astype(float)
+        assert np.abs(again - decode_compressed(image)).mean() < 0.5  # as recorded (JPEG q 90)
+        np.testing.assert_allclose(frame.sample.angular_velocity, [twist.twist.angular.x, twist.twist.angular.y,
+                                                                    twist.twist.angular.z], rtol=1e-9)
+        assert frame.mid_exposure_ns == twist.header.stamp.sec * 10**9 + twist.header.stamp.nanosec
 
 
 def _frames(bag: Path) -> tuple[list[np.ndarray], np.ndarray, IntrinsicsSource, np.ndarray, np.ndarray]:
