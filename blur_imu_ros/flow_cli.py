@@ -82,8 +82,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"blur-imu-flow: error: {exc}", file=sys.stderr)
         return 2
-    flow, _ = tap.last()
-    flow = flow[0] if flow.ndim == 4 else flow
+    flow, _ = tap.last()  # (2,h,w) px of the network input
     small, _ = crop_resize(rgb, intrinsics, *vimu.input_shape)
     out = args.out or args.image.with_name(f"{args.image.stem}.flow.png")
     cv2.imwrite(str(out), cv2.cvtColor(flow_picture(small, flow), cv2.COLOR_RGB2BGR))
