@@ -283,10 +283,13 @@ def test_rolling_shutter_recording_with_its_readout_time_matches_the_global_shut
 @pytest.mark.skipif(not default_model_path().is_file(), reason="the shipped model models/blur_imu_unet.onnx is absent")
 def test_shipped_model_on_the_lens_recording_stays_within_10_percent_of_its_pinhole_twin(tmp_path: Path) -> None:
     """Measure: per-axis omega RMSE against GT of the replay (node defaults: camera_info's D undone). Measured:
-    twin [1.016, 0.292, 0.938] rad/s, distorted [0.974, 0.281, 0.941]. The shipped model's own error (it
-    underestimates |omega| about tenfold on this recording) dominates this measure: the VO test above is the
-    geometric check."""
+    twin [1.016, 0.292, 0.938] rad/s, distorted [0.974, 0.281, 0.941], distorted read as pinhole
+    (input_rectified) [1.059, 0.355, 0.927]. The shipped model's own error (it underestimates |omega| about
+    tenfold on this recording) dominates this measure: the VO test above is the geometric check."""
     twin = np.array(_replay(TWIN, tmp_path, None)["rmse_angular"])
     metrics = _replay(DISTORTED, tmp_path, None)
     assert metrics["lens_distortion"] == "undistorting: plumb_bob (-0.15, 0.02, 0, 0, 0)"
     assert np.all(np.array(metrics["rmse_angular"]) <= 1.1 * twin), (metrics["rmse_angular"], twin)
+    raw = _replay(DISTORTED, tmp_path, None, input_rectified=True)
+    assert raw["lens_distortion"].startswith("none: input_rectified is set")
+    assert np.any(np.array(raw["rmse_angular"]) > 1.1 * twin), (raw["rmse_angular"], twin)  # y: +22 %
