@@ -7,6 +7,7 @@ and through a rolling shutter read out in 30 ms; ``rotation_compressed`` is thei
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import cv2
@@ -15,8 +16,9 @@ import pytest
 import yaml
 from test_replay_bags import GroundTruthOracle, ratio
 
-from blur_imu_ros.bagio import InputBag, stamp_seconds
+from blur_imu_ros.bagio import BagError, InputBag, stamp_seconds
 from blur_imu_ros.baselines import visual_odometry
+from blur_imu_ros.bench.recordings import load_bag
 from blur_imu_ros.decoding import decode_compressed
 from blur_imu_ros.intrinsics import Intrinsics
 from blur_imu_ros.model import ModelMetadata, default_model_path
@@ -206,6 +208,13 @@ def test_recordings_render_again_from_their_sequence_yaml(bag: Path) -> None:
         np.testing.assert_allclose(frame.sample.angular_velocity, [twist.twist.angular.x, twist.twist.angular.y,
                                                                     twist.twist.angular.z], rtol=1e-9)
         assert frame.mid_exposure_ns == twist.header.stamp.sec * 10**9 + twist.header.stamp.nanosec
+
+
+@pytest.mark.parametrize(("bag", "text"), [(DISTORTED, "a plumb_bob (-0.15, 0.02, 0, 0, 0) lens"),
+                                            (ROLLING, "a rolling shutter")], ids=["distorted", "rolling_shutter"])
+def test_benchmark_skips_real_camera_recordings_saying_why(bag: Path, text: str) -> None:
+    with pytest.raises(BagError, match=re.escape(f"pinhole, global-shutter camera, and this one has {text}")):
+        load_bag(bag)
 
 
 def _frames(bag: Path) -> tuple[list[np.ndarray], np.ndarray, IntrinsicsSource, np.ndarray, np.ndarray]:

@@ -22,6 +22,7 @@ from ..evaluation import GroundTruth, GroundTruthCollector, Series
 from ..intrinsics import Intrinsics
 from ..synth.render import SynthConfig
 from ..synth.sequence import Frame, Sequence, render_sequence
+from ..undistort import parse_distortion
 
 BENCH_FIRST_SEED = 800_000
 """Rendered benchmark sequences use seeds from here on: above the training sets' and blur-imu-validate's."""
@@ -141,6 +142,15 @@ def load_bag(path: Path) -> Recording:
         camera = bag.first_message(bag.connections(info_topic, CAMERA_INFO_TYPES, "camera_info"))
         k = camera.k if hasattr(camera, "k") else camera.K
         intrinsics = Intrinsics.from_k([float(v) for v in np.asarray(k).reshape(-1)])
+        d = camera.d if hasattr(camera, "d") else camera.D
+        try:
+            lens = parse_distortion(camera.distortion_model, np.asarray(d).reshape(-1))
+        except ValueError as exc:
+            raise BagError(f"{path}: {exc}") from None
+        if lens is not None or info.get("readout_time"):
+            raise BagError(f"{path}: the benchmark's methods take a pinhole, global-shutter camera, and this one has "
+                           f"{'a ' + lens.describe() + ' lens' if lens else 'a rolling shutter'} "
+                           "(test/test_cameras.py measures such recordings)")
         images: list[tuple[int, np.ndarray]] = []
         for message in bag.messages(image_conns):
             msg = bag.deserialize(message)
