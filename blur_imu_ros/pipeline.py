@@ -38,7 +38,9 @@ from .intrinsics import Intrinsics
 from .model import ModelMetadata, ModelRunner, default_model_path
 from .preprocess import crop_resize, crop_to_aspect, normalize
 from .registration import Registration, register
+from .rolling_shutter import network_row_offsets
 from .solver import MotionFit, flow_from_motion, solve_motion_field
+from .undistort import Distortion, Undistorter, output_scale
 
 LOG = logging.getLogger("blur_imu_ros")
 
@@ -63,8 +65,6 @@ class PipelineConfig:
         paper's method) or "frames" (the registrations alone).
     exposure_time: shutter open time tau (s).
     exposure_stamp: what an image's stamp marks: shutter "start", "middle" or "end" (of the first row).
-    readout_time: rolling shutter: the last row's exposure starts this long (s) after the first row's;
-        0 = global shutter. Estimates are stamped at the middle row's mid-exposure.
     disambiguation: "three_frame" (previous and next frame), "previous_only", "none".
     max_frame_gap: a longer interval between stamps (s) starts a new stream.
     border_crop: fraction of the flow grid dropped at each border before the solve.
@@ -79,12 +79,13 @@ class PipelineConfig:
         the fit's residual suggests).
     min_angular_stddev / min_linear_stddev: floors of the reported standard deviations
         (rad/s, m/s), so covariances are never zero.
+    readout_time: rolling shutter (s): row r's exposure starts readout_time * r / height after row 0's;
+        estimates are stamped at the middle row's mid-exposure. 0: global shutter.
     """
 
     estimator: str = "fused"
     exposure_time: float = 0.01
     exposure_stamp: str = "start"
-    readout_time: float = 0.0
     disambiguation: str = "three_frame"
     max_frame_gap: float = 0.5
     border_crop: float = 0.05
@@ -97,6 +98,7 @@ class PipelineConfig:
     covariance_scale: float = 400.0
     min_angular_stddev: float = 0.02
     min_linear_stddev: float = 0.02
+    readout_time: float = 0.0
 
     def validate(self) -> None:
         """Raise ValueError naming the bad setting and its allowed range."""
@@ -104,7 +106,6 @@ class PipelineConfig:
             (math.isfinite(self.exposure_time) and 0 < self.exposure_time <= 1.0, "exposure_time must be in (0, 1] s"),
             (self.estimator in ESTIMATORS, f"estimator must be one of {ESTIMATORS}"),
             (self.exposure_stamp in EXPOSURE_STAMPS, f"exposure_stamp must be one of {EXPOSURE_STAMPS}"),
-            (math.isfinite(self.readout_time) and 0 <= self.readout_time <= 1.0, "readout_time must be in [0, 1] s"),
             (self.disambiguation in DISAMBIGUATION_MODES, f"disambiguation must be one of {DISAMBIGUATION_MODES}"),
             (self.max_frame_gap > 0, "max_frame_gap must be > 0 s"),
             (0 <= self.border_crop < 0.5, "border_crop must be in [0, 0.5)"),
@@ -116,6 +117,8 @@ class PipelineConfig:
             (0 <= self.ambiguity_threshold < 1, "ambiguity_threshold must be in [0, 1)"),
             (self.covariance_scale > 0, "covariance_scale must be > 0"),
             (self.min_angular_stddev > 0 and self.min_linear_stddev > 0, "minimum standard deviations must be > 0"),
+            (math.isfinite(self.readout_time) and 0 <= self.readout_time < 1.0,
+             "readout_time must be in [0, 1) s (0 = global shutter)"),
         ]
         for ok, message in checks:
             if not ok:
@@ -136,10 +139,12 @@ class PipelineConfig:
 
     @property
     def stamp_to_middle(self) -> float:
-        """Offset (s) from an image stamp to the middle row's mid-exposure."""
-        return {"start": 0.5, "middle": 0.0, "end": -0.5}[self.exposure_stamp] * self.exposure_time + (
-            0.5 * self.readout_time
-        )
+        """Offset (s) from an image stamp to the middle of its exposure (of its middle row, rolling shutter).
+
+        The stamp marks the first row's exposure; a rolling shutter exposes the middle row readout_time / 2 later.
+        """
+        offset = {"start": 0.5, "middle": 0.0, "end": -0.5}[self.exposure_stamp] * self.exposure_time
+        return offset + 0.5 * self.readout_time
 
     @property
     def fused(self) -> FusedConfig:
@@ -185,10 +190,11 @@ class Frame:
     intrinsics: Intrinsics  # at network input resolution
     check_gray: np.ndarray  # (h,w) float32 gray copy for the direction check
     track_gray: np.ndarray  # (H,W) uint8 gray copy at network input resolution, for the registration
-    row_time: tuple[float, float]  # (a, b): row r of the network input is seen at mid_stamp + a*r + b (s)
     depth: np.ndarray | None = None  # (H,W) measured depth at network input resolution (m, NaN = none)
     motion: FrameMotion | None = None
     registration: Registration | None = None  # from the previous frame of the stream into this one
+    readout_time: float = 0.0  # s, rolling-shutter readout of the raw image (0: global shutter)
+    row_offsets: np.ndarray | None = None  # (H,) s, mid-exposure of each network-input row minus mid_stamp
 
 
 @dataclass(frozen=True)
@@ -236,6 +242,13 @@ class _Resolver:
     last_velocity: np.ndarray | None = None
 
 
+def _row_offset(frame: Frame, rows: np.ndarray) -> np.ndarray | float:
+    """Mid-exposure time (s) of network-input rows (px, fractional) minus the frame's mid_stamp (rolling shutter)."""
+    if frame.row_offsets is None or frame.readout_time == 0:
+        return 0.0
+    return np.interp(rows, np.arange(len(frame.row_offsets)), frame.row_offsets)
+
+
 class VisualImu:
     """Camera-as-IMU estimator over a stream of frames (three-frame ring buffer)."""
 
@@ -262,15 +275,18 @@ class VisualImu:
         self._buffer: deque[Frame] = deque(maxlen=3)
         self._resolver = _Resolver()
         self._next_index = 0
+        self._undistort = Undistorter()
 
     # ------------------------------------------------------------------ stages
-    def prepare(
-        self, rgb: np.ndarray, stamp: float, intrinsics: Intrinsics, depth: np.ndarray | None = None
-    ) -> Frame:
+    def prepare(self, rgb: np.ndarray, stamp: float, intrinsics: Intrinsics,
+                distortion: Distortion | None = None, depth: np.ndarray | None = None) -> Frame:
         """Validate and preprocess one image (cheap; every frame). Raises ValueError on bad input.
 
+        intrinsics and distortion are the raw image's (camera_info K and D); a distorted image is first
+        remapped to its pinhole image (cached map), whose intrinsics the frame carries.
         depth: optional measured depth (H,W) in metres registered to the image (0 or NaN: no measurement);
-        it replaces the network's depth in every solve.
+        it replaces the network's depth in every solve. With a lens distortion, give depth registered to
+        the rectified image and rectified colour (input_rectified).
         """
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8 or rgb.shape[0] < 8 or rgb.shape[1] < 8:
             raise ValueError(f"expected an HxWx3 uint8 RGB image of at least 8x8, got {rgb.dtype} {rgb.shape}")
@@ -283,7 +299,9 @@ class VisualImu:
             )
         intrinsics.validate()
         meta = self.model.metadata
-        small, model_intr = crop_resize(rgb, intrinsics, *self.input_shape)
+        scale = output_scale(rgb.shape[:2], self.input_shape)
+        pinhole, pinhole_intr, lens = self._undistort(rgb, intrinsics, distortion, scale)
+        small, model_intr = crop_resize(pinhole, pinhole_intr, *self.input_shape)
         frame = Frame(
             index=self._next_index,
             stamp=float(stamp),
@@ -293,22 +311,13 @@ class VisualImu:
             intrinsics=model_intr,
             check_gray=gray_small(small, self.check_shape),
             track_gray=cv2.cvtColor(small, cv2.COLOR_RGB2GRAY),
-            row_time=self._row_time(rgb.shape[0], rgb.shape[1]),
             depth=None if depth is None else self._input_depth(depth),
+            readout_time=self.config.readout_time,
+            row_offsets=network_row_offsets(self.config.readout_time, rgb.shape[0], pinhole.shape[:2],
+                                            self.input_shape, lens),
         )
         self._next_index += 1
         return frame
-
-    def _row_time(self, height: int, width: int) -> tuple[float, float]:
-        """(a, b) with row r of the network input exposed a*r + b seconds after the middle row (rolling shutter)."""
-        readout = self.config.readout_time
-        if readout == 0:
-            return 0.0, 0.0
-        y0, _, h, _ = crop_to_aspect(height, width, *self.input_shape)
-        sy = self.input_shape[0] / h
-        # input row r is sensor row (r + 0.5) / sy - 0.5 + y0; the middle row is (height - 1) / 2
-        a = readout / (height * sy)
-        return a, readout * ((0.5 / sy - 0.5 + y0) - (height - 1) / 2.0) / height
 
     def _input_depth(self, depth: np.ndarray) -> np.ndarray:
         """Measured depth (m) cropped and resized to the network input; 0, negative and NaN become NaN."""
@@ -524,8 +533,7 @@ class VisualImu:
         else:
             stride = self.model.metadata.output_stride
             depth = bilinear(motion.depth, (points[:, 0] + 0.5) / stride - 0.5, (points[:, 1] + 0.5) / stride - 0.5)
-        a, _ = frame.row_time
-        dt = (other.mid_stamp - frame.mid_stamp) + a * (targets[:, 1] - points[:, 1])
+        dt = (other.mid_stamp - frame.mid_stamp) + _row_offset(other, targets[:, 1]) - _row_offset(frame, points[:, 1])
         return Correspondences(points, targets, depth, dt)
 
     def _blur_samples(self, motion: FrameMotion) -> BlurSamples:

@@ -24,8 +24,6 @@ blur_imu_node:
     exposure_time: 0.01
     # what an image's header.stamp marks: the shutter opening (start), middle or end of the exposure (start | middle | end)
     exposure_stamp: "start"
-    # rolling shutter: time (s) from the first row's exposure start to the last row's (datasheet line time x rows); 0: global shutter (range [0.0, 1.0])
-    readout_time: 0.0
     # fallback focal length x (px) when no calibrated camera_info arrives; 0: unset (range [0.0, 10000000.0])
     fx: 0.0
     # fallback focal length y (px); 0: unset (range [0.0, 10000000.0])
@@ -34,6 +32,10 @@ blur_imu_node:
     cx: -1.0
     # fallback principal point y (px); -1: image centre (height-1)/2 (range [-1.0, 10000000.0])
     cy: -1.0
+    # the images are already rectified (image_proc's image_rect): no undistortion, intrinsics from camera_info P; false: undo camera_info's distortion (plumb_bob, rational_polynomial, equidistant)
+    input_rectified: false
+    # rolling-shutter readout (s): row r starts readout_time*r/height after row 0 (line time x rows); 0: global shutter (range [0.0, 0.999])
+    readout_time: 0.0
     # --- Estimator (changeable at run time)
     # fused: the frame's blur and its registrations to the neighbouring frames in one solve; blur: the frame's blur alone (the paper's method); frames: the registrations alone (fused | blur | frames)
     estimator: "fused"

@@ -208,7 +208,8 @@ class BlurImuNode(Node):
 
     # -------------------------------------------------------------- inputs
     def _on_camera_info(self, msg: CameraInfo) -> None:
-        notice = self._intrinsics.update(list(msg.k), msg.width, msg.height)
+        notice = self._intrinsics.update(list(msg.k), msg.width, msg.height, msg.distortion_model, list(msg.d),
+                                         list(msg.p))
         if notice:
             self.get_logger().warning(notice)
         early, self._early = self._early, None
@@ -255,7 +256,8 @@ class BlurImuNode(Node):
         verdict = self._stamps.check(stamp, s.config.max_frame_gap)
         height, width = rgb.shape[:2]
         try:
-            intrinsics = self._intrinsics.for_image(width, height, s.fallback)
+            intrinsics = self._intrinsics.for_image(width, height, s.fallback, s.input_rectified)
+            lens = self._intrinsics.lens(s.input_rectified)
         except InputError as exc:
             if exc.reason != inputs.NO_INTRINSICS or self._intrinsics.latest is not None:
                 raise
@@ -265,7 +267,7 @@ class BlurImuNode(Node):
                 raise
             return
         try:
-            frame = self.vimu.prepare(rgb, stamp, intrinsics)
+            frame = self.vimu.prepare(rgb, stamp, intrinsics, lens)
         except ValueError as exc:
             raise InputError(inputs.BAD_IMAGE, str(exc)) from None
         self._stamps.accept(stamp)
@@ -348,6 +350,8 @@ class BlurImuNode(Node):
             ("registration failures", str(self.vimu.stats.registration_failures)),
             ("last registration failure", self.vimu.stats.last_registration_failure or "none"),
             ("intrinsics", source),
+            ("lens distortion", self._intrinsics.describe_lens(s.input_rectified)),
+            ("readout time (s)", f"{s.config.readout_time}"),
             ("input topic", self._image_sub.topic_name),
             *((f"subscribers {pub.topic_name}", str(pub.get_subscription_count()))
               for pub in (self._imu_pub, self._twist_pub, self._twist_cov_pub)),
