@@ -18,6 +18,7 @@ recording: Header.seq, CameraInfo D/K/R/P) and get <stem>.sequence.yaml beside t
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 from pathlib import Path
 from typing import Any
@@ -136,6 +137,7 @@ def sequence_info(seq: Sequence, *, encoding: str, compressed: bool, storage: st
             "ground_truth_twist": GT_TWIST_TOPIC,
         },
         "start_ns": int(seq.frames[0].stamp_ns) if seq.frames else None,
+        "textures": {**dataclasses.asdict(seq.textures), "photo_dirs": list(seq.textures.photo_dirs)},
         "generator": "blur_imu_ros.synth (physically rendered motion blur)",
         "command": command,
     }

@@ -17,6 +17,7 @@ from blur_imu_ros.intrinsics import Intrinsics
 from .bags import SEQUENCE_FILE
 from .render import SynthConfig
 from .sequence import Sequence, render_sequence
+from .textures import TextureConfig
 
 
 def sequence_file(bag: str | Path) -> Path:
@@ -32,9 +33,12 @@ def rerender(bag: str | Path) -> tuple[Sequence, dict]:
         raise FileNotFoundError(f"{path} not found: only recordings made by blur-imu-synth can be re-rendered")
     info = yaml.safe_load(path.read_text())
     k = info["intrinsics"]
+    recorded = info.get("textures") or {}  # recordings made before texture folders: the default textures
+    textures = TextureConfig(**{**recorded, "photo_dirs": tuple(recorded.get("photo_dirs", ()))})
     seq = render_sequence(
-        info["seed"], SynthConfig(height=info["height"], width=info["width"]), info["num_frames"], info["fps"],
-        info["preset"], info["exposure_time"], Intrinsics(k["fx"], k["fy"], k["cx"], k["cy"]), info["start_ns"],
+        info["seed"], SynthConfig(height=info["height"], width=info["width"], textures=textures),
+        info["num_frames"], info["fps"], info["preset"], info["exposure_time"],
+        Intrinsics(k["fx"], k["fy"], k["cx"], k["cy"]), info["start_ns"],
     )  # fmt: skip
     return seq, info
 

@@ -22,7 +22,7 @@ from .groundtruth import flow_and_validity
 from .raycast import Lookup, RayGrid, Surface, cast, lookup, object_pixels, subset, surface, texture
 from .scene import Scene, SceneConfig, random_camera_orientation, random_scene
 from .sensor import Sensor, SensorConfig
-from .textures import TextureAtlas, texture_atlas
+from .textures import TextureAtlas, TextureConfig, texture_atlas
 from .trajectory import Trajectory, polynomial, relative_motion
 
 
@@ -46,9 +46,7 @@ class SynthConfig:
     max_subframes: int = 96  # cap (exposures needing more get coarser sub-frame steps)
     key_step_px: float = 2.0  # ray cast sub-frames ~2 px apart, interpolate between (0: ray cast all)
     rolling_shutter_probability: float = 0.0  # not implemented yet: must stay 0
-    texture_seed: int = 0
-    procedural_textures: int = 48
-    photo_textures: bool = True
+    textures: TextureConfig = field(default_factory=TextureConfig)
     scene: SceneConfig = field(default_factory=SceneConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
 
@@ -268,7 +266,7 @@ def render_training_exposure(seed: int, config: SynthConfig | None = None) -> tu
     cfg = config or SynthConfig()
     cfg.validate()
     rng = np.random.default_rng(seed)
-    atlas = texture_atlas(cfg.texture_seed, cfg.procedural_textures, cfg.photo_textures)
+    atlas = texture_atlas(cfg.textures)
     lo, hi = cfg.exposure_range
     tau = float(np.exp(rng.uniform(np.log(lo), np.log(hi)))) if lo > 0 else float(rng.uniform(lo, hi))
     intr = random_intrinsics(rng, cfg)

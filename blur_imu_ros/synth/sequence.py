@@ -10,7 +10,7 @@ Every sub-frame is ray cast (no key-frame interpolation), so recordings are exac
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -19,7 +19,7 @@ from blur_imu_ros.intrinsics import Intrinsics
 from .render import Sample, SynthConfig, random_intrinsics, render_exposure, sample_from_exposure
 from .scene import random_camera_orientation, random_scene
 from .sensor import Sensor
-from .textures import texture_atlas
+from .textures import TextureConfig, texture_atlas
 from .trajectory import SinusoidSum, Trajectory
 
 DEFAULT_START_NS = 1_700_000_000_000_000_000  # 2023-11-14T22:13:20Z
@@ -62,6 +62,7 @@ class Sequence:
     fps: float
     seed: int
     preset: str
+    textures: TextureConfig = field(default_factory=TextureConfig)  # what the surfaces were textured with
 
 
 def _sinusoids(rng: np.random.Generator, peak_speed: float, freq: tuple[float, float], position: bool) -> SinusoidSum:
@@ -112,7 +113,7 @@ def render_sequence(
     if num_frames < 1:
         raise ValueError("num_frames must be >= 1")
     rng = np.random.default_rng(seed)
-    atlas = texture_atlas(cfg.texture_seed, cfg.procedural_textures, cfg.photo_textures)
+    atlas = texture_atlas(cfg.textures)
     lo, hi = cfg.exposure_range
     tau = float(np.exp(rng.uniform(np.log(lo), np.log(hi)))) if exposure_time is None else float(exposure_time)
     if not 0 <= tau < 1.0 / fps:
@@ -142,4 +143,4 @@ def render_sequence(
             gain = sensor.exposure_gain(exp.linear)  # auto exposure locked after the first frame
         sample = sample_from_exposure(exp, traj, tau, intr, sensor, rng, gain=gain, t0=t0)
         frames.append(Frame(start_ns + round(i * 1e9 / fps), sample))
-    return Sequence(frames, intr, cfg.width, cfg.height, tau, float(fps), seed, preset)
+    return Sequence(frames, intr, cfg.width, cfg.height, tau, float(fps), seed, preset, cfg.textures)

@@ -166,7 +166,7 @@ def write_dataset(
         path = out / f"shard_{k:05d}.npz"
         if not path.exists():
             tasks.append((path, seed, first, min(shard_size, count - first), cfg, codec))
-    texture_atlas(cfg.texture_seed, cfg.procedural_textures, cfg.photo_textures)  # built once, shared by fork
+    texture_atlas(cfg.textures)  # built once, shared by fork
     if tasks:
         if workers == 1:
             results = map(render_shard, tasks)

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .photo_bank import bank_tiles
+
 TILE = 256
 LEVELS = 9  # 256, 128, ..., 1 texels
 
@@ -181,6 +183,9 @@ class TextureAtlas:
     image: np.ndarray  # (H, W, 3) float32 linear light
     origin: np.ndarray  # (num_tiles, LEVELS, 2) float32
     num_tiles: int
+    # physical[k]: which packed tile texture id k shows. Ids are what scenes draw uniformly; repeating
+    # tiles among them sets the share of each kind (TextureConfig.procedural_share). Default: identity.
+    physical: np.ndarray | None = None
 
     @property
     def origin_x(self) -> np.ndarray:
@@ -192,16 +197,25 @@ class TextureAtlas:
         return self._flat[1]
 
     def __post_init__(self) -> None:
+        if self.physical is None:
+            self.physical = np.arange(self.num_tiles)
         flat = self.origin.reshape(-1, 2)
         self._flat = (np.ascontiguousarray(flat[:, 0]), np.ascontiguousarray(flat[:, 1]))
 
 
-def build_atlas(tiles: list[np.ndarray]) -> TextureAtlas:
-    """Pack sRGB tiles (TILE, TILE, 3) into a mip-mapped linear-light atlas."""
+MAX_ATLAS_SIDE = 32767  # cv2.remap addresses source pixels with 16-bit integers
+
+
+def build_atlas(tiles: list[np.ndarray], physical: np.ndarray | None = None) -> TextureAtlas:
+    """Pack sRGB tiles (TILE, TILE, 3) into a mip-mapped linear-light atlas; physical: the tile of each
+    texture id (default: one id per tile)."""
     cols = 8
     slot_w = sum((TILE >> lev) + 2 for lev in range(LEVELS))
     slot_h = TILE + 2
     rows = (len(tiles) + cols - 1) // cols
+    if rows * slot_h > MAX_ATLAS_SIDE:
+        raise ValueError(f"{len(tiles)} texture tiles exceed the atlas' {cols * (MAX_ATLAS_SIDE // slot_h)}; "
+                         "use fewer photos or a smaller --tiles-per-photo")
     atlas = np.zeros((rows * slot_h, cols * slot_w, 3), np.float32)
     origin = np.zeros((len(tiles), LEVELS, 2), np.float32)
     for k, tile in enumerate(tiles):
@@ -215,7 +229,9 @@ def build_atlas(tiles: list[np.ndarray]) -> TextureAtlas:
             atlas[y : y + s + 2, x : x + s + 2] = cv2.copyMakeBorder(level, 1, 1, 1, 1, cv2.BORDER_WRAP)
             origin[k, lev] = (x + 1, y + 1)
             x += s + 2
-    return TextureAtlas(atlas, origin, len(tiles))
+    if physical is None:
+        return TextureAtlas(atlas, origin, len(tiles))
+    return TextureAtlas(atlas, origin[physical], len(physical), physical)
 
 
 def make_tiles(seed: int, num_procedural: int = 48, photos: bool = True) -> list[np.ndarray]:
@@ -236,12 +252,59 @@ def make_tiles(seed: int, num_procedural: int = 48, photos: bool = True) -> list
     return tiles
 
 
-_ATLAS_CACHE: dict[tuple[int, int, bool], TextureAtlas] = {}
+@dataclass(frozen=True)
+class TextureConfig:
+    """Where the renderer's surface textures come from.
+
+    Without photo_dirs: `procedural` procedural tiles and scikit-image's sample photos (skimage_photos),
+    each tile equally likely. With photo_dirs (folders of photos, searched recursively): the procedural
+    tiles and tiles_per_photo tiles from every photo of `split` (photo_bank: train, validation,
+    development or all); a surface then shows a procedural tile with probability procedural_share.
+    """
+
+    seed: int = 0  # of the procedural tiles
+    procedural: int = 48
+    skimage_photos: bool = True
+    photo_dirs: tuple[str, ...] = ()
+    split: str = "train"
+    procedural_share: float = 0.2
+    tiles_per_photo: int = 4
+
+    def validate(self) -> None:
+        if not 0.0 <= self.procedural_share <= 1.0:
+            raise ValueError(f"procedural_share {self.procedural_share} must lie in [0, 1]")
+        if self.photo_dirs and self.procedural_share > 0 and self.procedural < 1:
+            raise ValueError("procedural_share > 0 needs procedural tiles (procedural >= 1)")
 
 
-def texture_atlas(seed: int = 0, num_procedural: int = 48, photos: bool = True) -> TextureAtlas:
-    """The process-wide texture atlas for a bank seed (built once, ~1 s)."""
-    key = (seed, num_procedural, photos)
+IDS_PER_TILE = 100  # texture ids per packed tile: draws follow procedural_share within 1 %
+
+
+def texture_ids(num_procedural: int, num_photo: int, procedural_share: float) -> np.ndarray:
+    """physical tile of each texture id: procedural tiles (0..num_procedural-1) take procedural_share of
+    the ids, photo tiles (after them) the rest, each kind's tiles equally often."""
+    total = IDS_PER_TILE * (num_procedural + num_photo)
+    n_proc = round(procedural_share * total)
+    return np.concatenate([np.arange(n_proc) % max(num_procedural, 1),
+                           num_procedural + np.arange(total - n_proc) % num_photo])  # fmt: skip
+
+
+def texture_tiles(cfg: TextureConfig) -> tuple[list[np.ndarray], np.ndarray | None]:
+    """The packed tiles (sRGB, [0, 1]) and the texture ids' tiles (None: one id per tile)."""
+    cfg.validate()
+    if not cfg.photo_dirs:
+        return make_tiles(cfg.seed, cfg.procedural, cfg.skimage_photos), None
+    photos = bank_tiles(cfg.photo_dirs, cfg.split, cfg.tiles_per_photo, TILE).tiles
+    tiles = make_tiles(cfg.seed, cfg.procedural, photos=False) + photos
+    return tiles, texture_ids(cfg.procedural, len(photos), cfg.procedural_share)
+
+
+_ATLAS_CACHE: dict[TextureConfig, TextureAtlas] = {}
+
+
+def texture_atlas(cfg: TextureConfig | None = None) -> TextureAtlas:
+    """The process-wide texture atlas of a texture configuration (built once: ~1 s, more with photos)."""
+    key = cfg or TextureConfig()
     if key not in _ATLAS_CACHE:
-        _ATLAS_CACHE[key] = build_atlas(make_tiles(seed, num_procedural, photos))
+        _ATLAS_CACHE[key] = build_atlas(*texture_tiles(key))
     return _ATLAS_CACHE[key]
