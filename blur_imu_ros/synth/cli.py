@@ -4,6 +4,11 @@
   blur-imu-synth sequence --out BAG --frames N [--fps 30] [--seed S] [--preset mixed]
       [--exposure 0.01] [--size 320x240] [--storage sqlite3|mcap|ros1] [--encoding rgb8|mono8]
       [--compressed] [--camera camera.yaml]
+  blur-imu-synth textures --texture-dir DIR [--texture-dir DIR2 ...] [--manifest FILE]
+
+samples and sequence take the texture options too: --texture-dir DIR (repeatable; photos under it,
+recursively, become texture tiles), --texture-split, --procedural-share, --tiles-per-photo
+(docs/textures.md).
 """
 
 from __future__ import annotations
@@ -19,9 +24,11 @@ import yaml
 from blur_imu_ros.intrinsics import Intrinsics
 
 from .bags import ENCODINGS, write_bag
+from .photo_bank import SPLITS, find_photos, manifest
 from .render import SynthConfig
 from .sequence import PRESETS, render_sequence
 from .shards import CODECS, write_dataset
+from .textures import TextureConfig
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -57,9 +64,16 @@ def load_camera(path: str | Path) -> tuple[Intrinsics, int, int]:
     return intr, size[0], size[1]
 
 
+def texture_config(args: argparse.Namespace) -> TextureConfig:
+    """The texture options as a TextureConfig (folders made absolute, so that sequence.yaml stays valid)."""
+    dirs = tuple(str(Path(d).resolve()) for d in args.texture_dir or ())
+    return TextureConfig(photo_dirs=dirs, split=args.texture_split, procedural_share=args.procedural_share,
+                         tiles_per_photo=args.tiles_per_photo)
+
+
 def _samples(args: argparse.Namespace) -> int:
     w, h = args.size
-    cfg = SynthConfig(height=h, width=w)
+    cfg = SynthConfig(height=h, width=w, textures=texture_config(args))
     start = time.perf_counter()
     done = 0
 
@@ -86,7 +100,7 @@ def _sequence(args: argparse.Namespace) -> int:
             intr = intr.scale(w / cw, h / ch)  # render at --size with the camera's field of view
         else:
             w, h = cw, ch
-    cfg = SynthConfig(height=h, width=w)
+    cfg = SynthConfig(height=h, width=w, textures=texture_config(args))
     if Path(args.out).exists() and not args.overwrite:
         raise SystemExit(f"blur-imu-synth: error: {args.out} exists; delete it or pass --overwrite")
     if args.exposure is not None and args.exposure < 0:
@@ -102,6 +116,35 @@ def _sequence(args: argparse.Namespace) -> int:
     return 0
 
 
+def _textures(args: argparse.Namespace) -> int:
+    photos = find_photos(args.texture_dir)
+    record = manifest(photos)
+    print(f"{len(photos)} photos (source: " + ", ".join(SPLITS) + ")")
+    for source, counts in record["counts"].items():
+        print(f"  {source}: " + " / ".join(str(counts[s]) for s in SPLITS))
+    totals = [sum(c[s] for c in record["counts"].values()) for s in SPLITS]
+    print("  all: " + " / ".join(map(str, totals)))
+    if args.manifest:
+        Path(args.manifest).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.manifest).write_text(yaml.safe_dump(record, sort_keys=False))
+        print(f"wrote {args.manifest}")
+    return 0
+
+
+def add_texture_options(p: argparse.ArgumentParser, split: str) -> None:
+    """--texture-dir and the options that shape the bank (defaults: TextureConfig)."""
+    t = TextureConfig()
+    p.add_argument("--texture-dir", action="append", metavar="DIR",
+                   help="folder of photos (searched recursively) to texture the surfaces with; repeatable "
+                        "(default: procedural textures and scikit-image's sample photos)")
+    p.add_argument("--texture-split", choices=[*SPLITS, "all"], default=split,
+                   help=f"which photos of the folders to use, split by each file's hash (default {split})")
+    p.add_argument("--procedural-share", type=float, default=t.procedural_share,
+                   help=f"share of surfaces textured procedurally when photos are used (default {t.procedural_share})")
+    p.add_argument("--tiles-per-photo", type=int, default=t.tiles_per_photo,
+                   help=f"texture tiles cut from each photo (default {t.tiles_per_photo})")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="blur-imu-synth", description=__doc__.split("\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -115,6 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--size", type=parse_size, default=(320, 224), help="WIDTHxHEIGHT (default 320x224)")
     s.add_argument("--codec", choices=sorted(CODECS), default="jpeg",
                    help="image storage: jpeg (quality 95, 4:4:4, default), png or webp (lossless)")
+    add_texture_options(s, "train")
     s.set_defaults(func=_samples)
     q = sub.add_parser("sequence", help="record a rendered sequence with ground truth as a bag")
     q.add_argument("--out", required=True, help="bag path: a rosbag2 directory, or FILE.bag with --storage ros1")
@@ -130,7 +174,12 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--compressed", action="store_true", help="write /camera/image_raw/compressed (jpeg) instead")
     q.add_argument("--jpeg-quality", type=int, default=90, help="JPEG quality with --compressed (default 90)")
     q.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    add_texture_options(q, "validation")
     q.set_defaults(func=_sequence)
+    t = sub.add_parser("textures", help="list the photos of texture folders by source and split; write the manifest")
+    t.add_argument("--texture-dir", action="append", required=True, metavar="DIR", help="folder of photos; repeatable")
+    t.add_argument("--manifest", help="write the split record (YAML: every photo's path, sha256 and split) here")
+    t.set_defaults(func=_textures)
     return parser
 
 
@@ -140,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     args.argv = argv
     try:
         return args.func(args)
-    except (ValueError, FileExistsError) as exc:
+    except (ValueError, FileExistsError, FileNotFoundError) as exc:
         print(f"blur-imu-synth: error: {exc}", file=sys.stderr)
         return 2
 
