@@ -88,7 +88,7 @@ def seamless(block: np.ndarray, band: int) -> np.ndarray:
     """(S + band, S + band, C) -> periodic (S, S, C): the first `band` rows and columns fade from the
     pixels just beyond the far edge (continuous across the wrap) to their own."""
     size = block.shape[0] - band
-    ramp = ((np.arange(band, dtype=np.float32) + 0.5) / band)[:, None]
+    ramp = (np.arange(band, dtype=np.float32) / band)[:, None]  # 0 at the wrap: exactly continuous there
     out = block.copy()
     out[:band] = out[:band] * ramp[..., None] + out[size:] * (1 - ramp[..., None])
     out = out[:size]
