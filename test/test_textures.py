@@ -20,6 +20,7 @@ from blur_imu_ros.synth.cli import main as synth_main
 from blur_imu_ros.synth.oracle import rerender
 from blur_imu_ros.synth.photo_bank import SPLITS, bank_tiles, find_photos, manifest, seamless, select
 from blur_imu_ros.synth.textures import LEVELS, TILE, TextureConfig, srgb_to_linear, texture_atlas
+from blur_imu_ros.training import validate
 
 
 def _write(path: Path, rgb: np.ndarray) -> Path:
@@ -155,3 +156,18 @@ def test_missing_or_empty_texture_dir_tells_what_to_do(tmp_path, capsys):
     assert synth_main(["sequence", "--out", str(tmp_path / "bag"), "--frames", "1", "--size", "32x24",
                        "--texture-dir", str(tmp_path / "empty")]) == 2
     assert "holds no photos" in capsys.readouterr().err
+
+
+def test_blur_imu_validate_renders_with_the_photos_of_its_split(monkeypatch, photos):
+    cfg = TextureConfig(photo_dirs=(str(photos),), split="all", tiles_per_photo=1)
+    assert validate.validation_sequences(1, 1, 24, 32, textures=cfg)[0].textures == cfg
+    seen = {}
+
+    def capture(count, frames, first_seed, textures):
+        seen["textures"] = textures
+        raise RuntimeError("rendering")
+
+    monkeypatch.setattr(validate, "validation_sequences", capture)
+    with pytest.raises(RuntimeError, match="rendering"):
+        validate.main(["--texture-dir", str(photos), "--split", "development", "--sequences", "1"])
+    assert seen["textures"] == TextureConfig(photo_dirs=(str(photos.resolve()),), split="development")

@@ -26,6 +26,7 @@ from ..model import ModelMetadata, ModelRunner, default_model_path
 from ..pipeline import Estimate, PipelineConfig, VisualImu
 from ..synth.render import SynthConfig
 from ..synth.sequence import Sequence, render_sequence
+from ..synth.textures import TextureConfig
 
 VALIDATION_FIRST_SEED = 700_000
 DEVELOPMENT_FIRST_SEED = 900_000  # above the benchmark sequences (blur_imu_ros.bench.recordings)
@@ -67,10 +68,12 @@ class OracleModel:
 
 
 def validation_sequences(
-    count: int, frames: int, height: int = 224, width: int = 320, first_seed: int = VALIDATION_FIRST_SEED
+    count: int, frames: int, height: int = 224, width: int = 320, first_seed: int = VALIDATION_FIRST_SEED,
+    textures: TextureConfig | None = None,
 ) -> list[Sequence]:
-    """``count`` sequences of ``frames`` frames at 30 Hz, presets cycling through PRESET_CYCLE."""
-    cfg = SynthConfig(height=height, width=width)
+    """``count`` sequences of ``frames`` frames at 30 Hz, presets cycling through PRESET_CYCLE, their
+    surfaces textured as ``textures`` says (default: the renderer's default textures)."""
+    cfg = SynthConfig(height=height, width=width, textures=textures or TextureConfig())
     return [
         render_sequence(first_seed + k, cfg, frames, 30.0, PRESET_CYCLE[k % len(PRESET_CYCLE)])
         for k in range(count)
@@ -202,15 +205,17 @@ def by_exposure(estimates: list[list[Estimate]], sequences: list[Sequence]) -> l
 
 def validate(
     model_path: str | Path, count: int, frames: int, threads: int = 2, split: str = "validation",
-    config: PipelineConfig | None = None,
+    config: PipelineConfig | None = None, texture_dirs: tuple[str, ...] = (),
 ) -> dict:
     """Model and oracle figures on ``count`` sequences of a split; a JSON-ready dict.
 
     config: the estimator settings (default: PipelineConfig(), the node's defaults); the
-    exposure time is each sequence's own.
+    exposure time is each sequence's own. texture_dirs: photo folders whose photos of this split
+    (never seen by training renders) texture the surfaces; none: the renderer's default textures.
     """
     t0 = time.perf_counter()
-    sequences = validation_sequences(count, frames, first_seed=SPLITS[split])
+    textures = TextureConfig(photo_dirs=texture_dirs, split=split) if texture_dirs else TextureConfig()
+    sequences = validation_sequences(count, frames, first_seed=SPLITS[split], textures=textures)
     render_s = time.perf_counter() - t0
     recorded = RecordingModel(ModelRunner(model_path, num_threads=threads))
     base = config or PipelineConfig()
@@ -219,6 +224,7 @@ def validate(
     fd = flow_depth_errors(recorded, sequences)
     result = {"model": str(model_path), "split": split, "sequences": count, "frames_per_sequence": frames,
               "first_seed": SPLITS[split], "config": dataclasses.asdict(base), "presets": [s.preset for s in sequences],
+              "texture_dirs": list(texture_dirs),
               "exposures_s": [round(s.exposure_time, 4) for s in sequences], "render_seconds": round(render_s, 1),
               "inference_ms_median": 1000 * float(np.median(recorded.seconds)),
               "flow_epe_px": fd.epe, "flow_epe_zero_px": fd.epe_zero, "depth_absrel": fd.depth_absrel,
@@ -324,12 +330,15 @@ def main(argv: list[str] | None = None) -> int:
                         help="validation (the model card's figures) or development (for choosing settings)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="estimator setting (a PipelineConfig field, e.g. linear_velocity_prior=0.5); repeatable")
+    parser.add_argument("--texture-dir", action="append", default=[], metavar="DIR",
+                        help="photo folder whose photos of the split texture the surfaces (docs/textures.md)")
     args = parser.parse_args(argv)
     try:
         config = pipeline_config(args.set)
     except ValueError as exc:
         parser.error(str(exc))
-    result = validate(args.model, args.sequences, args.frames, args.threads, args.split, config)
+    dirs = tuple(str(Path(d).resolve()) for d in args.texture_dir)
+    result = validate(args.model, args.sequences, args.frames, args.threads, args.split, config, dirs)
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
     print(markdown_table(result))
