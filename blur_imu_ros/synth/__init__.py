@@ -4,7 +4,8 @@
 - training sets on disk: `write_dataset(dir, count, seed)`, read back with `Shard(path)[i]`
 - continuous sequences: `render_sequence(seed, config, num_frames, fps, preset)` -> `Sequence`,
   recorded as bags with `write_bag(sequence, path, storage=...)`
-- CLI: `blur-imu-synth samples ...` / `blur-imu-synth sequence ...`
+- CLI: `blur-imu-synth samples ...` / `blur-imu-synth sequence ...` / `blur-imu-synth textures ...`
+- photo textures: `SynthConfig(textures=TextureConfig(photo_dirs=...))`, `--texture-dir` (docs/textures.md)
 """
 
 from .bags import write_bag
