@@ -137,7 +137,7 @@ def sequence_info(seq: Sequence, *, encoding: str, compressed: bool, storage: st
             "ground_truth_twist": GT_TWIST_TOPIC,
         },
         "start_ns": int(seq.frames[0].stamp_ns) if seq.frames else None,
-        "textures": {**dataclasses.asdict(seq.textures), "photo_dirs": list(seq.textures.photo_dirs)},
+        "textures": dataclasses.asdict(seq.textures),
         "generator": "blur_imu_ros.synth (physically rendered motion blur)",
         "command": command,
     }
