@@ -16,6 +16,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from blur_imu_ros.decoding import decode_image
+from blur_imu_ros.synth import textures
 from blur_imu_ros.synth.cli import main as synth_main
 from blur_imu_ros.synth.oracle import rerender
 from blur_imu_ros.synth.photo_bank import SPLITS, bank_tiles, find_photos, manifest, seamless, select
@@ -156,6 +157,19 @@ def test_missing_or_empty_texture_dir_tells_what_to_do(tmp_path, capsys):
     assert synth_main(["sequence", "--out", str(tmp_path / "bag"), "--frames", "1", "--size", "32x24",
                        "--texture-dir", str(tmp_path / "empty")]) == 2
     assert "holds no photos" in capsys.readouterr().err
+    (tmp_path / "broken").mkdir()
+    (tmp_path / "broken" / "note.jpg").write_text("not a photo")
+    assert synth_main(["sequence", "--out", str(tmp_path / "bag"), "--frames", "1", "--size", "32x24",
+                       "--texture-dir", str(tmp_path / "broken"), "--texture-split", "all"]) == 2
+    assert "convert it to PNG or JPEG or remove it" in capsys.readouterr().err
+
+
+def test_too_many_tiles_for_the_atlas_is_refused_with_advice(monkeypatch):
+    monkeypatch.setattr(textures, "MAX_ATLAS_SIDE", 2 * (TILE + 2))  # room for 2 rows of 8 tiles
+    tiles = [np.zeros((TILE, TILE, 3), np.float32)] * 17
+    with pytest.raises(ValueError, match="limit of 16; use fewer photos or a smaller --tiles-per-photo"):
+        textures.build_atlas(tiles)
+    assert textures.build_atlas(tiles[:16]).num_tiles == 16
 
 
 def test_blur_imu_validate_renders_with_the_photos_of_its_split(monkeypatch, photos):

@@ -119,7 +119,7 @@ def _sequence(args: argparse.Namespace) -> int:
 def _textures(args: argparse.Namespace) -> int:
     photos = find_photos(args.texture_dir)
     record = manifest(photos)
-    print(f"{len(photos)} photos (source: " + ", ".join(SPLITS) + ")")
+    print(f"{len(photos)} photos; per source " + " / ".join(SPLITS) + ":")
     for source, counts in record["counts"].items():
         print(f"  {source}: " + " / ".join(str(counts[s]) for s in SPLITS))
     totals = [sum(c[s] for c in record["counts"].values()) for s in SPLITS]

@@ -203,7 +203,7 @@ class TextureAtlas:
         self._flat = (np.ascontiguousarray(flat[:, 0]), np.ascontiguousarray(flat[:, 1]))
 
 
-MAX_ATLAS_SIDE = 32767  # cv2.remap addresses source pixels with 16-bit integers
+MAX_ATLAS_SIDE = 32766  # cv2.remap takes source images under SHRT_MAX (32767) pixels a side
 
 
 def build_atlas(tiles: list[np.ndarray], physical: np.ndarray | None = None) -> TextureAtlas:
@@ -214,7 +214,7 @@ def build_atlas(tiles: list[np.ndarray], physical: np.ndarray | None = None) -> 
     slot_h = TILE + 2
     rows = (len(tiles) + cols - 1) // cols
     if rows * slot_h > MAX_ATLAS_SIDE:
-        raise ValueError(f"{len(tiles)} texture tiles exceed the atlas' {cols * (MAX_ATLAS_SIDE // slot_h)}; "
+        raise ValueError(f"{len(tiles)} texture tiles exceed the atlas' limit of {cols * (MAX_ATLAS_SIDE // slot_h)}; "
                          "use fewer photos or a smaller --tiles-per-photo")
     atlas = np.zeros((rows * slot_h, cols * slot_w, 3), np.float32)
     origin = np.zeros((len(tiles), LEVELS, 2), np.float32)
