@@ -22,6 +22,7 @@ from blur_imu_ros.synth.oracle import rerender
 from blur_imu_ros.synth.photo_bank import SPLITS, bank_tiles, find_photos, manifest, seamless, select
 from blur_imu_ros.synth.textures import LEVELS, TILE, TextureConfig, srgb_to_linear, texture_atlas
 from blur_imu_ros.training import validate
+from blur_imu_ros.training.linear_blur import LinearBlurSource
 
 
 def _write(path: Path, rgb: np.ndarray) -> Path:
@@ -185,3 +186,13 @@ def test_blur_imu_validate_renders_with_the_photos_of_its_split(monkeypatch, pho
     with pytest.raises(RuntimeError, match="rendering"):
         validate.main(["--texture-dir", str(photos), "--split", "development", "--sequences", "1"])
     assert seen["textures"] == TextureConfig(photo_dirs=(str(photos.resolve()),), split="development")
+
+
+def test_bootstrap_samples_show_the_training_photos_only(photos):
+    cfg = TextureConfig(procedural=2, photo_dirs=(str(photos),), split="train", tiles_per_photo=1)
+    source = LinearBlurSource(textures=cfg)
+    train = bank_tiles([photos], "train", tiles_per_photo=1, size=TILE)
+    assert 0 < len(train.photos) < 5  # the others are held back
+    assert len(source.tiles) == 2 + len(train.tiles)
+    for tile, photo in zip(source.tiles[2:], train.tiles, strict=True):
+        np.testing.assert_allclose(tile, srgb_to_linear(photo), atol=1e-6)

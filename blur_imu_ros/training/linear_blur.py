@@ -14,7 +14,7 @@ import math
 import cv2
 import numpy as np
 
-from ..synth.textures import linear_to_srgb, make_tiles, srgb_to_linear
+from ..synth.textures import TextureConfig, linear_to_srgb, srgb_to_linear, texture_tiles
 
 
 def line_kernel(length: float, angle: float) -> np.ndarray:
@@ -31,10 +31,12 @@ def line_kernel(length: float, angle: float) -> np.ndarray:
 
 
 class LinearBlurSource:
-    """Endless bootstrap samples of a given size from the renderer's texture bank."""
+    """Endless bootstrap samples of a given size from the renderer's texture bank: textures' tiles
+    (default: the default textures with procedural seed `seed`; with photo folders, give the training
+    shards' TextureConfig, so that the bootstrap shows no photo held back for validation)."""
 
-    def __init__(self, seed: int = 0, max_length: float = 40.0) -> None:
-        self.tiles = [srgb_to_linear(t) for t in make_tiles(seed)]
+    def __init__(self, seed: int = 0, max_length: float = 40.0, textures: TextureConfig | None = None) -> None:
+        self.tiles = [srgb_to_linear(t) for t in texture_tiles(textures or TextureConfig(seed=seed))[0]]
         self.max_length = max_length
 
     def _texture(self, rng: np.random.Generator, height: int, width: int) -> np.ndarray:

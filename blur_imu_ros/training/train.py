@@ -23,6 +23,7 @@ import numpy as np
 import torch
 import yaml
 
+from ..synth.textures import TextureConfig
 from .data import SamplePool, linear_blur_batch
 from .linear_blur import LinearBlurSource
 from .losses import blur_losses, pool_to_grid, sign_invariant_epe
@@ -62,6 +63,7 @@ class TrainConfig:
     max_pool: int = 8000
     blur_sampling: float = 6.0
     bootstrap_fraction: float = 0.5  # share of each batch drawn from linear_blur bootstrap samples
+    texture_dirs: tuple[str, ...] = ()  # photo folders of the training shards: bootstrap tiles from their train split
     # Checkpoint whose weights start a new run (out_dir without last.pt): tensors of equal shape are
     # copied, convolutions that gained input channels keep the old ones and start the new ones at 0,
     # so the widened network begins with the old one's outputs. Optimiser and step start afresh.
@@ -146,7 +148,8 @@ class Trainer:
         self.resume()
         self.pool = SamplePool(cfg.train_dir, cfg.max_pool, cfg.blur_sampling)
         self.val = SamplePool(cfg.val_dir, 256) if Path(cfg.val_dir).exists() else None
-        self.bootstrap = LinearBlurSource(cfg.seed) if cfg.bootstrap_fraction > 0 else None
+        textures = TextureConfig(seed=cfg.seed, photo_dirs=tuple(cfg.texture_dirs), split="train")
+        self.bootstrap = LinearBlurSource(cfg.seed, textures=textures) if cfg.bootstrap_fraction > 0 else None
 
     @property
     def checkpoint_path(self) -> Path:
