@@ -3,6 +3,8 @@ source image, and blur-imu-synth rendering with photo textures."""
 
 from __future__ import annotations
 
+import bz2
+import io
 import itertools
 import shutil
 from pathlib import Path
@@ -16,7 +18,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from blur_imu_ros.decoding import decode_image
-from blur_imu_ros.synth import textures
+from blur_imu_ros.synth import photo_sources, textures
 from blur_imu_ros.synth.cli import main as synth_main
 from blur_imu_ros.synth.oracle import rerender
 from blur_imu_ros.synth.photo_bank import SPLITS, bank_tiles, find_photos, manifest, seamless, select
@@ -196,3 +198,32 @@ def test_bootstrap_samples_show_the_training_photos_only(photos):
     assert len(source.tiles) == 2 + len(train.tiles)
     for tile, photo in zip(source.tiles[2:], train.tiles, strict=True):
         np.testing.assert_allclose(tile, srgb_to_linear(photo), atol=1e-6)
+
+
+def test_make_textures_gathers_listed_photos_one_per_picture(tmp_path, capsys):
+    wallpaper = tmp_path / "usr" / "Lake" / "contents" / "images"
+    _write(wallpaper / "640x400.jpg", skimage.data.coffee()[:400, :600])
+    _write(wallpaper / "1280x800.jpg", skimage.data.astronaut())
+    _write(tmp_path / "usr" / "Lake" / "contents" / "screenshot.jpg", skimage.data.camera())
+    single = _write(tmp_path / "usr" / "leaf.png", skimage.data.chelsea())
+    entries = [{"package": "kde", "photos": [str(tmp_path / "usr" / "Lake"), str(single)]},
+               {"package": "absent", "photos": [str(tmp_path / "nowhere.jpg")]}]  # fmt: skip
+    out = tmp_path / "bank"
+    assert [photo_sources.gather_debian(e, out) for e in entries] == [2, 0]
+    assert "sudo apt-get install absent" in capsys.readouterr().err
+    assert sorted(p.name for p in (out / "kde").iterdir()) == ["Lake.jpg", "leaf.png"]
+    assert (out / "kde" / "Lake.jpg").read_bytes() == (wallpaper / "1280x800.jpg").read_bytes()  # the largest
+
+
+def test_arrays_in_wheels_become_png_photos():
+    rgb = skimage.data.coffee()
+    name, data = photo_sources.decode_member("pkg/misc/face.dat", bz2.compress(rgb.tobytes()), list(rgb.shape))
+    assert name == "face.png"
+    np.testing.assert_array_equal(cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)[..., ::-1], rgb)
+    buf = io.BytesIO()
+    np.savez(buf, ascent=skimage.data.camera())
+    name, data = photo_sources.decode_member("pywt/data/ascent.npz", buf.getvalue(), None)
+    assert name == "ascent.png"
+    grey = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(grey, skimage.data.camera())
+    assert photo_sources.decode_member("a/b/china.jpg", b"jpeg bytes", None) == ("china.jpg", b"jpeg bytes")
