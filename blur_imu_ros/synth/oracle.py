@@ -18,6 +18,7 @@ from blur_imu_ros.undistort import Distortion
 from .bags import SEQUENCE_FILE
 from .render import SynthConfig
 from .sequence import Sequence, render_sequence
+from .textures import TextureConfig
 
 
 def sequence_file(bag: str | Path) -> Path:
@@ -34,9 +35,12 @@ def rerender(bag: str | Path) -> tuple[Sequence, dict]:
     info = yaml.safe_load(path.read_text())
     k = info["intrinsics"]
     lens = info.get("distortion")  # recordings made before lenses and rolling shutters have neither key
+    recorded = info.get("textures") or {}  # recordings made before texture folders: the default textures
+    textures = TextureConfig(**{**recorded, "photo_dirs": tuple(recorded.get("photo_dirs", ()))})
     seq = render_sequence(
-        info["seed"], SynthConfig(height=info["height"], width=info["width"]), info["num_frames"], info["fps"],
-        info["preset"], info["exposure_time"], Intrinsics(k["fx"], k["fy"], k["cx"], k["cy"]), info["start_ns"],
+        info["seed"], SynthConfig(height=info["height"], width=info["width"], textures=textures),
+        info["num_frames"], info["fps"], info["preset"], info["exposure_time"],
+        Intrinsics(k["fx"], k["fy"], k["cx"], k["cy"]), info["start_ns"],
         None if lens is None else Distortion(lens["model"], tuple(lens["coefficients"])),
         info.get("readout_time", 0.0),
     )  # fmt: skip

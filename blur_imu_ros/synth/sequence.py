@@ -10,7 +10,7 @@ Every sub-frame is ray cast (no key-frame interpolation), so recordings are exac
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -21,7 +21,7 @@ from .cameras import LensCanvas, render_rolling_exposure
 from .render import Sample, SynthConfig, random_intrinsics, render_exposure, sample_from_exposure
 from .scene import random_camera_orientation, random_scene
 from .sensor import Sensor
-from .textures import texture_atlas
+from .textures import TextureConfig, texture_atlas
 from .trajectory import SinusoidSum, Trajectory
 
 DEFAULT_START_NS = 1_700_000_000_000_000_000  # 2023-11-14T22:13:20Z
@@ -68,6 +68,7 @@ class Sequence:
     preset: str
     distortion: Distortion | None = None  # lens of the raw images (None: pinhole)
     readout_time: float = 0.0  # s, rolling shutter (0: global shutter)
+    textures: TextureConfig = field(default_factory=TextureConfig)  # what the surfaces were textured with
 
 
 def _sinusoids(rng: np.random.Generator, peak_speed: float, freq: tuple[float, float], position: bool) -> SinusoidSum:
@@ -127,7 +128,7 @@ def render_sequence(
     if distortion is not None and readout_time > 0:
         raise ValueError("rendering a rolling shutter through a distorted lens is not supported; choose one")
     rng = np.random.default_rng(seed)
-    atlas = texture_atlas(cfg.texture_seed, cfg.procedural_textures, cfg.photo_textures)
+    atlas = texture_atlas(cfg.textures)
     lo, hi = cfg.exposure_range
     tau = float(np.exp(rng.uniform(np.log(lo), np.log(hi)))) if exposure_time is None else float(exposure_time)
     if not 0 <= tau < 1.0 / fps:
@@ -166,4 +167,5 @@ def render_sequence(
             gain = sensor.exposure_gain(exp.linear)  # auto exposure locked after the first frame
         sample = sample_from_exposure(exp, traj, tau, intr, sensor, rng, gain=gain, t0=t0 + 0.5 * readout_time)
         frames.append(Frame(start_ns + round(i * 1e9 / fps), sample, readout_time))
-    return Sequence(frames, intr, cfg.width, cfg.height, tau, float(fps), seed, preset, distortion, readout_time)
+    return Sequence(frames, intr, cfg.width, cfg.height, tau, float(fps), seed, preset, distortion, readout_time,
+                    cfg.textures)
