@@ -1,8 +1,12 @@
 """One robust least squares over a frame's own blur and its displacements to the neighbouring frames.
 
-Unknown: the camera's twist xi = [v (m/s), w (rad/s)] in its optical frame, constant in the camera's own
-frame over the window [mid-exposure of frame k-1, mid-exposure of frame k+1]. Under a constant body twist
-the pose after a time s is exp(s xi^) in SE(3): rotation R = exp([w s]x) and translation V(w s) v s.
+Unknowns: the camera's twist xi = [v (m/s), w (rad/s)] in its optical frame at frame k's mid-exposure, and
+its rate xi' = [a (m/s^2), alpha (rad/s^2)]: the body twist varies linearly in time over the window
+[mid-exposure of frame k-1, mid-exposure of frame k+1], and the pose after a time s is taken as
+exp((s xi + s^2/2 xi')^) in SE(3) (rotation exp([.]x), translation through SE(3)'s left Jacobian). With
+both neighbours the rate is measured; with one, a zero-mean prior on it (``angular_acceleration_prior``,
+``linear_acceleration_prior``) leaves what one interval cannot tell (the average over the interval vs the
+value at frame k) in the covariance.
 
 Two families of equations in xi:
 
@@ -18,7 +22,8 @@ Two families of equations in xi:
 Each family's noise sigma is estimated from its own residuals at every step (median residual length,
 floored), so the weights follow what the frame shows: a blur field that the network reads badly, or
 tracks smeared by heavy blur, weigh less. IRLS with a Cauchy loss at ``robust_scale`` sigmas, Gauss-Newton
-steps with a numerical Jacobian for the inter-frame family, an optional zero-mean Gaussian prior on xi.
+steps (the inter-frame Jacobian is the motion field at the predicted point), optional zero-mean Gaussian
+priors on xi.
 The covariance is the inverse of the final weighted normal matrix.
 """
 
@@ -36,7 +41,7 @@ from .solver import motion_field_design, motion_field_matrix
 # Median length of a 2-D Gaussian residual in units of its per-component sigma is sqrt(2 ln 2); 1-D: 0.6745.
 _MEDIAN_TO_SIGMA = 1.0 / math.sqrt(2.0 * math.log(2.0))
 MIN_TRACKS = 6
-_PINNED = 1e12  # prior precision (s/m)^2 that holds the linear velocity at 0 in the rotation-only model
+_PINNED = 1e12  # prior precision that holds a component at 0 (the rotation-only model's translation)
 
 
 @dataclass(frozen=True)
@@ -47,6 +52,10 @@ class FusedConfig:
     min_track_sigma / min_blur_sigma: floors of the families' sigmas (px of their images).
     max_iterations / tolerance: Gauss-Newton steps and the step size (m/s, rad/s) that ends them.
     linear_prior / angular_prior: standard deviations (m/s, rad/s) of a zero-mean prior on v and w; 0 = none.
+    linear_acceleration_prior / angular_acceleration_prior: standard deviations (m/s^2, rad/s^2) of a
+        zero-mean prior on the twist's rate, which one neighbour alone cannot measure (a hand-held or
+        drone camera turning at 8 rad/s and 2 Hz reaches 100 rad/s^2); 0 holds the twist constant over the
+        window.
     blur_length_weight / blur_orientation_weight: factors on the information of the blur's length (along
         each pixel's blur) and orientation (across it) families; a network's errors are correlated over the
         frame, so its N pixels carry less than N independent measurements would. 0 leaves a family out.
@@ -64,6 +73,8 @@ class FusedConfig:
     tolerance: float = 1e-5
     linear_prior: float = 0.0
     angular_prior: float = 0.0
+    linear_acceleration_prior: float = 10.0
+    angular_acceleration_prior: float = 50.0
     blur_length_weight: float = 0.1
     blur_orientation_weight: float = 0.1
     log_depth_sigma: float = 0.02
@@ -121,7 +132,8 @@ class BlurSamples:
 
 @dataclass(frozen=True)
 class FusedFit:
-    """The twist of the camera over the window, optical frame: linear (3,) m/s, angular (3,) rad/s.
+    """The twist of the camera at frame k's mid-exposure, optical frame: linear (3,) m/s, angular (3,) rad/s;
+    angular_acceleration (3,) rad/s^2 over the window.
 
     covariance (6,6): linear then angular, (m/s)^2 and (rad/s)^2. track_sigma / blur_sigma: the families'
     estimated noise (px; NaN when absent); tracks / blur_pixels: how many of each entered the solve;
@@ -131,6 +143,7 @@ class FusedFit:
 
     linear: np.ndarray
     angular: np.ndarray
+    angular_acceleration: np.ndarray
     covariance: np.ndarray
     track_sigma: float
     blur_sigma: float
@@ -154,8 +167,12 @@ def bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def se3_exp(linear: np.ndarray, angular: np.ndarray, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Poses exp(dt xi^) of a constant body twist after times dt (N,): rotations (N,3,3), translations (N,3) m."""
-    phi = np.outer(dt, angular)  # (N,3) rad
-    rho = np.outer(dt, linear)  # (N,3) m
+    return se3_exp_motion(np.outer(dt, linear), np.outer(dt, angular))
+
+
+def se3_exp_motion(rho: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Poses exp([rho, phi]^) of per-point motions rho (N,3) m, phi (N,3) rad: rotations (N,3,3), translations (N,3)."""
+    dt = phi[:, 0]
     theta2 = np.einsum("ij,ij->i", phi, phi)
     theta = np.sqrt(theta2)
     small = theta < 1e-6
@@ -200,22 +217,25 @@ class _InterFrame:
         return other
 
     def linearise(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Residual targets - prediction (2,N) px (NaN behind the camera), d prediction / d xi (6,2,N) and
-        d prediction / d rho (2,N).
+        """Residual targets - prediction (2,N) px (NaN behind the camera), d prediction / d [xi, xi'] (12,2,N)
+        and d prediction / d rho (2,N).
 
         d / d xi is the motion field at the predicted point times dt (a small extra motion at the
         neighbour's pose): exact to first order in the rotation over dt, enough for the steps to converge to
         the exact residual's solution.
         """
         k = self.k
-        rot, t = se3_exp(xi[:3], xi[3:], self.dt)
+        s, half_s2 = self.dt, 0.5 * self.dt**2
+        rot, t = se3_exp_motion(np.outer(s, xi[0:3]) + np.outer(half_s2, xi[6:9]),
+                                np.outer(s, xi[3:6]) + np.outer(half_s2, xi[9:12]))  # fmt: skip
         points = self.bearings / self.rho[:, None]
         moved = np.einsum("nji,nj->ni", rot, points - t)  # R^T (X - t)
         with np.errstate(divide="ignore", invalid="ignore"):
             inv_z = np.where(moved[:, 2] > 1e-6, 1.0 / moved[:, 2], np.nan)
         xp, yp = moved[:, 0] * inv_z, moved[:, 1] * inv_z
         pred = np.stack([k.fx * xp + k.cx, k.fy * yp + k.cy])
-        jac_xi = motion_field_design(xp, yp, inv_z, k.fx, k.fy) * self.dt
+        field = motion_field_design(xp, yp, inv_z, k.fx, k.fy)
+        jac_xi = np.concatenate([field * s, field * half_s2])  # (12,2,N)
         d_moved = -np.einsum("nji,nj->ni", rot, self.bearings) / (self.rho**2)[:, None]
         jac_rho = np.stack([k.fx * (d_moved[:, 0] - xp * d_moved[:, 2]) * inv_z,
                             k.fy * (d_moved[:, 1] - yp * d_moved[:, 2]) * inv_z])  # fmt: skip
@@ -232,7 +252,7 @@ class _Blur:
 
     def __init__(self, b: BlurSamples, component: str) -> None:
         a = motion_field_matrix(b.u, b.v, 1.0 / b.depth, b.intrinsics)  # (N,2,6)
-        self.jac = a.transpose(2, 1, 0) * b.exposure_time  # (6,2,N) d flow / d xi
+        self.jac = a.transpose(2, 1, 0) * b.exposure_time  # (6,2,N) d flow / d xi (xi' integrates to 0)
         self.flow = b.flow
         length = np.hypot(b.flow[0], b.flow[1])
         self.unit = b.flow / np.maximum(length, 1e-12)
@@ -242,13 +262,14 @@ class _Blur:
         self.per_pixel = b.per_pixel
 
     def linearise(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray, None]:
-        """Residual (1,N) px of the flow oriented to agree with the prediction, its Jacobian (6,1,N), and
+        """Residual (1,N) px of the flow oriented to agree with the prediction, its Jacobian (12,1,N), and
         None: no depth unknowns."""
-        pred = np.tensordot(xi, self.jac, axes=1)
+        pred = np.tensordot(xi[:6], self.jac, axes=1)
         dot = self.flow[0] * pred[0] + self.flow[1] * pred[1]
         sign = np.where(dot < 0, -1.0, 1.0) if self.per_pixel else (-1.0 if dot.sum() < 0 else 1.0)
         unit = self.unit * sign
-        jac = (self.jac[:, 0] * unit[0] + self.jac[:, 1] * unit[1])[:, None, :]
+        jac = np.zeros((12, 1, len(dot)))
+        jac[:6, 0] = self.jac[:, 0] * unit[0] + self.jac[:, 1] * unit[1]
         return (self.length - (pred[0] * unit[0] + pred[1] * unit[1]))[None], jac, None
 
 
@@ -315,12 +336,12 @@ def _gauss_newton(
                 jac = np.where(finite, jac, 0.0)
                 w = finite * weight / (1.0 + (r * r).sum(axis=0) / (cfg.robust_scale * s) ** 2) / s**2
                 jw = jac * w
-                normal = normal + jw.reshape(6, -1) @ jac.reshape(6, -1).T
-                rhs = rhs + jw.reshape(6, -1) @ r.reshape(-1)
+                normal = normal + jw.reshape(12, -1) @ jac.reshape(12, -1).T
+                rhs = rhs + jw.reshape(12, -1) @ r.reshape(-1)
                 if jac_rho is None:
                     continue
                 jac_rho = np.where(finite, jac_rho, 0.0)
-                h_xr = np.einsum("jcn,cn->jn", jw, jac_rho)  # (6,N)
+                h_xr = np.einsum("jcn,cn->jn", jw, jac_rho)  # (12,N)
                 h_rr = (jac_rho * jac_rho * w).sum(axis=0) + term.rho_precision  # (N,)
                 g_r = (jac_rho * r * w).sum(axis=0) - term.rho_precision * (term.rho - term.prior_rho)
                 normal = normal - (h_xr / h_rr) @ h_xr.T
@@ -376,22 +397,23 @@ def solve_fused(
     n_tracks = sum(len(t.dt) for t in terms)
     if n_tracks < MIN_TRACKS:
         raise ValueError(f"only {n_tracks} inter-frame correspondences with a valid depth (need >= {MIN_TRACKS})")
-    prior = np.array([1.0 / cfg.linear_prior**2 if cfg.linear_prior else 0.0] * 3
-                     + [1.0 / cfg.angular_prior**2 if cfg.angular_prior else 0.0] * 3)  # fmt: skip
-    start = np.concatenate([np.zeros(3), _kabsch_rotation(terms)])
+    velocity = [1.0 / sd**2 if sd else 0.0 for sd in (cfg.linear_prior, cfg.angular_prior)]
+    rate = [1.0 / sd**2 if sd else _PINNED for sd in (cfg.linear_acceleration_prior, cfg.angular_acceleration_prior)]
+    prior = np.repeat(velocity + rate, 3)
+    start = np.concatenate([np.zeros(3), _kabsch_rotation(terms), np.zeros(6)])
     xi, normal, (track_sigma,), steps = _gauss_newton([(terms, cfg.min_track_sigma, 1.0)], start, prior, cfg,
                                                       cfg.min_track_sigma)  # fmt: skip
-    covariance = _inverse(normal)
+    covariance = _inverse(normal)[:6, :6]
     # Model selection: a rotation alone (v pinned at 0) unless translation lowers the robust cost by more
     # than its three parameters' BIC penalty; a rotating camera's tracks otherwise trade t_x / w_y noise.
-    pinned = prior + np.array([_PINNED] * 3 + [0.0] * 3)
+    pinned = prior + np.repeat([_PINNED, 0.0, _PINNED, 0.0], 3)
     rotating = [t.copy() for t in terms]
     xi_rot, _, _, more = _gauss_newton([(rotating, track_sigma, 1.0)], start, pinned, cfg, None)
     steps += more
     gain = _robust_cost(rotating, xi_rot, track_sigma, cfg) - _robust_cost(terms, xi, track_sigma, cfg)
     translation = gain > 3.0 * math.log(2.0 * n_tracks)
     if not translation:
-        xi, prior, terms = xi_rot, pinned, rotating
+        xi, prior, terms = xi_rot * np.repeat([0.0, 1.0, 0.0, 1.0], 3), pinned, rotating
     blur_sigma = math.nan
     weights = (("along", cfg.blur_length_weight), ("across", cfg.blur_orientation_weight))
     use_blur = blur is not None and blur.flow.shape[1] >= MIN_TRACKS and any(w for _, w in weights)
@@ -406,10 +428,11 @@ def solve_fused(
         xi, normal, _, more = _gauss_newton(families, xi, prior, cfg, None)
         steps += more
         if translation:
-            covariance = _inverse(normal)
+            covariance = _inverse(normal)[:6, :6]
     return FusedFit(
-        linear=xi[:3].copy(),
-        angular=xi[3:].copy(),
+        linear=xi[0:3].copy(),
+        angular=xi[3:6].copy(),
+        angular_acceleration=xi[9:12].copy(),
         covariance=0.5 * (covariance + covariance.T),
         track_sigma=track_sigma,
         blur_sigma=blur_sigma,

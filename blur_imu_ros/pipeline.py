@@ -534,7 +534,7 @@ class VisualImu:
             stride = self.model.metadata.output_stride
             depth = bilinear(motion.depth, (points[:, 0] + 0.5) / stride - 0.5, (points[:, 1] + 0.5) / stride - 0.5)
         dt = (other.mid_stamp - frame.mid_stamp) + _row_offset(other, targets[:, 1]) - _row_offset(frame, points[:, 1])
-        return Correspondences(points, targets, depth, dt)
+        return Correspondences(points, targets, depth, np.broadcast_to(dt, depth.shape).astype(np.float64))
 
     def _blur_samples(self, motion: FrameMotion) -> BlurSamples:
         """The blur flow's grid pixels for the fused solve (border crop and stride as for the blur solve)."""

@@ -45,11 +45,12 @@ from .bagio import (
     jazzy_typestore,
     stamp_seconds,
 )
-from .decoding import ImageDecodeError, decode_compressed, decode_image
+from .decoding import ImageDecodeError, decode_compressed, decode_depth, decode_image
+from .depth_pairing import DepthPairing
 from .evaluation import Evaluation, EvaluationOptions, GroundTruthCollector, evaluate
 from .messages import build_messages, output_vectors, rosbags_types, rotation_from_parameter
 from .model import ModelError
-from .pipeline import Estimate, FlowDepthModel, PipelineConfig, VisualImu
+from .pipeline import ESTIMATORS, Estimate, FlowDepthModel, PipelineConfig, VisualImu
 from .report import error_table, write_report
 from .ros.inputs import InputError, IntrinsicsSource, StampGuard, check_pixel_count
 from .ros.parameters import NODE_NAME, SPECS, NodeSettings, defaults, settings_from
@@ -66,11 +67,12 @@ CSV_COLUMNS = (
     "stamp", "image_stamp", "frame_index",
     "angular_x", "angular_y", "angular_z", "linear_x", "linear_y", "linear_z",
     "var_linear_x", "var_linear_y", "var_linear_z", "var_angular_x", "var_angular_y", "var_angular_z",
-    "ambiguous", "direction_margin", "residual_rms",
+    "ambiguous", "direction_margin", "residual_rms", "mode",
 )
 """CSV header: stamps in s (mid-exposure, and the image's), velocities in rad/s and m/s in the output frame,
 covariance diagonal in (m/s)^2 and (rad/s)^2, direction margin (> 0 favours the reported sign), solver
-residual in px. Deterministic: replaying a bag twice gives the same file (timings are in metrics.json)."""
+residual in px, what the estimate was solved from (two_neighbours, one_neighbour, blur). Deterministic:
+replaying a bag twice gives the same file (timings are in metrics.json)."""
 EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 
 
@@ -170,6 +172,8 @@ class ReplayOptions:
     model: Path | None = None
     num_threads: int | None = None
     progress: bool = True
+    estimator: str | None = None  # None: the params file's
+    depth_topic: str | None = None  # measured depth (16UC1 mm or 32FC1 m) registered to the image
 
 
 @dataclass
@@ -187,12 +191,13 @@ class EstimateRow:
     residual_rms: float
     inference_s: float
     solve_s: float
+    mode: str
 
     def csv_values(self) -> list[str]:
         var = np.diag(self.covariance)
         values = [self.stamp, self.image_stamp, self.frame_index, *self.angular, *self.linear, *var]
         return [repr(float(v)) if not isinstance(v, int) else str(v) for v in values] + [
-            str(int(self.ambiguous)), repr(float(self.margin)), repr(float(self.residual_rms)),
+            str(int(self.ambiguous)), repr(float(self.margin)), repr(float(self.residual_rms)), self.mode,
         ]
 
 
@@ -254,6 +259,7 @@ class _Topics:
     camera_info: str | None
     gt_imu: str | None
     gt_twist: str | None
+    depth: str | None = None
 
 
 def _check_outputs(opt: ReplayOptions) -> None:
@@ -315,6 +321,8 @@ def replay(options: ReplayOptions, model: FlowDepthModel | None = None) -> Repla
                 "a sequence.yaml beside the bag); pass --exposure-time SECONDS (the camera's shutter time)"
             )
         config = dataclasses.replace(settings.config, exposure_time=float(tau))
+        if opt.estimator is not None:
+            config.estimator = opt.estimator
         config.exposure_stamp = bag.exposure_stamp() or config.exposure_stamp
         try:
             config.validate()
@@ -327,13 +335,15 @@ def replay(options: ReplayOptions, model: FlowDepthModel | None = None) -> Repla
         vimu = VisualImu(config=config, model_path=model_path, providers=settings.providers, num_threads=threads,
                          model=model)
 
-        run = _Run(opt, bag, vimu, settings, _Topics(opt.image_topic, info_topic, opt.gt_imu_topic, opt.gt_twist_topic),
+        topics = _Topics(opt.image_topic, info_topic, opt.gt_imu_topic, opt.gt_twist_topic, opt.depth_topic)
+        run = _Run(opt, bag, vimu, settings, topics,
                    compressed=image_conns[0].msgtype.endswith("CompressedImage"))
         if info_conns:  # camera_info recorded before --start (e.g. latched once) still counts
             first = bag.first_message(info_conns)
             if first is not None:
                 run.camera_info(first)
-        selected = image_conns + info_conns + imu_conns + twist_conns
+        depth_conns = bag.connections(opt.depth_topic, IMAGE_TYPES[:1], "--depth-topic") if opt.depth_topic else []
+        selected = image_conns + info_conns + imu_conns + twist_conns + depth_conns
         if opt.copy_input:
             selected = list(bag.reader.connections)
         start_ns = bag.start_ns + round(opt.start * 1e9)
@@ -374,6 +384,9 @@ class _Run:
         self.decode = decode_compressed if compressed else decode_image
         self.intrinsics = IntrinsicsSource(topics.camera_info or "camera_info")
         self.stamps = StampGuard()
+        self.depths = DepthPairing()
+        self.waiting: tuple[Any, float, Any] | None = None  # an image waiting for its depth image
+        self.frames_with_depth = 0
         self.gt = GroundTruthCollector()
         self.rows: list[EstimateRow] = []
         self.frame_ids: dict[int, str] = {}
@@ -434,6 +447,8 @@ class _Run:
                 if topic == self.topics.image:
                     self.image(message)
                     bar.update(1)
+                elif topic == self.topics.depth:
+                    self.depth(message)
                 elif topic == self.topics.camera_info:
                     self.camera_info(self.bag.deserialize(message))
                 elif topic == self.topics.gt_imu:
@@ -445,6 +460,8 @@ class _Run:
         except BagReadError as exc:
             self.error = str(exc)
         finally:
+            if self.waiting is not None:  # the last image, whose depth never came
+                self._process(self.waiting)
             self.wall_s = time.perf_counter() - t0
             bar.close()
 
@@ -456,9 +473,34 @@ class _Run:
         if notice:
             LOG.warning("%s: %s", PROG, notice)
 
-    def image(self, message: Any) -> None:
-        """The node's _on_image/_accept for one bag message, then the pipeline (VisualImu.push in its steps)."""
+    def depth(self, message: Any) -> None:
+        """Remember a depth image; the image waiting for it is processed once it is there."""
         msg = self.bag.deserialize(message)
+        try:
+            self.depths.add(stamp_seconds(msg), decode_depth(msg))
+        except ImageDecodeError as exc:
+            self._reject(message, InputError("depth_decode_failed", str(exc)))
+            return
+        if self.waiting is not None and self.depths.match(self.waiting[1]) is not None:
+            waiting, self.waiting = self.waiting, None
+            self._process(waiting)
+
+    def image(self, message: Any) -> None:
+        """One image message; with a depth topic it waits for its depth image until the next image comes."""
+        msg = self.bag.deserialize(message)
+        if self.topics.depth is None:
+            self._process((message, stamp_seconds(msg), msg))
+            return
+        waiting, self.waiting = self.waiting, (message, stamp_seconds(msg), msg)
+        if waiting is not None:
+            self._process(waiting)
+        if self.depths.match(self.waiting[1]) is not None:
+            waiting, self.waiting = self.waiting, None
+            self._process(waiting)
+
+    def _process(self, item: tuple[Any, float, Any]) -> None:
+        """The node's _on_image/_accept for one bag message, then the pipeline (VisualImu.push in its steps)."""
+        message, _, msg = item
         t0 = time.perf_counter()
         try:
             if hasattr(msg, "width"):
@@ -474,8 +516,9 @@ class _Run:
             rectified = self.settings.input_rectified
             intrinsics = self.intrinsics.for_image(rgb.shape[1], rgb.shape[0], self.settings.fallback, rectified)
             lens = self.intrinsics.lens(rectified)
+            depth = self.depths.match(stamp) if self.topics.depth is not None else None
             try:
-                frame = self.vimu.prepare(rgb, stamp, intrinsics, lens)
+                frame = self.vimu.prepare(rgb, stamp, intrinsics, lens, depth)
                 self.vimu.estimate_motion(frame)
             except ValueError as exc:
                 raise InputError("bad_image", str(exc)) from None
@@ -483,6 +526,7 @@ class _Run:
             self._reject(message, exc)
             return
         self.stamps.accept(stamp)
+        self.frames_with_depth += depth is not None
         self.frame_ids[frame.index] = self.settings.frame_id or str(msg.header.frame_id)
         estimates = self.vimu.push_frame(frame)
         t2 = time.perf_counter()
@@ -507,7 +551,7 @@ class _Run:
             vec = output_vectors(est, rotation)
             row = EstimateRow(est.stamp, est.image_stamp, est.frame_index, vec.angular, vec.linear, vec.covariance,
                               est.ambiguous, float(est.direction.margin), float(est.residual_rms),
-                              est.inference_s, est.solve_s)
+                              est.inference_s, est.solve_s, est.mode)
             self.rows.append(row)
             self.timing.inference += est.inference_s
             self.timing.solve += est.solve_s
@@ -544,6 +588,11 @@ class _Run:
             "exposure_time": config.exposure_time,
             "exposure_stamp": config.exposure_stamp,
             "disambiguation": config.disambiguation,
+            "estimator": config.estimator,
+            "estimates_by_mode": dict(self.vimu.stats.modes),
+            "registration_failures": self.vimu.stats.registration_failures,
+            "depth_topic": self.opt.depth_topic,
+            "frames_with_depth": self.frames_with_depth,
             "readout_time": config.readout_time,
             "lens_distortion": self.intrinsics.describe_lens(self.settings.input_rectified),
             "model": model_name,
@@ -600,6 +649,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", type=Path, default=None, help="ONNX model (default: params model_path, else shipped)")
     p.add_argument("--num-threads", type=int, default=None,
                    help="onnxruntime threads (default: the params' num_threads x inference_workers)")
+    p.add_argument("--estimator", choices=ESTIMATORS, default=None,
+                   help="fused, blur or frames (default: the params file's estimator)")
+    p.add_argument("--depth-topic", default=None,
+                   help="measured depth sensor_msgs/Image (16UC1 mm or 32FC1 m) registered to the image, paired by "
+                   "stamp; replaces the network's depth")
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--debug", action="store_true", help="show tracebacks of errors")
@@ -613,7 +667,8 @@ def options_from_args(args: argparse.Namespace) -> ReplayOptions:
         csv=args.csv, report=args.report, gt_imu_topic=args.gt_imu_topic, gt_twist_topic=args.gt_twist_topic,
         gt_rotation=list(args.gt_rotation), gt_time_offset=args.gt_time_offset, gt_max_gap=args.gt_max_gap,
         copy_input=args.copy_input, start=args.start, duration=args.duration, overwrite=args.overwrite,
-        model=args.model, num_threads=args.num_threads, progress=not args.no_progress,
+        model=args.model, num_threads=args.num_threads, progress=not args.no_progress, estimator=args.estimator,
+        depth_topic=args.depth_topic,
     )
 
 

@@ -9,13 +9,14 @@ EvaluationOptions' thresholds. A frame a method gave no estimate for counts as a
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..evaluation import AxisMetrics, EvaluationOptions, axis_metrics, compare
-from ..pipeline import FlowDepthModel, PipelineConfig
+from ..pipeline import ESTIMATORS, FlowDepthModel, PipelineConfig
 from .methods import GT_MAX_GAP, MethodRun, oracle_run, pipeline_run, vo_run, zero_run
 from .recordings import Recording, rendered_recording
 from .tables import DASH, axes, markdown_table, number, percent
@@ -120,10 +121,13 @@ def compare_methods(recordings: list[Recording], models: list[ModelEntry], confi
         if entry.model is None:
             out.append((entry.name, entry.status))
             continue
-        progress(entry.name)
-        s = score(recordings, [pipeline_run(entry.name, r, entry.model, config, entry.accuracy) for r in recordings])
-        s.detail = entry.status
-        out.append(s)
+        for estimator in ESTIMATORS if entry.accuracy else ("blur",):
+            name = f"{entry.name}, estimator {estimator}"
+            progress(name)
+            cfg = dataclasses.replace(config or PipelineConfig(), estimator=estimator)
+            s = score(recordings, [pipeline_run(name, r, entry.model, cfg, entry.accuracy) for r in recordings])
+            s.detail = entry.status
+            out.append(s)
     progress("classical VO")
     out.append(score(recordings, [vo_run(r) for r in recordings]))
     out.append(score(recordings, [zero_run(r) for r in recordings]))
@@ -155,7 +159,7 @@ class SweepPoint:
     blur_px: float  # median GT flow length over the exposure (px of the rendered frames)
     vo: float
     vo_failures: int
-    model: float
+    model: dict[str, float]  # by estimator
     oracle: float
     frames: int
 
@@ -176,36 +180,48 @@ def exposure_sweep(exposures: list[float], seeds: list[int], frames: int, height
         progress(f"exposure {tau * 1e3:g} ms")
         recs = [rendered_recording(seed, preset, frames, height, width, exposure_time=tau) for seed in seeds]
         vo = score(recs, [vo_run(r) for r in recs])
-        net = score(recs, [pipeline_run("model", r, model, config) for r in recs]) if model is not None else None
         oracle = score(recs, [oracle_run(r, config) for r in recs])
 
         def norm(s: Score | None) -> float:
             return float("nan") if s is None or s.angular is None else s.angular.rmse_norm
 
-        points.append(SweepPoint(tau, blur_length(recs), norm(vo), vo.failures, norm(net), norm(oracle),
-                                 vo.frames))
+        net = {}
+        for estimator in ESTIMATORS:
+            cfg = dataclasses.replace(config or PipelineConfig(), estimator=estimator)
+            runs = [pipeline_run(estimator, r, model, cfg) for r in recs] if model is not None else None
+            net[estimator] = norm(score(recs, runs)) if runs is not None else float("nan")
+        points.append(SweepPoint(tau, blur_length(recs), norm(vo), vo.failures, net, norm(oracle), vo.frames))
     return points
 
 
-def crossover(points: list[SweepPoint]) -> str:
-    """Where the model overtakes the VO baseline on ω RMSE, in words."""
-    usable = [p for p in points if np.isfinite(p.model)]
+def crossover(points: list[SweepPoint], estimator: str, other: str) -> str:
+    """Where ``estimator`` overtakes ``other`` ("vo" or an estimator) on ω RMSE, in words."""
+
+    def of(p: SweepPoint, name: str) -> float:
+        return p.vo if name == "vo" else p.model[name]
+
+    usable = [p for p in points if np.isfinite(of(p, estimator)) and np.isfinite(of(p, other))]
+    label = "VO" if other == "vo" else f"'{other}'"
     if not usable:
-        return "no model: no crossover to report"
-    ahead = [p.model < p.vo for p in usable]
+        return f"no model: no crossover of '{estimator}' and {label} to report"
+    ahead = [of(p, estimator) < of(p, other) for p in usable]
     if all(ahead):
-        return f"the model is ahead of VO at every exposure tried ({usable[0].exposure * 1e3:g} ms and up)"
+        return f"'{estimator}' is ahead of {label} at every exposure tried ({usable[0].exposure * 1e3:g} ms and up)"
     if not any(ahead):
-        return f"VO is ahead of the model at every exposure tried (up to {usable[-1].exposure * 1e3:g} ms)"
+        return f"{label} is ahead of '{estimator}' at every exposure tried (up to {usable[-1].exposure * 1e3:g} ms)"
     first = next(p for p, a in zip(usable, ahead, strict=True) if a)
     stays = all(ahead[usable.index(first):])
-    return (f"the model overtakes VO at {first.exposure * 1e3:g} ms (median blur {first.blur_px:.1f} px)"
+    return (f"'{estimator}' overtakes {label} at {first.exposure * 1e3:g} ms (median blur {first.blur_px:.1f} px)"
             + ("" if stays else "; the lead changes again at longer exposures"))
 
 
 def sweep_table(points: list[SweepPoint]) -> str:
-    rows = [[f"{p.exposure * 1e3:g}", number(p.blur_px), number(p.vo, 3), f"{p.vo_failures}/{p.frames}",
-             number(p.model, 3), number(p.oracle, 3),
-             DASH if not np.isfinite(p.model) else ("model" if p.model < p.vo else "VO")] for p in points]
+    rows = []
+    for p in points:
+        best = min([("VO", p.vo)] + [(e, p.model[e]) for e in ESTIMATORS if np.isfinite(p.model[e])],
+                   key=lambda kv: kv[1])  # fmt: skip
+        rows.append([f"{p.exposure * 1e3:g}", number(p.blur_px), number(p.vo, 3), f"{p.vo_failures}/{p.frames}",
+                     *(number(p.model[e], 3) for e in ESTIMATORS), number(p.oracle, 3), best[0]])
     return markdown_table(["exposure (ms)", "median blur (px)", "VO ω RMSE (rad/s)", "VO no estimate",
-                           "model ω RMSE (rad/s)", "oracle ω RMSE (rad/s)", "ahead"], rows)
+                           *(f"{e} ω RMSE (rad/s)" for e in ESTIMATORS), "oracle (blur, GT flow + depth)",
+                           "best"], rows)

@@ -49,9 +49,9 @@ class Settings:
     frames: int = 20
     size: tuple[int, int] = (240, 320)  # rendered validation / sweep frames (h, w)
     bags: tuple[str, ...] | None = None  # None: every bag in the folder
-    exposures: tuple[float, ...] = (0.002, 0.005, 0.010, 0.020, 0.030)
+    exposures: tuple[float, ...] = (0.002, 0.005, 0.010, 0.020, 0.030, 0.045, 0.060)
     sweep_seeds: int = 2
-    sweep_presets: tuple[str, ...] = ("rotation", "mixed")
+    sweep_presets: tuple[str, ...] = ("rotation", "mixed", "violent")
     stage_frames: int = 200
     resolutions: tuple[tuple[int, int], ...] = RESOLUTIONS
     strides: tuple[int, ...] = STRIDES
@@ -218,7 +218,9 @@ def sweep_section(report: Report, s: Settings, model) -> None:
         _log(f"exposure sweep: {preset}")
         points = exposure_sweep(list(s.exposures), seeds, s.frames, h, w, preset, model,
                                 progress=lambda m: _log(f"  {m}"))  # fmt: skip
-        report.add(f"### Preset {preset}", sweep_table(points), f"Crossover: {crossover(points)}.")
+        report.add(f"### Preset {preset}", sweep_table(points),
+                   "Crossovers: " + "; ".join(crossover(points, a, b) for a, b in
+                                              (("fused", "frames"), ("fused", "vo"), ("frames", "vo"))) + ".")
         report.data["sweep"][preset] = [p.__dict__ for p in points]
 
 
@@ -314,29 +316,43 @@ def scripts_section(report: Report, s: Settings, model_path: Path | None) -> Non
     report.data["scripts"] = outputs
 
 
-def _rmse_norm(rows: list[dict], prefix: str) -> float | None:
-    for row in rows:
-        if row["method"].startswith(prefix) and row.get("angular") and row.get("accuracy", True):
-            return row["angular"]["rmse_norm"]
-    return None
+def _row(rows: list[dict], prefix: str) -> dict | None:
+    return next((r for r in rows if r["method"].startswith(prefix) and r.get("angular") and r.get("accuracy", True)),
+                None)  # fmt: skip
+
+
+def _axes(values: list[float]) -> str:
+    return " / ".join(f"{v:.3f}" for v in values)
 
 
 def targets_section(report: Report) -> None:
-    """The issue's targets, checked against this run's figures (only where the run measured them)."""
+    """The estimator targets, checked against this run's figures (only where the run measured them).
+
+    Per source: the fused estimator's ω RMSE per axis <= 0.10 x zero velocity where the camera rotates
+    (zero-velocity ω RMSE norm >= 0.1 rad/s) and <= 1.1 x classical VO; v RMSE <= 0.5 x zero velocity where
+    it translates (zero-velocity v RMSE norm >= 0.1 m/s), with the network's depth.
+    """
     lines = []
     data = report.data
     for name, rows in data.get("accuracy", {}).items():
         if not isinstance(rows, list):
             continue
-        model, vo, oracle = (_rmse_norm(rows, p) for p in ("this project", "classical VO", "oracle"))
-        zero = _rmse_norm(rows, "zero velocity")
-        if model is None or vo is None or zero is None or zero < 0.1:  # at rest: nothing is blurred
+        fused = _row(rows, "this project's model, estimator fused")
+        vo, zero = _row(rows, "classical VO"), _row(rows, "zero velocity")
+        if fused is None or zero is None:
             continue
-        verdict = "yes" if model < vo else "no"
-        line = f"- {name}: model ω RMSE {model:.3f} vs VO {vo:.3f} rad/s: ahead of VO: **{verdict}**"
-        if oracle is not None:
-            line += f"; within 2x of the oracle ({oracle:.2g}): **{'yes' if model <= 2 * oracle else 'no'}**"
-        lines.append(line)
+        parts = []
+        if zero["angular"]["rmse_norm"] >= 0.1:
+            ratio = np.array(fused["angular"]["rmse"]) / np.array(zero["angular"]["rmse"])
+            parts.append(f"ω/zero {_axes(ratio)} (<= 0.10: **{'yes' if (ratio <= 0.10).all() else 'no'}**)")
+            if vo is not None:
+                to_vo = np.array(fused["angular"]["rmse"]) / np.array(vo["angular"]["rmse"])
+                parts.append(f"ω/VO {_axes(to_vo)} (<= 1.1: **{'yes' if (to_vo <= 1.1).all() else 'no'}**)")
+        if fused.get("linear") and zero.get("linear") and zero["linear"]["rmse_norm"] >= 0.1:
+            ratio = np.array(fused["linear"]["rmse"]) / np.array(zero["linear"]["rmse"])
+            parts.append(f"v/zero {_axes(ratio)} (<= 0.5: **{'yes' if (ratio <= 0.5).all() else 'no'}**)")
+        if parts:
+            lines.append(f"- {name}, estimator fused: " + "; ".join(parts))
     dds = data.get("dds")
     if dds:
         best = max((r for r in dds["rates"] if r["output_hz"] == r["output_hz"]), key=lambda r: r["output_hz"],
@@ -353,7 +369,7 @@ def targets_section(report: Report) -> None:
             lines.append(f"- memory: RSS after {m['sent']} frames {m['rss_end_mib']:.1f} MiB vs {m['rss_100_mib']:.1f} "
                          f"MiB after 100 ({growth:+.1%}): within 5 %: **{'yes' if abs(growth) <= 0.05 else 'no'}**")
     if lines:
-        report.add("## Targets (issue 7)", "\n".join(lines))
+        report.add("## Targets", "\n".join(lines))
 
 
 # ---------------------------------------------------------------- main

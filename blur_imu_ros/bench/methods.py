@@ -13,6 +13,7 @@ Every method yields one row per frame (NaN where it gave no estimate) and the wa
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -80,7 +81,8 @@ def oracle_run(recording: Recording, config: PipelineConfig | None = None) -> Me
     if not recording.oracle:
         raise ValueError(f"{recording.name} carries no ground-truth flow/depth: the oracle cannot run on it")
     seq = recording.sequence
-    return pipeline_run("oracle (GT flow + depth)", recording, OracleModel(seq.height, seq.width), config)
+    cfg = dataclasses.replace(config or PipelineConfig(), estimator="blur")  # the limit of the blur method
+    return pipeline_run("oracle (GT flow + depth)", recording, OracleModel(seq.height, seq.width), cfg)
 
 
 def travelled(recording: Recording):

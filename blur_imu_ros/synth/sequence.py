@@ -41,6 +41,8 @@ PRESETS = {
     "translation": MotionPreset(angular=0.1, linear=1.2, frequency=(0.4, 1.5)),
     "static": MotionPreset(angular=0.01, linear=0.003, frequency=(0.5, 3.0)),
     "mixed": MotionPreset(angular=1.5, linear=0.5),
+    # peaks of 5-10 rad/s per axis: where two-frame tracking of blurred frames breaks
+    "violent": MotionPreset(angular=10.0, linear=0.3, frequency=(0.5, 2.0)),
 }
 
 

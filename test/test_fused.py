@@ -1,0 +1,222 @@
+"""The fused and frames estimators: inter-frame equations, the blur term, model selection and the degraded
+cases of the pipeline (one neighbour, failed registration, gaps, frames the drop policy skipped)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from blur_imu_ros.fused import BlurSamples, Correspondences, FusedConfig, se3_exp, solve_fused
+from blur_imu_ros.intrinsics import Intrinsics
+from blur_imu_ros.pipeline import MODE_BLUR, MODE_ONE_NEIGHBOUR, MODE_TWO_NEIGHBOURS, PipelineConfig, VisualImu
+from blur_imu_ros.registration import TrackerConfig, register
+from blur_imu_ros.solver import flow_from_motion
+from blur_imu_ros.synth.render import SynthConfig
+from blur_imu_ros.synth.sequence import render_sequence
+from blur_imu_ros.training.validate import OracleModel
+
+K = Intrinsics(250.0, 240.0, 160.0, 112.0)
+
+
+def _twist_matrix(v: np.ndarray, w: np.ndarray) -> np.ndarray:
+    m = np.zeros((4, 4))
+    m[:3, :3] = [[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]
+    m[:3, 3] = v
+    return m
+
+
+def seen_after(points: np.ndarray, depth: np.ndarray, v, w, dt) -> np.ndarray:
+    """Pixels (N,2) where a camera moving with constant body twist (v, w) sees the points dt (N,) s later
+    (pose by the 4x4 matrix exponential, independent of the solver's closed form)."""
+    x = (points[:, 0] - K.cx) / K.fx
+    y = (points[:, 1] - K.cy) / K.fy
+    out = []
+    for xi, yi, d, t in zip(x, y, depth, dt, strict=True):
+        pose = expm(_twist_matrix(np.asarray(v) * t, np.asarray(w) * t))
+        p = pose[:3, :3].T @ (np.array([xi, yi, 1.0]) * d - pose[:3, 3])
+        out.append([K.fx * p[0] / p[2] + K.cx, K.fy * p[1] / p[2] + K.cy])
+    return np.array(out)
+
+
+def correspondences(v, w, dt, n=150, seed=0, noise=0.0) -> Correspondences:
+    rng = np.random.default_rng(seed)
+    points = rng.uniform([20, 20], [300, 204], size=(n, 2))
+    depth = rng.uniform(1.0, 5.0, n)
+    dts = np.broadcast_to(np.asarray(dt, float), (n,)).copy()
+    targets = seen_after(points, depth, v, w, dts) + rng.normal(0, noise, (n, 2))
+    return Correspondences(points, targets, depth, dts)
+
+
+def test_se3_exp_matches_the_matrix_exponential():
+    v, w, dt = np.array([0.4, -0.2, 0.9]), np.array([3.0, -6.0, 2.0]), np.array([0.033, -0.05])
+    rot, t = se3_exp(v, w, dt)
+    for k in range(2):
+        pose = expm(_twist_matrix(v * dt[k], w * dt[k]))
+        np.testing.assert_allclose(rot[k], pose[:3, :3], atol=1e-12)
+        np.testing.assert_allclose(t[k], pose[:3, 3], atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("v", "w"),
+    [
+        ((0.0, 0.0, 0.0), (2.0, -6.0, 1.5)),  # rotation only, 0.2 rad per frame interval
+        ((0.8, -0.3, 1.2), (0.0, 0.0, 0.0)),  # translation only
+        ((0.3, -0.2, 0.5), (4.0, -2.0, 8.0)),  # mixed, 8 rad/s about z
+    ],
+    ids=["rotation", "translation", "mixed"],
+)
+def test_inter_frame_equations_give_back_a_known_motion_from_exact_displacements(v, w):
+    # unequal intervals: the previous frame 40 ms before, the next one 30 ms after
+    terms = [correspondences(v, w, -0.040, seed=1), correspondences(v, w, 0.030, seed=2)]
+    fit = solve_fused(terms, K)
+    np.testing.assert_allclose(fit.angular, w, atol=1e-4)
+    np.testing.assert_allclose(fit.linear, v, atol=1e-4)
+    assert fit.translation_observed == bool(np.any(v))
+
+
+def test_a_rotating_camera_reports_no_translation_from_noisy_tracks():
+    w = np.array([1.0, -3.0, 0.5])
+    terms = [correspondences(0, w, -0.033, seed=3, noise=0.5), correspondences(0, w, 0.033, seed=4, noise=0.5)]
+    fit = solve_fused(terms, K)
+    assert not fit.translation_observed
+    np.testing.assert_array_equal(fit.linear, 0.0)
+    np.testing.assert_allclose(fit.angular, w, atol=0.05)
+    assert 0.3 < fit.track_sigma < 0.8  # the 0.5 px noise, estimated from the residuals
+
+
+def test_per_pixel_times_of_a_rolling_shutter_enter_the_inter_frame_terms():
+    v, w = np.array([0.1, 0.0, 0.3]), np.array([1.0, 5.0, -1.0])
+    base = correspondences(v, w, 0.033, seed=5)
+    # rows read out over 30 ms: each target is seen at its own row's time
+    dt = 0.033 + 0.03 * (base.targets[:, 1] - base.points[:, 1]) / 224.0
+    exact = Correspondences(base.points, seen_after(base.points, base.depth, v, w, dt), base.depth, dt)
+    np.testing.assert_allclose(solve_fused([exact], K).angular, w, atol=1e-4)
+    ignored = Correspondences(exact.points, exact.targets, exact.depth, np.full(len(dt), 0.033))
+    assert np.abs(solve_fused([ignored], K).angular - w).max() > 0.1  # the row times matter
+
+
+def _blur(v, w, tau, scale=1.0, per_pixel=True) -> BlurSamples:
+    """The exact blur flow of (v, w) over tau on a 56x80 grid, lengths times scale, signs scrambled."""
+    grid = K.scale(0.25, 0.25)
+    depth = np.full((56, 80), 2.5)
+    flow = flow_from_motion(depth, grid, np.asarray(v) * tau, np.asarray(w) * tau) * scale
+    vv, uu = np.mgrid[0:56, 0:80]
+    signs = np.where(np.random.default_rng(0).random(56 * 80) < 0.5, -1.0, 1.0)
+    return BlurSamples(uu.ravel().astype(float), vv.ravel().astype(float), flow.reshape(2, -1) * signs,
+                       depth.ravel(), grid, tau, per_pixel)
+
+
+def test_the_blur_term_joins_the_solve_and_a_short_read_blur_cannot_outweigh_the_tracks():
+    v, w = np.zeros(3), np.array([2.0, -4.0, 1.0])
+    terms = [correspondences(v, w, 0.033, seed=6, noise=0.3)]
+    exact = solve_fused(terms, K, _blur(v, w, 0.01))
+    assert np.abs(exact.angular - w).max() < 0.05 and exact.blur_pixels == 56 * 80
+    # a network that reads a third of the blur length: the estimate stays within 10 % of the truth
+    short = solve_fused(terms, K, _blur(v, w, 0.01, scale=1 / 3))
+    assert np.linalg.norm(short.angular - w) < 0.1 * np.linalg.norm(w)
+    without = solve_fused(terms, K, _blur(v, w, 0.01), FusedConfig(blur_length_weight=0, blur_orientation_weight=0))
+    assert without.blur_pixels == 0 and np.isnan(without.blur_sigma)
+
+
+def test_too_few_correspondences_with_depth_are_refused():
+    c = correspondences(0, (1.0, 0, 0), 0.033, n=10)
+    c = Correspondences(c.points, c.targets, np.where(np.arange(10) < 6, np.nan, c.depth), c.dt)
+    with pytest.raises(ValueError, match="only 4 inter-frame correspondences"):
+        solve_fused([c], K)
+
+
+def test_registration_tracks_a_shifted_texture_and_fails_on_a_flat_wall():
+    rng = np.random.default_rng(7)
+    texture = (rng.random((240, 340)) * 255).astype(np.uint8)
+    import cv2
+
+    texture = cv2.GaussianBlur(texture, (0, 0), 1.5)
+    a, b = texture[8:232, 10:330], texture[5:229, 2:322]  # the scene moves by (+8, +3) px
+    reg = register(a, b)
+    assert reg.ok and reg.tracks >= 50
+    np.testing.assert_allclose(np.median(reg.points_b - reg.points_a, axis=0), [8.0, 3.0], atol=0.05)
+    flat = np.full((224, 320), 128, np.uint8)
+    failed = register(flat, flat, TrackerConfig())
+    assert not failed.ok and "good tracks" in failed.reason
+
+
+# ------------------------------------------------------------------ pipeline
+@pytest.fixture(scope="module")
+def sequence():
+    """A rendered rotating camera (GT flow and depth available), 224x320 like the network input."""
+    return render_sequence(800_050, SynthConfig(height=224, width=320), 8, 30.0, "rotation", 0.008)
+
+
+def run(sequence, drop=(), flat=(), **config):
+    cfg = PipelineConfig(exposure_time=sequence.exposure_time, **config)
+    model = OracleModel(sequence.height, sequence.width)
+    vimu = VisualImu(config=cfg, model=model)
+    out = []
+    for i, f in enumerate(sequence.frames):
+        image = np.full_like(f.sample.image, 128) if i in flat else f.sample.image
+        frame = vimu.prepare(image, f.stamp_ns * 1e-9, sequence.intrinsics)
+        if i not in drop:
+            model.queue.append((f.sample.flow_fw, f.sample.depth))
+            vimu.estimate_motion(frame)
+        out += vimu.push_frame(frame)
+    return out + vimu.finish(), vimu
+
+
+def truth(sequence, index: int) -> np.ndarray:
+    return sequence.frames[index].sample.angular_velocity
+
+
+def test_fused_estimates_every_frame_and_says_which_neighbours_it_had(sequence):
+    estimates, vimu = run(sequence)
+    assert [e.frame_index for e in estimates] == list(range(8))
+    assert [e.mode for e in estimates] == [MODE_ONE_NEIGHBOUR] + [MODE_TWO_NEIGHBOURS] * 6 + [MODE_ONE_NEIGHBOUR]
+    assert vimu.stats.modes == {MODE_TWO_NEIGHBOURS: 6, MODE_ONE_NEIGHBOUR: 2, MODE_BLUR: 0}
+    errors = [np.linalg.norm(e.angular_velocity - truth(sequence, e.frame_index)) for e in estimates]
+    speeds = [np.linalg.norm(truth(sequence, i)) for i in range(8)]
+    assert np.sqrt(np.mean(np.square(errors))) < 0.1 * np.sqrt(np.mean(np.square(speeds)))
+    assert all(not e.ambiguous and e.direction.margin == 1.0 for e in estimates)
+
+
+def test_covariance_grows_as_neighbours_drop_out(sequence):
+    def angular_variance(estimates) -> dict[int, float]:
+        return {e.frame_index: float(np.trace(e.covariance[3:, 3:])) for e in estimates}
+
+    two = angular_variance(run(sequence)[0])
+    one = angular_variance(run(sequence, disambiguation="previous_only")[0])  # the previous frame alone
+    blur = angular_variance(run(sequence, estimator="blur")[0])
+    for k in range(1, 7):
+        assert two[k] < one[k] < blur[k]
+
+
+def test_a_frame_skipped_by_the_drop_policy_still_serves_as_a_neighbour(sequence):
+    estimates, vimu = run(sequence, drop=(3,))
+    assert 3 not in [e.frame_index for e in estimates] and vimu.stats.frames_without_motion == 1
+    by_index = {e.frame_index: e for e in estimates}
+    assert by_index[2].mode == by_index[4].mode == MODE_TWO_NEIGHBOURS  # frame 3's image registered
+
+
+def test_a_failed_registration_falls_back_to_one_neighbour_then_to_the_blur(sequence):
+    estimates, vimu = run(sequence, flat=(4,))
+    by_index = {e.frame_index: e for e in estimates}
+    assert by_index[3].mode == by_index[5].mode == MODE_ONE_NEIGHBOUR
+    assert by_index[4].mode == MODE_BLUR  # neither registration of the flat frame holds
+    assert vimu.stats.registration_failures >= 2 and "good tracks" in vimu.stats.last_registration_failure
+    frames_only, vimu = run(sequence, flat=(4,), estimator="frames")
+    assert 4 not in [e.frame_index for e in frames_only] and vimu.stats.frames_without_motion == 1
+
+
+def test_a_gap_over_max_frame_gap_ends_the_stream_and_its_last_frame_has_one_neighbour(sequence):
+    gapped = dataclasses.replace(sequence, frames=[
+        dataclasses.replace(f, stamp_ns=f.stamp_ns + (10**9 if i >= 4 else 0)) for i, f in enumerate(sequence.frames)
+    ])  # fmt: skip
+    estimates, vimu = run(gapped)
+    modes = {e.frame_index: e.mode for e in estimates}
+    assert modes[3] == modes[4] == MODE_ONE_NEIGHBOUR and vimu.stats.resets == 1
+
+
+def test_blur_estimator_is_unchanged_by_the_registrations(sequence):
+    estimates, vimu = run(sequence, estimator="blur")
+    assert {e.mode for e in estimates} == {MODE_BLUR} and vimu.stats.registration_failures == 0
