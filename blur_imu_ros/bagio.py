@@ -104,6 +104,9 @@ class InputBag:
         if not self.path.exists():
             raise BagError(f"input bag {self.path} does not exist; give a rosbag2 directory, a .db3/.mcap file or a "
                            "ROS 1 .bag file")
+        if self.path.is_dir() and not any(e.suffix in (".db3", ".mcap", ".yaml") for e in self.path.iterdir()):
+            raise BagError(f"input {self.path} is a directory with no bag in it (no metadata.yaml, .db3 or .mcap "
+                           "file); give the rosbag2 directory that ros2 bag record wrote")
         if self.kind == "unknown":
             raise BagError(f"input {self.path} is not a bag: give a rosbag2 directory, a .db3/.mcap file or a "
                            "ROS 1 .bag file")

@@ -7,6 +7,7 @@ and data (Image) or format and data (CompressedImage) are read.
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass
 from typing import Any
 
@@ -152,22 +153,140 @@ def _compression(fmt: str) -> str | None:
     )
 
 
-def decode_compressed(msg: Any) -> np.ndarray:
-    """Decode a sensor_msgs/CompressedImage (jpeg or png) into a contiguous, writable (H, W, 3) uint8 RGB array."""
+@dataclass(frozen=True)
+class CompressedHeader:
+    """What the header of a jpeg or png stream says, read without decoding any pixel."""
+
+    kind: str  # "jpeg" or "png"
+    width: int  # px
+    height: int  # px
+
+
+class ImageTooLargeError(ImageDecodeError):
+    """A compressed image whose header announces more pixels than allowed; nothing was decoded."""
+
+    def __init__(self, header: CompressedHeader, max_pixels: int) -> None:
+        pixels = header.width * header.height
+        super().__init__(
+            f"{header.kind} image of {header.width}x{header.height} = {pixels} pixels (from its header) exceeds "
+            f"max_image_pixels={max_pixels}; lower the camera resolution (or binning) or raise max_image_pixels"
+        )
+        self.header = header
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_JPEG_SOI = b"\xff\xd8"
+# start-of-frame markers (baseline, extended, progressive, lossless; Huffman and arithmetic), not DHT/JPG/DAC
+_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+_JPEG_STANDALONE = frozenset(range(0xD0, 0xD8)) | {0x01}  # RSTn and TEM carry no length
+
+
+def _png_header(data: bytes) -> CompressedHeader:
+    """Size from IHDR after walking every chunk to IEND with its CRC: a truncated or damaged png fails here,
+    before libpng would print an error line for it."""
+    if len(data) < 33 or data[12:16] != b"IHDR":
+        raise ImageDecodeError("png stream ends before its IHDR header (truncated)")
+    width, height = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    if width == 0 or height == 0:
+        raise ImageDecodeError(f"png header gives a {width}x{height} image")
+    view = memoryview(data)
+    pos = 8
+    while True:
+        if pos + 12 > len(data):
+            raise ImageDecodeError(f"png stream ends at byte {len(data)} in a chunk header, before IEND (truncated)")
+        length = int.from_bytes(data[pos : pos + 4], "big")
+        end = pos + 12 + length
+        if end > len(data):
+            raise ImageDecodeError(f"png chunk {data[pos + 4 : pos + 8]!r} at byte {pos} runs past the end of the "
+                                   f"{len(data)} bytes (truncated)")
+        if zlib.crc32(view[pos + 4 : end - 4]) != int.from_bytes(data[end - 4 : end], "big"):
+            raise ImageDecodeError(f"png chunk {data[pos + 4 : pos + 8]!r} at byte {pos} fails its CRC (corrupt data)")
+        if data[pos + 4 : pos + 8] == b"IEND":
+            return CompressedHeader("png", width, height)
+        pos = end
+
+
+def _jpeg_header(data: bytes) -> CompressedHeader:
+    """Size from the first start-of-frame segment; the stream must end its scan with an EOI marker."""
+    pos = 2
+    size: tuple[int, int] | None = None
+    while pos + 4 <= len(data):
+        if data[pos] != 0xFF:
+            raise ImageDecodeError(f"jpeg stream has no marker at byte {pos} (corrupt data)")
+        marker = data[pos + 1]
+        if marker == 0xFF:  # fill byte
+            pos += 1
+            continue
+        if marker in _JPEG_STANDALONE:
+            pos += 2
+            continue
+        length = int.from_bytes(data[pos + 2 : pos + 4], "big")
+        if length < 2 or pos + 2 + length > len(data):
+            raise ImageDecodeError(f"jpeg segment 0xFF{marker:02X} at byte {pos} runs past the end of the "
+                                   f"{len(data)} bytes (truncated)")
+        if marker in _JPEG_SOF and size is None:
+            if length < 8:
+                raise ImageDecodeError(f"jpeg start-of-frame segment at byte {pos} is too short (corrupt data)")
+            size = (int.from_bytes(data[pos + 7 : pos + 9], "big"), int.from_bytes(data[pos + 5 : pos + 7], "big"))
+        if marker == 0xDA:  # start of scan: entropy-coded data follows, in which 0xFF is always stuffed
+            if size is None:
+                raise ImageDecodeError("jpeg scan starts before any start-of-frame header (corrupt data)")
+            if data.rfind(b"\xff\xd9", pos) < 0:
+                raise ImageDecodeError(f"jpeg stream of {len(data)} bytes has no end-of-image marker (truncated)")
+            width, height = size
+            if width == 0 or height == 0:
+                raise ImageDecodeError(f"jpeg header gives a {width}x{height} image (a height set later by a DNL "
+                                       "marker is not supported)")
+            return CompressedHeader("jpeg", width, height)
+        pos += 2 + length
+    raise ImageDecodeError(f"jpeg stream of {len(data)} bytes ends before its first scan (truncated)")
+
+
+def read_compressed_header(data: Any) -> CompressedHeader:
+    """Kind and size (px) of a jpeg or png stream from its headers alone; ImageDecodeError when it is not one,
+    or is visibly truncated or damaged (png: chunk lengths and CRCs; jpeg: segment lengths and the EOI marker)."""
+    raw = bytes(_as_uint8(data))
+    if raw.startswith(_PNG_SIGNATURE):
+        return _png_header(raw)
+    if raw.startswith(_JPEG_SOI):
+        return _jpeg_header(raw)
+    raise ImageDecodeError(f"the data starts with {raw[:8]!r}, neither a jpeg nor a png signature")
+
+
+def decode_compressed(msg: Any, max_pixels: int | None = None) -> np.ndarray:
+    """Decode a sensor_msgs/CompressedImage (jpeg or png) into a contiguous, writable (H, W, 3) uint8 RGB array.
+
+    The size is read from the stream's header first: with ``max_pixels`` a larger image raises
+    ImageTooLargeError before any memory is spent on its pixels.
+    """
     fmt = str(getattr(msg, "format", ""))
     kind = _compression(fmt)
     flat = _as_uint8(msg.data)
     if flat.size == 0:
         raise ImageDecodeError(f"CompressedImage ({fmt!r}) has no data; the publisher sent an empty image")
-    if _IMREAD_RGB is not None:
-        rgb = cv2.imdecode(flat, _IMREAD_RGB)
+    try:
+        header = read_compressed_header(flat)
+    except ImageDecodeError as exc:
+        raise ImageDecodeError(
+            f"could not decode {flat.size} bytes of CompressedImage format {fmt!r} as {kind or 'jpeg/png'}: {exc}; "
+            "the data is corrupt or not jpeg/png"
+        ) from None
+    if max_pixels is not None and header.width * header.height > max_pixels:
+        raise ImageTooLargeError(header, max_pixels)
+    try:
+        if _IMREAD_RGB is not None:
+            rgb = cv2.imdecode(flat, _IMREAD_RGB)
+        else:
+            bgr = cv2.imdecode(flat, cv2.IMREAD_COLOR)
+            rgb = None if bgr is None else cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    except cv2.error as exc:
+        rgb, cause = None, str(exc).strip().splitlines()[-1]
     else:
-        bgr = cv2.imdecode(flat, cv2.IMREAD_COLOR)
-        rgb = None if bgr is None else cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        cause = "the decoder gave no image"
     if rgb is None:
         raise ImageDecodeError(
-            f"could not decode {flat.size} bytes of CompressedImage format {fmt!r} as {kind or 'jpeg/png'}; "
-            "the data is corrupt or not jpeg/png"
+            f"could not decode {flat.size} bytes of CompressedImage format {fmt!r} as {header.kind}: {cause}; "
+            "the data is corrupt"
         )
     return np.ascontiguousarray(rgb)
 

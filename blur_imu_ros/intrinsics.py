@@ -19,18 +19,14 @@ class Intrinsics:
     cx: float
     cy: float
 
-    def validate(self) -> None:
-        """Raise ValueError with a remedy when the intrinsics cannot be used."""
+    def validate(self, remedy: str = "calibrate the camera or set fx, fy, cx, cy") -> None:
+        """Raise ValueError, ending in ``remedy``, when the intrinsics cannot be used."""
         values = {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy}
         bad = [k for k, v in values.items() if not math.isfinite(v)]
         if bad:
-            raise ValueError(
-                f"intrinsics {', '.join(bad)} not finite ({values}); calibrate the camera or set fx, fy, cx, cy"
-            )
+            raise ValueError(f"intrinsics {', '.join(bad)} not finite ({values}); {remedy}")
         if self.fx <= 0 or self.fy <= 0:
-            raise ValueError(
-                f"focal length fx={self.fx}, fy={self.fy} must be > 0: the camera is uncalibrated; set fx, fy, cx, cy"
-            )
+            raise ValueError(f"focal length fx={self.fx}, fy={self.fy} must be > 0 (an uncalibrated camera?); {remedy}")
 
     def crop(self, x0: float, y0: float) -> Intrinsics:
         """Intrinsics of the sub-image whose top-left pixel is (x0, y0) of this image."""

@@ -241,6 +241,10 @@ class ModelRunner:
         num_threads: int = 2,
     ) -> None:
         self.path = Path(path).expanduser()
+        if self.path.is_dir():
+            onnx = sorted(p.name for p in self.path.glob("*.onnx"))
+            inside = f" (it holds {', '.join(onnx)})" if onnx else ""
+            raise ModelError(f"model file {self.path} is a directory{inside}; set model_path to the .onnx file itself")
         if not self.path.is_file():
             raise ModelError(f"model file {self.path} not found; {_FILE_HINT}")
         if int(num_threads) != num_threads or num_threads < 0:

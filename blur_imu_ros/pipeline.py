@@ -24,7 +24,7 @@ from .disambiguation import DirectionCheck, gray_small, resolve_direction
 from .intrinsics import Intrinsics
 from .model import ModelMetadata, ModelRunner, default_model_path
 from .preprocess import crop_resize, normalize
-from .solver import MotionFit, flow_from_motion, solve_motion_field
+from .solver import MotionFit, check_sampling, flow_from_motion, solve_motion_field
 
 LOG = logging.getLogger("blur_imu_ros")
 
@@ -205,10 +205,17 @@ class VisualImu:
         meta = self.model.metadata
         self.input_shape = (meta.input_height, meta.input_width)
         self.check_shape = (meta.input_height // 2, meta.input_width // 2)
+        self.check_config(config)
         self.stats = PipelineStats()
         self._buffer: deque[Frame] = deque(maxlen=3)
         self._resolver = _Resolver()
         self._next_index = 0
+
+    def check_config(self, config: PipelineConfig) -> None:
+        """ValueError when ``config`` cannot work with this model: border_crop and sample_stride must leave
+        the solve enough points of the model's flow grid."""
+        meta = self.model.metadata
+        check_sampling(meta.output_height, meta.output_width, config.border_crop, config.sample_stride)
 
     # ------------------------------------------------------------------ stages
     def prepare(self, rgb: np.ndarray, stamp: float, intrinsics: Intrinsics) -> Frame:

@@ -450,7 +450,8 @@ class _Run:
 
     def camera_info(self, msg: Any) -> None:
         k = msg.k if hasattr(msg, "k") else msg.K  # ROS 2 / ROS 1 field name
-        notice = self.intrinsics.update([float(v) for v in np.asarray(k).reshape(-1)], msg.width, msg.height)
+        notice = self.intrinsics.update([float(v) for v in np.asarray(k).reshape(-1)], msg.width, msg.height,
+                                        self.settings.fallback)
         if notice:
             LOG.warning("%s: %s", PROG, notice)
 

@@ -172,6 +172,33 @@ def _check_options(border_crop, sample_stride, robust_loss, robust_scale, irls_i
         raise ValueError(f"motion_model={motion_model!r}: choose one of {MOTION_MODELS}")
 
 
+class TooFewPointsError(ValueError):
+    """Fewer than MIN_POINTS usable flow/depth pixels are left for the solve."""
+
+
+def sample_window(h: int, w: int, border_crop: float, sample_stride: int) -> tuple[slice, slice]:
+    """Rows and columns of an (h, w) grid that the solve samples: border_crop of each side dropped, then
+    every sample_stride-th point."""
+    r0, c0 = round(border_crop * h), round(border_crop * w)
+    return slice(r0, h - r0, sample_stride), slice(c0, w - c0, sample_stride)
+
+
+def check_sampling(h: int, w: int, border_crop: float, sample_stride: int) -> None:
+    """ValueError when border_crop and sample_stride leave fewer than MIN_POINTS of an (h, w) grid to the solve."""
+    n = _grid_points(h, w, border_crop, sample_stride)
+    if n >= MIN_POINTS:
+        return
+    usable = [f / 1000 for f in range(500) if _grid_points(h, w, f / 1000, sample_stride) >= MIN_POINTS]
+    remedy = f"lower border_crop to at most {usable[-1]}" if usable else "lower sample_stride"
+    raise ValueError(f"border_crop={border_crop} with sample_stride={sample_stride} leaves {n} of the {h}x{w} flow "
+                     f"grid points to the solve (need >= {MIN_POINTS}); {remedy}")
+
+
+def _grid_points(h: int, w: int, border_crop: float, sample_stride: int) -> int:
+    rows, cols = sample_window(h, w, border_crop, sample_stride)
+    return len(range(h)[rows]) * len(range(w)[cols])
+
+
 def _samples(flow, depth, valid, weights, border_crop, sample_stride, intrinsics: Intrinsics):
     """Normalised coordinates x, y (N,), flow (2,N) px, depth (N,) m and weights (N,) of the usable pixels."""
     flow = np.asarray(flow)
@@ -181,9 +208,8 @@ def _samples(flow, depth, valid, weights, border_crop, sample_stride, intrinsics
     if depth.shape != flow.shape[1:]:
         raise ValueError(f"depth {depth.shape} and flow {flow.shape} disagree: depth must be (H,W) on the flow's grid")
     h, w = depth.shape
-    r0, c0 = round(border_crop * h), round(border_crop * w)
-    rows, cols = np.arange(r0, h - r0, sample_stride), np.arange(c0, w - c0, sample_stride)
-    window = (slice(r0, h - r0, sample_stride), slice(c0, w - c0, sample_stride))
+    window = sample_window(h, w, border_crop, sample_stride)
+    rows, cols = np.arange(h)[window[0]], np.arange(w)[window[1]]
     f = flow[:, window[0], window[1]].astype(np.float64)
     z = depth[window].astype(np.float64)
     with np.errstate(invalid="ignore"):
@@ -204,7 +230,7 @@ def _samples(flow, depth, valid, weights, border_crop, sample_stride, intrinsics
         keep &= wts > 0
     n = int(np.count_nonzero(keep))
     if n < MIN_POINTS:
-        raise ValueError(
+        raise TooFewPointsError(
             f"only {n} usable flow/depth pixels after masking and border_crop={border_crop}, "
             f"sample_stride={sample_stride} (need >= {MIN_POINTS}): check that depth is finite and > 0 "
             "and flow finite, or lower border_crop / sample_stride"
@@ -525,4 +551,7 @@ def solve_motion_field(
     return refinement.fit(f, start, normal, steps)
 
 
-__all__ = ["MotionFit", "flow_from_motion", "motion_field_matrix", "solve_motion_field"]
+__all__ = [
+    "MotionFit", "TooFewPointsError", "check_sampling", "flow_from_motion", "motion_field_matrix", "sample_window",
+    "solve_motion_field",
+]

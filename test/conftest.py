@@ -1,4 +1,7 @@
-"""Test-wide settings: DDS traffic stays on this machine, in a test-only domain."""
+"""Test-wide settings: DDS traffic stays on this machine, in a test-only domain (ROS_DOMAIN_ID, 87 unless set).
+
+Every DDS test runs in that one domain, so runs with different ROS_DOMAIN_IDs on one machine never meet.
+"""
 
 import os
 import tempfile

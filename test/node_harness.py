@@ -19,6 +19,7 @@ from blur_imu_ros.intrinsics import Intrinsics
 from blur_imu_ros.model import ModelMetadata
 from blur_imu_ros.preprocess import crop_resize
 
+DOMAIN = int(os.environ["ROS_DOMAIN_ID"])  # the test domain (conftest.py)
 IMAGE_SIZE = (96, 128)  # height, width of the test images
 INTRINSICS = Intrinsics(100.0, 100.0, 63.5, 47.5)  # of IMAGE_SIZE
 INPUT_SIZE = (48, 64)  # network input

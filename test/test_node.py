@@ -1,4 +1,4 @@
-"""The node in this process over real DDS (domain 88): outputs, bad inputs, flooding, parameters, debug images.
+"""The node in this process over real DDS (the test domain): outputs, bad inputs, flooding, parameters, debug images.
 
 The node runs around a KnownMotionModel (exact flow of a known motion), so every estimate must equal +-(v, w);
 the sign depends on the direction check, which the random test textures cannot decide.
@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from node_harness import (
     DEPTH,
+    DOMAIN,
     IMAGE_SIZE,
     INTRINSICS,
     OMEGA,
@@ -36,7 +37,6 @@ from sensor_msgs.msg import CompressedImage, Image, Imu
 
 from blur_imu_ros.ros.node import BlurImuNode
 
-DOMAIN = 88
 T0 = 200.0  # s, stamp of the first test frame
 DT = 0.033  # s between test frames
 
@@ -76,9 +76,9 @@ class Rig:
             n.destroy_node()
 
     def camera_info(self, **kwargs) -> None:
-        before = self.node._intrinsics.latest
+        before = self.node.intake.intrinsics.latest
         self.tester.camera_info.publish(camera_info_msg(**kwargs))
-        assert wait_until(lambda: self.node._intrinsics.latest is not before)
+        assert wait_until(lambda: self.node.intake.intrinsics.latest is not before)
 
     def frame(self, i: int, stamp: float | None = None, settle: bool = True, **kwargs) -> float:
         """Publish test frame i (stamp T0 + i*DT unless given); returns its stamp.

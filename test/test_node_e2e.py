@@ -1,4 +1,4 @@
-"""The node as its own process (``python -m blur_imu_ros.ros.node``, the installed launcher) over DDS, domain 89.
+"""The node as its own process (``python -m blur_imu_ros.ros.node``, the installed launcher) over DDS, in the test domain.
 
 A recorded bag from test/data is played into the running node at its own rate (raw CDR, recording order) and
 the node's outputs are compared with the offline pipeline (VisualImu.push / finish) on the same frames, with
@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import rclpy
 import yaml
-from node_harness import Outputs, ros_env, spin_context, stamp_of, wait_until
+from node_harness import DOMAIN, Outputs, ros_env, spin_context, stamp_of, wait_until
 from onnx_graphs import pooling_model, save
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -30,7 +30,6 @@ from blur_imu_ros.intrinsics import Intrinsics
 from blur_imu_ros.messages import stamp_parts
 from blur_imu_ros.pipeline import Estimate, PipelineConfig, VisualImu
 
-DOMAIN = 89
 DATA = Path(__file__).resolve().parent / "data"
 ROOT = Path(__file__).resolve().parent.parent
 RAW_BAG = DATA / "rotation"

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from node_harness import INTRINSICS, OMEGA, TAU, VELOCITY, KnownMotionModel, texture, wait_until
+from node_harness import DOMAIN, INTRINSICS, OMEGA, TAU, VELOCITY, KnownMotionModel, texture, wait_until
 
 from blur_imu_ros.intrinsics import Intrinsics
 from blur_imu_ros.pipeline import PipelineConfig, VisualImu
@@ -391,7 +391,7 @@ def test_intrinsics_come_from_camera_info_of_the_same_size() -> None:
         source.for_image(128, 96, UNSET)
     assert err.value.reason == inputs.NO_INTRINSICS and "has not arrived" in str(err.value)
     assert source.for_image(128, 96, FallbackIntrinsics(90.0, 90.0, -1.0, -1.0)) == Intrinsics(90, 90, 63.5, 47.5)
-    assert source.update(K, 128, 96) is None
+    assert source.update(K, 128, 96, UNSET) is None
     assert source.for_image(128, 96, FallbackIntrinsics(90.0, 90.0, -1.0, -1.0)) == Intrinsics(100, 100, 63.5, 47.5)
     with pytest.raises(InputError) as err:
         source.for_image(640, 480, UNSET)
@@ -400,23 +400,34 @@ def test_intrinsics_come_from_camera_info_of_the_same_size() -> None:
 
 def test_uncalibrated_camera_info_falls_back_to_parameters_and_says_so_once() -> None:
     source = IntrinsicsSource("/cam/camera_info")
-    notice = source.update([0.0] * 9, 128, 96)
-    assert notice is not None and "uncalibrated" in notice and "fx, fy, cx, cy" in notice
-    assert source.update([0.0] * 9, 128, 96) is None
-    assert source.for_image(128, 96, FallbackIntrinsics(80.0, 80.0, 60.0, 40.0)) == Intrinsics(80, 80, 60, 40)
+    fallback = FallbackIntrinsics(80.0, 80.0, 60.0, 40.0)
+    notice = source.update([0.0] * 9, 128, 96, fallback)
+    assert notice is not None and "uncalibrated; using the fx, fy, cx, cy parameters instead" in notice
+    assert source.update([0.0] * 9, 128, 96, fallback) is None
+    assert source.for_image(128, 96, fallback) == Intrinsics(80, 80, 60, 40)
     with pytest.raises(InputError, match="uncalibrated") as err:
         source.for_image(128, 96, UNSET)
     assert err.value.reason == inputs.NO_INTRINSICS
 
 
+def test_uncalibrated_camera_info_without_fx_fy_says_there_is_no_output_until_one_is_set() -> None:
+    notice = IntrinsicsSource("/cam/camera_info").update([0.0] * 9, 128, 96, UNSET)
+    assert "using" not in notice
+    assert "the fx, fy parameters are not set: no output until a calibrated camera_info arrives" in notice
+
+
 @pytest.mark.parametrize("k", [[math.nan, 0, 63.5, 0, 100, 47.5, 0, 0, 1], [100, 0, 63.5, 0, -5, 47.5, 0, 0, 1],
                                [100, 0, 1e6, 0, 100, 47.5, 0, 0, 1]])
-def test_camera_info_with_unusable_intrinsics_is_rejected(k) -> None:
-    source = IntrinsicsSource()
-    source.update(k, 128, 96)
+@pytest.mark.parametrize("fallback", [UNSET, FallbackIntrinsics(80.0, 80.0, 60.0, 40.0)], ids=["no_fx", "fx_set"])
+def test_camera_info_with_unusable_intrinsics_is_rejected_with_the_camera_info_remedy(k, fallback) -> None:
+    source = IntrinsicsSource("/cam/camera_info")
+    source.update(k, 128, 96, fallback)
     with pytest.raises(InputError) as err:
-        source.for_image(128, 96, UNSET)
+        source.for_image(128, 96, fallback)
     assert err.value.reason == inputs.BAD_INTRINSICS
+    text = str(err.value)
+    assert "fix the calibration that camera_info on /cam/camera_info carries" in text
+    assert "; set fx" not in text and "calibrate the camera or set" not in text
 
 
 def test_stamp_guard_rejects_repeats_and_small_steps_back_and_restarts_on_jumps() -> None:
@@ -433,6 +444,16 @@ def test_stamp_guard_rejects_repeats_and_small_steps_back_and_restarts_on_jumps(
     assert "exceeds max_frame_gap" in guard.check(11.0, 0.5).new_stream
     assert "jumped back" in guard.check(2.0, 0.5).new_stream
     assert guard.last == 10.0  # checks do not move it; accept does
+
+
+def test_frames_closer_than_the_exposure_time_are_warned_about() -> None:
+    guard = StampGuard()
+    assert guard.check(10.0, 0.5).overlap_warning(0.01) == ""  # the first frame has no interval
+    guard.accept(10.0)
+    assert guard.check(10.033, 0.5).overlap_warning(0.01) == ""
+    warning = guard.check(10.004, 0.5).overlap_warning(0.01)
+    assert "4.000 ms apart are closer than exposure_time 10.000 ms" in warning and "set exposure_time" in warning
+    assert guard.check(11.0, 0.5).overlap_warning(2.0) == ""  # a new stream: no interval to compare
 
 
 def test_pixel_limit() -> None:
@@ -567,7 +588,7 @@ def test_node_restores_the_core_logger_when_destroyed() -> None:
     core = logging.getLogger("blur_imu_ros")
     before = (core.level, core.propagate, list(core.handlers))
     context = rclpy.Context()
-    rclpy.init(context=context, domain_id=90)
+    rclpy.init(context=context, domain_id=DOMAIN)
     try:
         node = BlurImuNode(model=KnownMotionModel(), context=context)
         assert core.propagate is False and len(core.handlers) == len(before[2]) + 1  # bridged to the ROS logger

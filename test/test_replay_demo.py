@@ -24,7 +24,7 @@ def test_demo_plays_a_bag_into_the_node_over_dds_and_reports_the_error(tmp_path:
     params_file = tmp_path / "params.yaml"
     params_file.write_text(yaml.safe_dump(params))
     report = tmp_path / "report"
-    env = {**os.environ, "ROS_DOMAIN_ID": "91", "PYTHONPATH": str(REPO)}
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
     done = subprocess.run(
         [sys.executable, "-m", "blur_imu_ros.demo", "--bag", str(BAG), "--report", str(report),
          "--params", str(params_file)],

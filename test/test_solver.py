@@ -7,7 +7,14 @@ import numpy as np
 import pytest
 
 from blur_imu_ros.intrinsics import Intrinsics
-from blur_imu_ros.solver import MotionFit, flow_from_motion, motion_field_matrix, solve_motion_field
+from blur_imu_ros.solver import (
+    MotionFit,
+    TooFewPointsError,
+    check_sampling,
+    flow_from_motion,
+    motion_field_matrix,
+    solve_motion_field,
+)
 
 H, W = 56, 80
 SQUARE = Intrinsics(70.0, 70.0, 39.5, 27.5)
@@ -397,7 +404,7 @@ def test_bad_shapes_and_too_few_points_raise_clear_errors():
         solve_motion_field(flow[0], depth, SQUARE)
     with pytest.raises(ValueError, match="disagree"):
         solve_motion_field(flow, depth[:-1], SQUARE)
-    with pytest.raises(ValueError, match="only 5 usable"):
+    with pytest.raises(TooFewPointsError, match="only 5 usable"):
         few = np.full((H, W), np.nan)
         few[20, 20:25] = 2.0
         solve_motion_field(flow, few, SQUARE)
@@ -407,6 +414,25 @@ def test_bad_shapes_and_too_few_points_raise_clear_errors():
         line = np.full((H, W), np.nan)
         line[20, :] = 2.0  # one image row at one depth cannot separate all six components
         solve_motion_field(flow, line, SQUARE, border_crop=0.0)
+
+
+def test_check_sampling_agrees_with_the_solve_and_names_the_largest_usable_border_crop():
+    depth = np.full((12, 16), 2.0)
+    k = Intrinsics(20.0, 20.0, 7.5, 5.5)
+    flow = flow_from_motion(depth, k, [0.01, 0, 0], [0, 0, 0.01])
+    with pytest.raises(ValueError, match=r"border_crop=0.499 with sample_stride=1 leaves 0 of the 12x16 flow grid "
+                                         r"points .* lower border_crop to at most 0.406"):
+        check_sampling(12, 16, 0.499, 1)
+    with pytest.raises(TooFewPointsError, match="only 0 usable"):
+        solve_motion_field(flow, depth, k, border_crop=0.499)
+    check_sampling(12, 16, 0.406, 1)  # the largest it names leaves enough points, for the solve too
+    solve_motion_field(flow, depth, k, border_crop=0.406)
+    with pytest.raises(ValueError, match="leaves 4 of"):
+        check_sampling(12, 16, 0.407, 1)
+    with pytest.raises(TooFewPointsError, match="only 4 usable"):
+        solve_motion_field(flow, depth, k, border_crop=0.407)
+    with pytest.raises(ValueError, match="lower sample_stride"):
+        check_sampling(12, 16, 0.0, 64)  # one point at any crop
 
 
 # ------------------------------------------------------------------ the zero-mean motion prior

@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from ..intrinsics import Intrinsics
+from ..solver import TooFewPointsError
 from .parameters import FallbackIntrinsics
 
 # reason keys of rejected frames (diagnostics counters)
@@ -25,9 +26,10 @@ STAMP_REPEAT = "stamp_repeated"
 STAMP_BACK = "stamp_backwards"
 BAD_IMAGE = "bad_image"
 MODEL_OUTPUT = "model_output"  # NaN / Inf (or otherwise unusable) flow or depth
+FEW_POINTS = "too_few_points"  # fewer than MIN_POINTS usable flow/depth grid points left for the solve
 INFERENCE = "inference_error"  # onnxruntime failed on the frame
 REASONS = (TOO_LARGE, ENCODING, EMPTY, DATA_SIZE, DECODE, CAMERA_INFO_SIZE, BAD_INTRINSICS, NO_INTRINSICS,
-           STAMP_REPEAT, STAMP_BACK, BAD_IMAGE, MODEL_OUTPUT, INFERENCE)
+           STAMP_REPEAT, STAMP_BACK, BAD_IMAGE, MODEL_OUTPUT, FEW_POINTS, INFERENCE)
 
 
 class InputError(ValueError):
@@ -36,6 +38,13 @@ class InputError(ValueError):
     def __init__(self, reason: str, message: str) -> None:
         super().__init__(message)
         self.reason = reason
+
+
+def failure_reason(error: Exception) -> str:
+    """The reason key of a frame whose network run or solve raised ``error``."""
+    if isinstance(error, TooFewPointsError):
+        return FEW_POINTS
+    return MODEL_OUTPUT if isinstance(error, ValueError) else INFERENCE
 
 
 def check_pixel_count(width: int, height: int, limit: int) -> None:
@@ -72,14 +81,17 @@ class IntrinsicsSource:
         self.latest: CameraInfo | None = None
         self._told_uncalibrated = False
 
-    def update(self, k: Sequence[float], width: int, height: int) -> str | None:
+    def update(self, k: Sequence[float], width: int, height: int, fallback: FallbackIntrinsics) -> str | None:
         """Store a camera_info; returns a message to log once when it is uncalibrated (K[0] == 0)."""
         self.latest = CameraInfo(tuple(float(v) for v in k), int(width), int(height))
         if self.latest.calibrated or self._told_uncalibrated:
             return None
         self._told_uncalibrated = True
-        return (f"camera_info on {self.topic} has K[0] == 0: the camera is uncalibrated; using the fx, fy, cx, cy "
-                "parameters instead (calibrate the camera for better estimates)")
+        if fallback.is_set:
+            return (f"camera_info on {self.topic} has K[0] == 0: the camera is uncalibrated; using the fx, fy, cx, "
+                    "cy parameters instead (calibrate the camera for better estimates)")
+        return (f"camera_info on {self.topic} has K[0] == 0: the camera is uncalibrated, and the fx, fy parameters "
+                "are not set: no output until a calibrated camera_info arrives or fx, fy, cx, cy are set")
 
     def for_image(self, width: int, height: int, fallback: FallbackIntrinsics) -> Intrinsics:
         """Validated intrinsics (px) for a width x height image; InputError when there are none usable."""
@@ -92,8 +104,11 @@ class IntrinsicsSource:
                     "remap camera_info to the one of this image stream (or publish camera_info for this resolution)",
                 )
             intrinsics = Intrinsics(info.k[0], info.k[4], info.k[2], info.k[5])
+            remedy = (f"fix the calibration that camera_info on {self.topic} carries (K = [fx 0 cx; 0 fy cy; 0 0 1], "
+                      "px); the fx, fy, cx, cy parameters apply only while camera_info is absent or has K[0] == 0")
         elif fallback.is_set:
             intrinsics = fallback.at(width, height)
+            remedy = "set the fx, fy, cx, cy parameters to the camera's calibration (px)"
         else:
             cause = "is uncalibrated (K[0] == 0)" if info is not None else "has not arrived"
             raise InputError(
@@ -102,23 +117,36 @@ class IntrinsicsSource:
                 "parameters are not set; publish a calibrated camera_info or set fx, fy, cx, cy (no output until then)",
             )
         try:
-            intrinsics.validate()
+            intrinsics.validate(remedy)
         except ValueError as exc:
             raise InputError(BAD_INTRINSICS, str(exc)) from None
         if not (-width <= intrinsics.cx <= 2 * width and -height <= intrinsics.cy <= 2 * height):
             raise InputError(
                 BAD_INTRINSICS,
                 f"principal point cx={intrinsics.cx}, cy={intrinsics.cy} is far outside the {width}x{height} image; "
-                "check the calibration (K = [fx 0 cx; 0 fy cy; 0 0 1], pixels)",
+                f"{remedy}",
             )
         return intrinsics
 
 
 @dataclass(frozen=True)
 class StampVerdict:
-    """Outcome of the stamp check of an acceptable frame; ``new_stream`` is the reason a stream starts, or ''."""
+    """Outcome of the stamp check of an acceptable frame.
+
+    ``new_stream`` is the reason a stream starts, or ''; ``interval`` the time since the last accepted
+    frame (s), None for the first frame of a stream.
+    """
 
     new_stream: str
+    interval: float | None = None
+
+    def overlap_warning(self, exposure_time: float) -> str:
+        """A warning when frames come closer together than one exposure (s) lasts, else ''."""
+        if self.interval is None or self.interval >= exposure_time:
+            return ""
+        return (f"image stamps {self.interval * 1e3:.3f} ms apart are closer than exposure_time "
+                f"{exposure_time * 1e3:.3f} ms, which a camera cannot do: set exposure_time to the camera's shutter "
+                "time (or check the driver's stamps)")
 
 
 class StampGuard:
@@ -147,7 +175,7 @@ class StampGuard:
         if dt < 0:
             raise InputError(STAMP_BACK, f"image stamp {stamp:.9f} s is {-dt * 1e3:.3f} ms older than the previous "
                              "image's; dropped as out of order")
-        return StampVerdict("")
+        return StampVerdict("", dt)
 
     def accept(self, stamp: float) -> None:
         self.last = stamp
@@ -155,4 +183,5 @@ class StampGuard:
 
 __all__ = [
     "REASONS", "CameraInfo", "InputError", "IntrinsicsSource", "StampGuard", "StampVerdict", "check_pixel_count",
+    "failure_reason",
 ]

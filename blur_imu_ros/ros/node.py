@@ -8,9 +8,14 @@ network on the newest frame and publishes. Start it with ``ros2 run blur_imu_ros
 
 from __future__ import annotations
 
+import difflib
 import logging
+import re
+import signal
 import sys
+import threading
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import rclpy
@@ -19,25 +24,31 @@ from geometry_msgs.msg import TwistStamped, TwistWithCovarianceStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation
+from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
 from std_msgs.msg import Header
 
-from ..decoding import SUPPORTED_ENCODINGS, ImageDecodeError, decode_compressed, decode_image, encode_image
+from ..decoding import encode_image
 from ..messages import build_messages, rclpy_types, stamp_parts
 from ..model import ModelError, ModelRunner, default_model_path
 from ..pipeline import Estimate, FlowDepthModel, VisualImu
-from . import inputs
 from .debug_images import OutputTap, depth_image_fields, flow_to_rgb
 from .diagnostics import NodeMonitor, Throttle
-from .inputs import InputError, IntrinsicsSource, StampGuard, check_pixel_count
+from .inputs import InputError, failure_reason
+from .intake import Intake
 from .parameters import NODE_NAME, PARAMETERS, READ_ONLY, SPECS, NodeSettings, ParamSpec, settings_from
 from .worker import InferenceWorker, Submission
 
 LOG_THROTTLE_S = 5.0
+SPIN_PERIOD_S = 0.1  # longest wait of the spin loop, so a stop signal is seen within this time
+RCLError = rclpy_implementation.RCLError
+UnknownROSArgsError = rclpy_implementation.UnknownROSArgsError
 OUTPUT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 
@@ -59,12 +70,10 @@ def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
 
 
 def _plain(value: Any) -> Any:
-    """A parameter value as plain Python (arrays as lists)."""
+    """A parameter value as plain Python (arrays as lists; None, what ROS makes of an empty list, as [])."""
+    if value is None:
+        return []
     return value if isinstance(value, str | bool | int | float) else list(value)
-
-
-def _seconds(stamp: Any) -> float:
-    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
 
 
 class _LogBridge(logging.Handler):
@@ -89,7 +98,6 @@ class BlurImuNode(Node):
     def __init__(self, *, model: FlowDepthModel | None = None, **node_kwargs: Any) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
         self._throttle = Throttle(LOG_THROTTLE_S)
-        self._told: set[str] = set()
         self.worker: InferenceWorker | None = None
         self._bridge: _LogBridge | None = None
         try:
@@ -100,15 +108,18 @@ class BlurImuNode(Node):
                 raise StartupError(f"invalid parameter: {exc}") from None
             if model is None:
                 model = self._load_model(self.settings)
+            self.tap = OutputTap(model)
+            try:
+                self.vimu = VisualImu(config=self.settings.config, model=self.tap)
+            except ValueError as exc:
+                raise StartupError(f"invalid parameter: {exc}") from None
         except StartupError:
             self.destroy_node()
             raise
         s = self.settings
-        self.tap = OutputTap(model)
-        self.vimu = VisualImu(config=s.config, model=self.tap)
+        self._warn_unknown_parameters()
         self.monitor = NodeMonitor()
         self._types = rclpy_types()
-        self._stamps = StampGuard()
 
         self._imu_pub = self.create_publisher(Imu, "imu/data_raw", OUTPUT_QOS)
         self._twist_pub = self.create_publisher(TwistStamped, "twist", OUTPUT_QOS)
@@ -126,8 +137,7 @@ class BlurImuNode(Node):
             reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         )
         info_sub = self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, input_qos)
-        self._intrinsics = IntrinsicsSource(info_sub.topic_name)
-        self._early: tuple[Any, Header] | None = None  # an image that came before the first camera_info
+        self.intake = Intake(self.vimu, s, self.log_throttled, info_sub.topic_name)
         if s.image_transport == "compressed":
             self._image_sub = self.create_subscription(CompressedImage, "image/compressed", self._on_compressed,
                                                        input_qos)
@@ -165,6 +175,16 @@ class BlurImuNode(Node):
             values[spec.name] = _plain(param.value)
         return values
 
+    def _warn_unknown_parameters(self) -> None:
+        """Warn about values given for this node (params file, -p) that are none of its parameters."""
+        known = set(SPECS) | set(self._parameters)  # the table, plus rclpy's own (use_sim_time, ...)
+        for name in sorted(set(self._parameter_overrides) - known):
+            if name.startswith("qos_overrides."):
+                continue
+            close = difflib.get_close_matches(name, SPECS, n=1)
+            hint = f"; did you mean {close[0]}?" if close else "; see config/params.yaml for the parameters"
+            self.get_logger().warning(f"{name} is not a parameter of {NODE_NAME}: its value is ignored{hint}")
+
     def _load_model(self, s: NodeSettings) -> FlowDepthModel:
         path = s.model_path or str(default_model_path())
         try:
@@ -196,86 +216,33 @@ class BlurImuNode(Node):
         else:
             logger.info(text)
 
-    def _tell_once(self, key: str, text: str) -> None:
-        if key not in self._told:
-            self._told.add(key)
-            self.get_logger().warning(text)
-
     def _reject(self, error: InputError) -> None:
         self.monitor.rejected_frame(error.reason, str(error))
         self.log_throttled(error.reason, f"skipped frame ({error.reason}): {error}")
 
     # -------------------------------------------------------------- inputs
     def _on_camera_info(self, msg: CameraInfo) -> None:
-        notice = self._intrinsics.update(list(msg.k), msg.width, msg.height)
-        if notice:
-            self.get_logger().warning(notice)
-        early, self._early = self._early, None
-        if early is not None:
-            try:
-                self._accept(*early)
-            except InputError as exc:
-                self._reject(exc)
+        self._take(self.intake.camera_info, list(msg.k), msg.width, msg.height)
 
     def _on_image(self, msg: Image) -> None:
         self.monitor.image_received()
-        try:
-            check_pixel_count(msg.width, msg.height, self.settings.max_image_pixels)
-            try:
-                rgb = decode_image(msg)
-            except ImageDecodeError as exc:
-                reason = (inputs.ENCODING if msg.encoding not in SUPPORTED_ENCODINGS
-                          else inputs.EMPTY if msg.width == 0 or msg.height == 0 else inputs.DATA_SIZE)
-                raise InputError(reason, str(exc)) from None
-            self._accept(rgb, msg.header)
-        except InputError as exc:
-            self._reject(exc)
+        self._take(self.intake.image, msg)
 
     def _on_compressed(self, msg: CompressedImage) -> None:
         self.monitor.image_received()
-        limit = self.settings.max_image_pixels
+        self._take(self.intake.compressed, msg)
+
+    def _take(self, step: Any, *args: Any) -> None:
+        """Run an intake step; submit the frame it hands on, count and log the one it rejects."""
         try:
-            if len(msg.data) > 3 * limit:
-                raise InputError(inputs.TOO_LARGE, f"compressed image of {len(msg.data)} bytes is larger than an "
-                                 f"uncompressed image of max_image_pixels={limit}; raise max_image_pixels")
-            try:
-                rgb = decode_compressed(msg)
-            except ImageDecodeError as exc:
-                raise InputError(inputs.EMPTY if len(msg.data) == 0 else inputs.DECODE, str(exc)) from None
-            check_pixel_count(rgb.shape[1], rgb.shape[0], limit)
-            self._accept(rgb, msg.header)
+            submission = step(*args)
         except InputError as exc:
             self._reject(exc)
-
-    def _accept(self, rgb: Any, header: Header) -> None:
-        """Checks, prepare and hand over one decoded (H,W,3) RGB image; InputError when it is skipped."""
-        s = self.settings
-        stamp = _seconds(header.stamp)
-        verdict = self._stamps.check(stamp, s.config.max_frame_gap)
-        height, width = rgb.shape[:2]
-        try:
-            intrinsics = self._intrinsics.for_image(width, height, s.fallback)
-        except InputError as exc:
-            if exc.reason != inputs.NO_INTRINSICS or self._intrinsics.latest is not None:
-                raise
-            # Drivers publish an image before its camera_info: the first image waits for the first camera_info.
-            early, self._early = self._early, (rgb, header)
-            if early is not None:
-                raise
             return
-        try:
-            frame = self.vimu.prepare(rgb, stamp, intrinsics)
-        except ValueError as exc:
-            raise InputError(inputs.BAD_IMAGE, str(exc)) from None
-        self._stamps.accept(stamp)
-        if verdict.new_stream:
-            self.monitor.stream_reset(verdict.new_stream)
-            self.log_throttled("new_stream", f"{verdict.new_stream}; starting a new stream")
-        frame_id = s.frame_id or header.frame_id
-        if not frame_id:
-            self._tell_once("frame_id", "images carry no frame_id and the frame_id parameter is empty: the outputs "
-                            "have no frame; set frame_id to the camera's optical frame")
-        self.worker.submit(Submission(frame, frame_id, verdict.new_stream))
+        if submission is not None:
+            if submission.new_stream:
+                self.monitor.stream_reset(submission.new_stream)
+            self.worker.submit(submission)
 
     # ------------------------------------------- worker results (worker thread)
     def estimates(self, results: list[tuple[Estimate, Submission]]) -> None:
@@ -300,8 +267,7 @@ class BlurImuNode(Node):
         self._depth_pub.publish(Image(header=header, **depth_image_fields(depth)))
 
     def failed(self, submission: Submission, error: Exception) -> None:
-        reason = inputs.MODEL_OUTPUT if isinstance(error, ValueError) else inputs.INFERENCE
-        self._reject(InputError(reason, f"frame stamped {submission.frame.stamp:.6f} s: {error}"))
+        self._reject(InputError(failure_reason(error), f"frame stamped {submission.frame.stamp:.6f} s: {error}"))
 
     def dropped(self, submission: Submission) -> None:
         self.monitor.dropped_frame()
@@ -320,10 +286,11 @@ class BlurImuNode(Node):
         values = {**self._values, **changes}
         try:
             settings = settings_from(values)
+            self.vimu.check_config(settings.config)
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         self._values = values
-        self.settings = settings
+        self.settings = self.intake.settings = settings
         if settings.config != self.vimu.config:
             self.worker.apply_config(settings.config)
         if settings.publish_debug:
@@ -334,7 +301,7 @@ class BlurImuNode(Node):
     # --------------------------------------------------------- diagnostics
     def _publish_diagnostics(self) -> None:
         s = self.settings
-        info = self._intrinsics.latest
+        info = self.intake.intrinsics.latest
         source = ("camera_info" if info is not None and info.calibrated
                   else "fx/fy/cx/cy parameters" if s.fallback.is_set else "none")
         extra = [
@@ -371,25 +338,60 @@ class BlurImuNode(Node):
         super().destroy_node()
 
 
+def _rcl_error_text(exc: Exception) -> str:
+    """An RCLError from rclpy.init as one line, without rcl's source locations."""
+    text = re.sub(r",? at \S+:\d+", "", " ".join(str(exc).split()))
+    named = re.search(r"'--params-file (.*?)'", text)
+    if named is None:
+        return text
+    path = Path(named.group(1))
+    if not path.is_file():
+        return f"--params-file {path}: no such file; give the path of a ROS 2 parameter file, e.g. config/params.yaml"
+    return (f"--params-file {path} is not a valid ROS 2 parameter file ({text.split('Error: ', 1)[-1].strip()}); "
+            f"write it as {NODE_NAME}: ros__parameters: name: value, as config/params.yaml does")
+
+
 def main(args: list[str] | None = None) -> int:
-    """Entry point of ``blur-imu-node`` and ``lib/blur_imu_ros/node``; returns the exit status."""
-    rclpy.init(args=args)
+    """Entry point of ``blur-imu-node`` and ``lib/blur_imu_ros/node``; returns the exit status.
+
+    SIGINT and SIGTERM end the spin loop; the inference threads stop (results after that are dropped) and
+    the node leaves the executor before the ROS context shuts down.
+    """
+    log = rclpy.logging.get_logger(NODE_NAME)
+    # rcl logs its own line about arguments it cannot parse; the line below says it, with the remedy
+    rclpy.logging.set_logger_level("rcl", LoggingSeverity.FATAL)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except RCLError as exc:  # a missing or unparsable --params-file
+        log.fatal(f"cannot start: {_rcl_error_text(exc)}")
+        return 1
+    except UnknownROSArgsError as exc:
+        log.fatal(f"cannot start: unknown ROS arguments {exc}; --ros-args takes -p name:=value, "
+                  "--params-file FILE, -r from:=to and --log-level LEVEL")
+        return 1
+    finally:
+        rclpy.logging.set_logger_level("rcl", LoggingSeverity.UNSET)
     try:
         node = BlurImuNode()
     except StartupError as exc:
-        rclpy.logging.get_logger(NODE_NAME).fatal(f"cannot start: {exc}")
+        log.fatal(f"cannot start: {exc}")
         rclpy.try_shutdown()
         return 1
+    stop = threading.Event()
+    handlers = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_PERIOD_S)
     finally:
+        node.worker.stop()
+        executor.remove_node(node)
         node.destroy_node()
         executor.shutdown()
         rclpy.try_shutdown()
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
     return 0
 
 

@@ -185,6 +185,9 @@ def settings_from(values: Mapping[str, Any]) -> NodeSettings:
     providers = tuple(str(p) for p in values["providers"])
     if not providers:
         raise ValueError("providers is empty; list at least CPUExecutionProvider")
+    if not list(values["output_frame_rotation"]):
+        raise ValueError("output_frame_rotation is empty; give [0.0, 0.0, 0.0, 1.0] for no rotation, else a "
+                         "quaternion x y z w or the 9 values of a row-major rotation matrix")
     return NodeSettings(
         config=config,
         model_path=str(values["model_path"]),

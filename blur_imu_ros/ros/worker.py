@@ -101,6 +101,7 @@ class InferenceWorker:
         self._last_pushed: Submission | None = None  # the frame that entered the ring buffer last
         self._newest_index = -1
         self._stop = False
+        self._in_sink = 0  # sink calls in progress
         self._last_arrival = clock()
         self._pipeline = threading.Lock()  # guards the VisualImu ring buffer and config
         self._stream_open = False  # frames pushed since the last finish/reset
@@ -115,7 +116,11 @@ class InferenceWorker:
             thread.start()
 
     def stop(self, timeout: float = 5.0) -> None:
-        """Stop the threads (inferences in progress finish first); pending frames are discarded."""
+        """Stop the threads (inferences in progress finish first); pending frames are discarded.
+
+        From this call on no result reaches the sink: once it returns (or ``timeout`` s have passed) the
+        sink's publishers may go. A result handed over when it was called is waited for.
+        """
         with self._cond:
             self._stop = True
             self._cond.notify_all()
@@ -123,6 +128,9 @@ class InferenceWorker:
         for thread in self.threads:
             if thread.is_alive():
                 thread.join(max(deadline - time.monotonic(), 0.0))
+        with self._cond:
+            while self._in_sink and self._cond.wait(max(deadline - time.monotonic(), 0.0)):
+                pass
 
     def submit(self, submission: Submission) -> None:
         """Queue a prepared frame (O(1), never blocks on inference); supersedes a frame still waiting."""
@@ -322,10 +330,19 @@ class InferenceWorker:
         return [(est, self._by_index[est.frame_index]) for est in results]
 
     def _call(self, method: Callable[..., None], *args: object) -> None:
+        """Hand a result to the sink, unless the worker is stopping (then it is dropped)."""
+        with self._cond:
+            if self._stop:
+                return
+            self._in_sink += 1
         try:
             method(*args)
-        except Exception:  # a failing sink (e.g. publishing during shutdown) must not stop the worker
+        except Exception:  # a failing sink must not stop the worker
             LOG.exception("blur_imu_ros: error while handing a result to the node")
+        finally:
+            with self._cond:
+                self._in_sink -= 1
+                self._cond.notify_all()
 
 
 __all__ = ["InferenceWorker", "Submission", "WorkerSink", "WorkerStats"]

@@ -1,0 +1,115 @@
+"""The node's intake: image and camera_info messages in, prepared frames for the worker out. ROS-free.
+
+Reads only message fields (``header.stamp.sec/nanosec``, ``header.frame_id``, the Image / CompressedImage
+/ CameraInfo fields), so rclpy messages, rosbags messages and plain objects all work. Every frame it
+does not hand on raises :class:`~.inputs.InputError` with a reason key; warnings that do not stop a frame
+go to ``warn(key, text)``, which the node throttles per key.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from ..decoding import SUPPORTED_ENCODINGS, ImageDecodeError, ImageTooLargeError, decode_compressed, decode_image
+from ..pipeline import VisualImu
+from . import inputs
+from .inputs import InputError, IntrinsicsSource, StampGuard, check_pixel_count
+from .parameters import NodeSettings
+from .worker import Submission
+
+COMPRESSION_RATIO_LIMIT = 3  # bytes per pixel: no jpeg/png of max_image_pixels is larger than the raw RGB image
+
+
+def stamp_seconds(stamp: Any) -> float:
+    """A builtin_interfaces/Time as seconds."""
+    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+
+
+class Intake:
+    """Decode, check and prepare each image; hold the first image until the first camera_info comes.
+
+    ``settings`` is replaced whole by the node on a parameter change.
+    """
+
+    def __init__(self, vimu: VisualImu, settings: NodeSettings, warn: Callable[[str, str], None],
+                 camera_info_topic: str = "camera_info") -> None:
+        self.vimu = vimu
+        self.settings = settings
+        self.warn = warn
+        self.intrinsics = IntrinsicsSource(camera_info_topic)
+        self.stamps = StampGuard()
+        self._early: tuple[np.ndarray, Any] | None = None  # an image that came before the first camera_info
+        self._told: set[str] = set()
+
+    def image(self, msg: Any) -> Submission | None:
+        """A sensor_msgs/Image; the Submission to hand to the worker, or None while it waits for camera_info."""
+        check_pixel_count(int(msg.width), int(msg.height), self.settings.max_image_pixels)
+        try:
+            rgb = decode_image(msg)
+        except ImageDecodeError as exc:
+            reason = (inputs.ENCODING if str(msg.encoding) not in SUPPORTED_ENCODINGS
+                      else inputs.EMPTY if int(msg.width) <= 0 or int(msg.height) <= 0 else inputs.DATA_SIZE)
+            raise InputError(reason, str(exc)) from None
+        return self._accept(rgb, msg.header)
+
+    def compressed(self, msg: Any) -> Submission | None:
+        """A sensor_msgs/CompressedImage (jpeg/png), its size checked from its header before it is decoded."""
+        limit = self.settings.max_image_pixels
+        size = len(msg.data)
+        if size > COMPRESSION_RATIO_LIMIT * limit:
+            raise InputError(inputs.TOO_LARGE, f"compressed image of {size} bytes is larger than an uncompressed "
+                             f"image of max_image_pixels={limit}; raise max_image_pixels")
+        try:
+            rgb = decode_compressed(msg, max_pixels=limit)
+        except ImageTooLargeError as exc:
+            raise InputError(inputs.TOO_LARGE, str(exc)) from None
+        except ImageDecodeError as exc:
+            raise InputError(inputs.EMPTY if size == 0 else inputs.DECODE, str(exc)) from None
+        return self._accept(rgb, msg.header)
+
+    def camera_info(self, k: Sequence[float], width: int, height: int) -> Submission | None:
+        """A camera_info's K (row-major 3x3) and size; returns the held first image once it can go on."""
+        notice = self.intrinsics.update(k, width, height, self.settings.fallback)
+        if notice:
+            self.warn("camera_info_uncalibrated", notice)
+        early, self._early = self._early, None
+        return None if early is None else self._accept(*early)
+
+    def _accept(self, rgb: np.ndarray, header: Any) -> Submission | None:
+        """Checks and prepare one decoded (H,W,3) RGB image; InputError when it is skipped."""
+        s = self.settings
+        stamp = stamp_seconds(header.stamp)
+        verdict = self.stamps.check(stamp, s.config.max_frame_gap)
+        height, width = rgb.shape[:2]
+        try:
+            intrinsics = self.intrinsics.for_image(width, height, s.fallback)
+        except InputError as exc:
+            if exc.reason != inputs.NO_INTRINSICS or self.intrinsics.latest is not None:
+                raise
+            # Drivers publish an image before its camera_info: the first image waits for the first camera_info.
+            early, self._early = self._early, (rgb, header)
+            if early is not None:
+                raise
+            return None
+        try:
+            frame = self.vimu.prepare(rgb, stamp, intrinsics)
+        except ValueError as exc:
+            raise InputError(inputs.BAD_IMAGE, str(exc)) from None
+        self.stamps.accept(stamp)
+        if verdict.new_stream:
+            self.warn("new_stream", f"{verdict.new_stream}; starting a new stream")
+        overlap = verdict.overlap_warning(s.config.exposure_time)
+        if overlap:
+            self.warn("exposure_overlap", overlap)
+        frame_id = s.frame_id or str(header.frame_id)
+        if not frame_id and "frame_id" not in self._told:
+            self._told.add("frame_id")
+            self.warn("frame_id", "images carry no frame_id and the frame_id parameter is empty: the outputs have no "
+                      "frame; set frame_id to the camera's optical frame")
+        return Submission(frame, frame_id, verdict.new_stream)
+
+
+__all__ = ["COMPRESSION_RATIO_LIMIT", "Intake", "stamp_seconds"]
