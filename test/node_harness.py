@@ -55,7 +55,8 @@ def grid_intrinsics() -> Intrinsics:
 class KnownMotionModel:
     """A FlowDepthModel whose flow is the exact flow of (VELOCITY, OMEGA) over TAU at constant DEPTH.
 
-    ``delay`` (s) slows each run; ``nan_next`` makes the next run return NaN; ``gate`` (an Event), when
+    ``delay`` (s) slows each run; ``nan_next`` makes the next run return NaN, ``few_next`` a depth map finite
+    at only three grid points; ``gate`` (an Event), when
     set, makes each run wait for it (cleared after each run); ``calls`` counts runs.
     """
 
@@ -68,6 +69,7 @@ class KnownMotionModel:
         self.flow = (STRIDE * grid_flow).astype(np.float32)
         self.delay = delay
         self.nan_next = False
+        self.few_next = False
         self.gate: threading.Event | None = None
         self.entered = threading.Event()
         self.calls = 0
@@ -84,7 +86,12 @@ class KnownMotionModel:
         if self.nan_next:
             self.nan_next = False
             return np.full_like(self.flow, np.nan), np.full_like(self.depth, np.inf)
-        return self.flow.copy(), self.depth.copy()
+        depth = self.depth.copy()
+        if self.few_next:
+            self.few_next = False
+            depth[:] = np.nan
+            depth[5, 4:7] = DEPTH
+        return self.flow.copy(), depth
 
 
 def texture(seed: int, size: tuple[int, int] = IMAGE_SIZE) -> np.ndarray:

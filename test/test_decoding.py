@@ -10,12 +10,16 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
+from blur_imu_ros import decoding
 from blur_imu_ros.decoding import (
     SUPPORTED_ENCODINGS,
+    CompressedHeader,
     ImageDecodeError,
+    ImageTooLargeError,
     decode_compressed,
     decode_image,
     encode_image,
+    read_compressed_header,
 )
 
 LOSSLESS = ("rgb8", "bgr8", "rgba8", "bgra8")
@@ -210,3 +214,89 @@ def test_compressed_errors():
         decode_compressed(types.SimpleNamespace(format="png", data=np.zeros(0, np.uint8)))
     with pytest.raises(ImageDecodeError, match=r"compressedDepth stream"):
         decode_compressed(types.SimpleNamespace(format="16UC1; compressedDepth png", data=b"x"))
+
+
+# ------------------------------------------------ compressed headers, read before any pixel is decoded
+def _encoded(ext: str, height: int = 48, width: int = 64) -> bytes:
+    ok, data = cv2.imencode(ext, cv2.cvtColor(smooth_image(height, width), cv2.COLOR_RGB2BGR))
+    assert ok
+    return data.tobytes()
+
+
+def _with_jpeg_size(jpeg: bytes, width: int, height: int) -> bytes:
+    """The jpeg with its start-of-frame segment rewritten to announce width x height."""
+    sof = jpeg.index(b"\xff\xc0")
+    return jpeg[: sof + 5] + height.to_bytes(2, "big") + width.to_bytes(2, "big") + jpeg[sof + 9 :]
+
+
+def _with_png_size(png: bytes, width: int, height: int) -> bytes:
+    """The png with its IHDR rewritten to announce width x height (and a valid CRC)."""
+    import zlib
+
+    ihdr = b"IHDR" + width.to_bytes(4, "big") + height.to_bytes(4, "big") + png[24:29]
+    return png[:12] + ihdr + zlib.crc32(ihdr).to_bytes(4, "big") + png[33:]
+
+
+@pytest.mark.parametrize(("ext", "kind"), [(".jpg", "jpeg"), (".png", "png")])
+@pytest.mark.parametrize("size", [(48, 64), (7, 3), (480, 640)])
+def test_compressed_header_gives_the_size_without_decoding(ext, kind, size):
+    header = read_compressed_header(_encoded(ext, *size))
+    assert (header.kind, header.height, header.width) == (kind, *size)
+
+
+def test_progressive_jpeg_header():
+    rgb = smooth_image()
+    ok, data = cv2.imencode(".jpg", rgb, [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])
+    assert ok and read_compressed_header(data.tobytes()) == CompressedHeader("jpeg", 64, 48)
+
+
+@pytest.mark.parametrize("ext", [".jpg", ".png"])
+def test_an_oversized_header_is_rejected_before_decoding(ext, monkeypatch):
+    """A 20000x20000 image announced by its header: rejected from the header, the decoder never runs."""
+    data = _encoded(ext)
+    data = _with_jpeg_size(data, 20000, 20000) if ext == ".jpg" else _with_png_size(data, 20000, 20000)
+    monkeypatch.setattr(decoding.cv2, "imdecode", lambda *a: pytest.fail("decoded before the size check"))
+    with pytest.raises(ImageTooLargeError, match=r"20000x20000 = 400000000 pixels \(from its header\) exceeds "
+                                                 r"max_image_pixels=16777216") as err:
+        decode_compressed(types.SimpleNamespace(format="", data=data), max_pixels=4096 * 4096)
+    assert err.value.header.width == 20000
+
+
+@pytest.mark.parametrize("ext", [".jpg", ".png"])
+@pytest.mark.parametrize("damage", ["truncated", "cut_end", "flipped"])
+def test_truncated_or_damaged_streams_fail_before_the_decoder_prints_anything(ext, damage, capfd):
+    data = bytearray(_encoded(ext))
+    if damage == "truncated":
+        data = data[: len(data) // 2]
+    elif damage == "cut_end":
+        data = data[:-3]
+    else:
+        data[len(data) // 2] ^= 0x55
+    msg = types.SimpleNamespace(format="", data=bytes(data))
+    if ext == ".jpg" and damage == "flipped":  # jpeg has no checksum: a flipped bit decodes (to wrong pixels)
+        assert decode_compressed(msg).shape == (48, 64, 3)
+        return
+    with pytest.raises(ImageDecodeError, match=r"truncated|corrupt") as err:
+        decode_compressed(msg)
+    assert str(err.value).startswith(f"could not decode {len(data)} bytes")
+    printed = capfd.readouterr()
+    assert "libpng" not in printed.err + printed.out and "grfmt" not in printed.err + printed.out
+
+
+@pytest.mark.parametrize(("data", "message"), [
+    (b"\x89PNG\r\n\x1a\n\x00\x00\x00\x0dIHDR", "ends before its IHDR"),
+    (b"\xff\xd8\xff\xda\x00\x08" + bytes(6) + b"\xff\xd9", "scan starts before any start-of-frame"),
+    (b"\xff\xd8\xff\xe0\xff\xff", "runs past the end"),
+    (b"\xff\xd8\x00\x00\x00\x00", "no marker at byte 2"),
+    (b"GIF89a\x01\x00", "neither a jpeg nor a png signature"),
+])
+def test_malformed_headers_name_the_problem(data, message):
+    with pytest.raises(ImageDecodeError, match=message):
+        read_compressed_header(data)
+
+
+def test_zero_size_headers_are_rejected():
+    with pytest.raises(ImageDecodeError, match="header gives a 0x48 image"):
+        read_compressed_header(_with_png_size(_encoded(".png"), 0, 48))
+    with pytest.raises(ImageDecodeError, match="header gives a 64x0 image"):
+        read_compressed_header(_with_jpeg_size(_encoded(".jpg"), 64, 0))

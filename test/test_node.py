@@ -35,7 +35,8 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import CompressedImage, Image, Imu
 
-from blur_imu_ros.ros.node import BlurImuNode
+from blur_imu_ros import decoding
+from blur_imu_ros.ros.node import BlurImuNode, StartupError
 
 T0 = 200.0  # s, stamp of the first test frame
 DT = 0.033  # s between test frames
@@ -190,6 +191,46 @@ def test_compressed_input_gives_the_same_estimates_and_survives_corrupt_data(rig
     assert r.out.imu[0].header.frame_id == "cam"
 
 
+def test_a_compressed_image_announcing_20000x20000_is_rejected_from_its_header(rig, monkeypatch) -> None:
+    decoded = []
+    real_imdecode = cv2.imdecode
+    monkeypatch.setattr(decoding.cv2, "imdecode", lambda *a: decoded.append(1) or real_imdecode(*a))
+    r = rig(compressed=True, image_transport="compressed", disambiguation="previous_only", fx=100.0, fy=100.0)
+    _, small = cv2.imencode(".jpg", np.zeros((16, 16, 3), np.uint8))
+    sof = small.tobytes().index(b"\xff\xc0")
+    huge = small.tobytes()[: sof + 5] + (20000).to_bytes(2, "big") * 2 + small.tobytes()[sof + 9 :]
+    bad = CompressedImage(format="jpeg", data=huge)
+    bad.header.stamp = stamp_msg(T0)
+    r.image_pub.publish(bad)
+    _, jpeg = cv2.imencode(".jpg", cv2.cvtColor(texture(1), cv2.COLOR_RGB2BGR))
+    good = CompressedImage(format="jpeg", data=jpeg.tobytes())
+    good.header.stamp = stamp_msg(T0 + DT)
+    r.image_pub.publish(good)
+    r.sent += 2
+    r.settle()
+    up_to_sign(vec(r.estimate_at(T0 + DT).angular_velocity), OMEGA)
+    assert r.node.monitor.rejected == {"too_large": 1}
+    assert "20000x20000 = 400000000 pixels (from its header)" in r.node.monitor.last_error
+    assert decoded == [1]  # the good image only: the huge one was never decoded
+
+
+def test_frames_closer_together_than_the_exposure_are_estimated_with_one_throttled_warning(rig, capfd) -> None:
+    r = rig(disambiguation="previous_only", fx=100.0, fy=100.0)
+    stamps = [r.frame(i, T0 + i * TAU / 2) for i in range(3)]
+    for stamp in stamps:
+        up_to_sign(vec(r.estimate_at(stamp).angular_velocity), OMEGA)
+    time.sleep(0.05)
+    err = capfd.readouterr().err
+    assert err.count("ms apart are closer than exposure_time 10.000 ms") == 1, err  # two intervals, one line
+
+
+def test_a_border_crop_the_model_grid_cannot_take_stops_the_start(ros) -> None:
+    context, _ = ros
+    with pytest.raises(StartupError, match=r"invalid parameter: border_crop=0.499 .* lower border_crop to at most"):
+        BlurImuNode(model=KnownMotionModel(), context=context, namespace="/border_crop",
+                    parameter_overrides=[Parameter("border_crop", value=0.499)])
+
+
 # -------------------------------------------------------------- bad inputs
 def _raw(rgb: np.ndarray, stamp: float, **fields) -> Image:
     msg = image_msg(rgb, stamp)
@@ -210,6 +251,7 @@ BAD_INPUTS = [
     ("repeated_stamp", "stamp_repeated", "repeats the previous image's"),
     ("backwards_stamp", "stamp_backwards", "older than the previous image's"),
     ("nan_model_output", "model_output", "NaN or Inf"),
+    ("few_points", "too_few_points", "only 3 usable flow/depth pixels"),
     ("gap", None, "exceeds max_frame_gap"),
 ]
 
@@ -257,6 +299,10 @@ def test_bad_input_is_skipped_logged_counted_and_the_next_frame_estimated(bad_ri
         pub(image_msg(rgb, r.last_stamp - 0.01))
     elif case == "nan_model_output":
         r.model.nan_next = True
+        pub(image_msg(rgb, stamp))
+        stamp += DT
+    elif case == "few_points":
+        r.model.few_next = True
         pub(image_msg(rgb, stamp))
         stamp += DT
     elif case == "gap":
@@ -346,8 +392,8 @@ def test_parameter_change_takes_effect_on_the_next_frame_and_bad_values_are_reje
     client = AsyncParameterClient(r.tester.node, r.node.get_fully_qualified_name())
     assert client.wait_for_services(10)
 
-    def set_params(**values):
-        future = client.set_parameters([Parameter(k, value=v) for k, v in values.items()])
+    def set_params(*typed: Parameter, **values):
+        future = client.set_parameters([*typed, *(Parameter(k, value=v) for k, v in values.items())])
         assert wait_until(future.done, 10)
         return future.result().results
 
@@ -362,10 +408,13 @@ def test_parameter_change_takes_effect_on_the_next_frame_and_bad_values_are_reje
         ({"exposure_time": 0.0}, "exposure_time"),
         ({"disambiguation": "sometimes"}, "disambiguation"),
         ({"output_frame_rotation": [1.0, 2.0]}, "output_frame_rotation"),
+        ({"border_crop": 0.499}, "border_crop=0.499 with sample_stride=1 leaves 0 of the 12x16 flow grid points"),
         ({"model_path": "/other.onnx"}, "read-only"),
     ]:
         (result,) = set_params(**values)
         assert not result.successful and text in result.reason, (values, result.reason)
+    (result,) = set_params(Parameter("output_frame_rotation", Parameter.Type.DOUBLE_ARRAY, []))  # typed empty list
+    assert not result.successful and "output_frame_rotation=[]: give [0.0, 0.0, 0.0, 1.0]" in result.reason
     assert r.node.settings.config.exposure_time == 2 * TAU
     optical_to_body = [0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0]  # REP 103: x forward, y left, z up
     assert all(res.successful for res in set_params(output_frame_rotation=optical_to_body, frame_id="base_link"))

@@ -1,4 +1,4 @@
-"""The node as its own process (``python -m blur_imu_ros.ros.node``, the installed launcher) over DDS, in the test domain.
+"""The node as its own process (``python -m blur_imu_ros.ros.node``, the installed launcher) over DDS (test domain).
 
 A recorded bag from test/data is played into the running node at its own rate (raw CDR, recording order) and
 the node's outputs are compared with the offline pipeline (VisualImu.push / finish) on the same frames, with

@@ -305,16 +305,17 @@ def test_apply_config_takes_effect_on_the_next_frame(rig) -> None:
     assert second.stamp == pytest.approx(100.033 + TAU, abs=1e-9)  # mid-exposure with the new tau
 
 
-def test_changing_disambiguation_mode_starts_a_new_stream(rig) -> None:
+def test_changing_disambiguation_mode_ends_the_stream_and_resolves_the_waiting_frame(rig) -> None:
     r = rig()
     r.submit(0, wait=True)
     r.submit(1, wait=True)
     assert wait_until(lambda: r.sink.of("estimate") == [0], 5)
     r.worker.apply_config(replace(r.vimu.config, disambiguation="previous_only"))
+    assert r.sink.of("estimate") == [0, 1]  # frame 1 waited for a next neighbour: resolved against frame 0
     r.submit(2)
-    assert wait_until(lambda: r.sink.of("estimate") == [0, 2], 5)  # frame 1 waited for a next neighbour: lost
+    assert wait_until(lambda: r.sink.of("estimate") == [0, 1, 2], 5)
     r.submit(3)
-    assert wait_until(lambda: r.sink.of("estimate") == [0, 2, 3], 5)
+    assert wait_until(lambda: r.sink.of("estimate") == [0, 1, 2, 3], 5)
 
 
 # -------------------------------------------------------------- parameters

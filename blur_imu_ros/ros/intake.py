@@ -8,7 +8,7 @@ go to ``warn(key, text)``, which the node throttles per key.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -17,7 +17,7 @@ from ..decoding import SUPPORTED_ENCODINGS, ImageDecodeError, ImageTooLargeError
 from ..pipeline import VisualImu
 from . import inputs
 from .inputs import InputError, IntrinsicsSource, StampGuard, check_pixel_count
-from .parameters import NodeSettings
+from .parameters import NodeSettings, settings_from
 from .worker import Submission
 
 COMPRESSION_RATIO_LIMIT = 3  # bytes per pixel: no jpeg/png of max_image_pixels is larger than the raw RGB image
@@ -43,6 +43,16 @@ class Intake:
         self.stamps = StampGuard()
         self._early: tuple[np.ndarray, Any] | None = None  # an image that came before the first camera_info
         self._told: set[str] = set()
+
+    def reconfigure(self, values: Mapping[str, Any]) -> NodeSettings:
+        """Validate a complete set of parameter values, for this model too, and make it current.
+
+        ValueError names the parameter; nothing changes then.
+        """
+        settings = settings_from(values)
+        self.vimu.check_config(settings.config)
+        self.settings = settings
+        return settings
 
     def image(self, msg: Any) -> Submission | None:
         """A sensor_msgs/Image; the Submission to hand to the worker, or None while it waits for camera_info."""
@@ -70,9 +80,9 @@ class Intake:
             raise InputError(inputs.EMPTY if size == 0 else inputs.DECODE, str(exc)) from None
         return self._accept(rgb, msg.header)
 
-    def camera_info(self, k: Sequence[float], width: int, height: int) -> Submission | None:
-        """A camera_info's K (row-major 3x3) and size; returns the held first image once it can go on."""
-        notice = self.intrinsics.update(k, width, height, self.settings.fallback)
+    def camera_info(self, msg: Any) -> Submission | None:
+        """A sensor_msgs/CameraInfo (K, width, height); returns the held first image once it can go on."""
+        notice = self.intrinsics.update(list(msg.k), int(msg.width), int(msg.height), self.settings.fallback)
         if notice:
             self.warn("camera_info_uncalibrated", notice)
         early, self._early = self._early, None

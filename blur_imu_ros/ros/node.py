@@ -222,7 +222,7 @@ class BlurImuNode(Node):
 
     # -------------------------------------------------------------- inputs
     def _on_camera_info(self, msg: CameraInfo) -> None:
-        self._take(self.intake.camera_info, list(msg.k), msg.width, msg.height)
+        self._take(self.intake.camera_info, msg)
 
     def _on_image(self, msg: Image) -> None:
         self.monitor.image_received()
@@ -285,12 +285,11 @@ class BlurImuNode(Node):
             return SetParametersResult(successful=False, reason=f"{', '.join(fixed)} can only be set at start-up")
         values = {**self._values, **changes}
         try:
-            settings = settings_from(values)
-            self.vimu.check_config(settings.config)
+            settings = self.intake.reconfigure(values)
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         self._values = values
-        self.settings = self.intake.settings = settings
+        self.settings = settings
         if settings.config != self.vimu.config:
             self.worker.apply_config(settings.config)
         if settings.publish_debug:

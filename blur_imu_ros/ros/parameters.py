@@ -185,8 +185,9 @@ def settings_from(values: Mapping[str, Any]) -> NodeSettings:
     providers = tuple(str(p) for p in values["providers"])
     if not providers:
         raise ValueError("providers is empty; list at least CPUExecutionProvider")
-    if not list(values["output_frame_rotation"]):
-        raise ValueError("output_frame_rotation is empty; give [0.0, 0.0, 0.0, 1.0] for no rotation, else a "
+    rotation = list(values["output_frame_rotation"])
+    if not rotation or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in rotation):
+        raise ValueError(f"output_frame_rotation={rotation!r}: give [0.0, 0.0, 0.0, 1.0] for no rotation, else a "
                          "quaternion x y z w or the 9 values of a row-major rotation matrix")
     return NodeSettings(
         config=config,
@@ -199,7 +200,7 @@ def settings_from(values: Mapping[str, Any]) -> NodeSettings:
         max_image_pixels=int(values["max_image_pixels"]),
         fallback=FallbackIntrinsics(*(float(values[k]) for k in ("fx", "fy", "cx", "cy"))),
         frame_id=str(values["frame_id"]),
-        rotation=rotation_from_parameter(list(values["output_frame_rotation"])),
+        rotation=rotation_from_parameter(rotation),
         publish_debug=bool(values["publish_debug"]),
         image_timeout=float(values["image_timeout"]),
         diagnostic_period=float(values["diagnostic_period"]),

@@ -153,14 +153,16 @@ class InferenceWorker:
     def apply_config(self, config: PipelineConfig) -> None:
         """Swap the estimator's settings between two ring-buffer steps.
 
-        A change of ``disambiguation`` starts a new stream (the buffer was filled under the old mode's
-        rules), which loses the estimate of a frame still waiting for its next neighbour.
+        A change of ``disambiguation`` ends the stream first (the buffer was filled under the old mode's
+        rules): a frame still waiting for its next neighbour is resolved against its previous one, as at
+        any stream end, and published before the change.
         """
         with self._pipeline:
             if config.disambiguation != self.vimu.config.disambiguation and self._stream_open:
-                self.vimu.reset()
-                self._stream_open = False
+                paired = self._pair(self._finish_locked())
                 self._by_index.clear()
+                if paired:
+                    self._call(self.sink.estimates, paired)
             self.vimu.config = config
 
     @property
@@ -307,8 +309,8 @@ class InferenceWorker:
             paired = self._pair(results)
             for old in [i for i in self._by_index if i < index - 2]:
                 del self._by_index[old]
-        if paired:
-            self._call(self.sink.estimates, paired)
+            if paired:  # under the lock, so estimates of a stream ended by apply_config keep their order
+                self._call(self.sink.estimates, paired)
 
     def _finish_idle(self) -> None:
         """No frame for max_frame_gap: resolve the stream's last frame and start afresh."""
