@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 import zlib
 from types import SimpleNamespace
 
@@ -202,6 +203,17 @@ def _check_estimates(run: SyncRun) -> None:
 def test_any_input_sequence_is_estimated_or_rejected_for_a_named_reason(events, outputs, fallback, pixels) -> None:
     params = {"max_image_pixels": pixels, **({"fx": 90.0, "fy": 90.0} if fallback else {})}
     run = SyncRun(model=_FuzzModel(outputs), params=params)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        _play(run, events)
+    assert not [w for w in caught if issubclass(w.category, RuntimeWarning)]  # no overflow, no NaN arithmetic
+    _check_estimates(run)
+    event(f"estimates: {'some' if run.estimates else 'none'}")
+    for reason in {**run.rejected, **run.failed}:
+        event(f"reason: {reason}")
+
+
+def _play(run: SyncRun, events: list) -> None:
     stamp = T0_NS
     for kind, payload, step in events:
         stamp = max(0, stamp + step)
@@ -218,10 +230,6 @@ def test_any_input_sequence_is_estimated_or_rejected_for_a_named_reason(events, 
         else:
             _apply(run, payload)
     run.finish()
-    _check_estimates(run)
-    event(f"estimates: {'some' if run.estimates else 'none'}")
-    for reason in {**run.rejected, **run.failed}:
-        event(f"reason: {reason}")
 
 
 @FUZZ

@@ -20,12 +20,12 @@ import numpy as np
 import pytest
 import rclpy
 import yaml
-from node_harness import DOMAIN, Outputs, ros_env, spin_context, stamp_of, wait_until
+from node_harness import DOMAIN, Outputs, ros_env, spin_context, stamp_msg, stamp_of, texture, wait_until
 from onnx_graphs import pooling_model, save
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from blur_imu_ros.bagio import InputBag, stamp_seconds
-from blur_imu_ros.decoding import decode_compressed, decode_image
+from blur_imu_ros.decoding import decode_compressed, decode_image, encode_image
 from blur_imu_ros.intrinsics import Intrinsics
 from blur_imu_ros.messages import stamp_parts
 from blur_imu_ros.pipeline import Estimate, PipelineConfig, VisualImu
@@ -304,7 +304,8 @@ JPEG_TOLERANCE = 0.1  # of the largest angular rate (4 % measured with this grap
 def test_missing_or_invalid_model_ends_the_node_with_one_clear_line(tmp_path, log_dir) -> None:
     broken = tmp_path / "broken.onnx"
     broken.write_bytes(b"not an onnx file")
-    for path, text in [(tmp_path / "missing.onnx", "not found"), (broken, "could not load")]:
+    for path, text in [(tmp_path / "missing.onnx", "not found"), (broken, "could not load"),
+                       (tmp_path, "is a directory (it holds broken.onnx); set model_path to the .onnx file itself")]:
         out = subprocess.run(node_command("-p", f"model_path:={path}"), env=source_env(log_dir), capture_output=True,
                              text=True, timeout=60)
         lines = [line for line in (out.stdout + out.stderr).splitlines() if line.strip()]
@@ -316,6 +317,92 @@ def test_invalid_parameter_ends_the_node_naming_it(tmp_path, log_dir, model_file
     out = subprocess.run(node_command("-p", f"model_path:={model_file}", "-p", "disambiguation:=sometimes"),
                          env=source_env(log_dir), capture_output=True, text=True, timeout=60)
     assert out.returncode != 0 and "disambiguation" in out.stderr and "Traceback" not in out.stderr
+
+
+def _one_line_failure(args: list[str], log_dir: str) -> str:
+    """Start the node with ``args``; it must end with exit status 1 and one 'cannot start:' line, returned."""
+    out = subprocess.run(node_command(*args), env=source_env(log_dir), capture_output=True, text=True, timeout=60)
+    lines = [line for line in (out.stdout + out.stderr).splitlines() if line.strip()]
+    assert out.returncode == 1 and len(lines) == 1 and "cannot start: " in lines[0], (out.returncode, lines)
+    return lines[0]
+
+
+@pytest.mark.parametrize("where", ["params_file", "command_line"])
+@pytest.mark.parametrize(("name", "text"), [
+    ("output_frame_rotation", "output_frame_rotation=[]: give [0.0, 0.0, 0.0, 1.0]"),
+    ("providers", "providers is empty; list at least CPUExecutionProvider"),
+])
+def test_an_empty_list_parameter_ends_the_node_with_one_line(tmp_path, log_dir, model_file, where, name, text) -> None:
+    if where == "params_file":
+        path = tmp_path / "params.yaml"
+        path.write_text(f"blur_imu_node:\n  ros__parameters:\n    {name}: []\n")
+        args = ["--params-file", str(path)]
+    else:
+        args = ["-p", f"{name}:=[]"]
+    assert text in _one_line_failure([*args, "-p", f"model_path:={model_file}"], log_dir)
+
+
+def test_a_missing_or_broken_params_file_ends_the_node_with_one_line(tmp_path, log_dir) -> None:
+    missing = tmp_path / "missing.yaml"
+    assert f"--params-file {missing}: no such file" in _one_line_failure(["--params-file", str(missing)], log_dir)
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("blur_imu_node:\n  ros__parameters:\n    [border_crop: 0.1\n")
+    line = _one_line_failure(["--params-file", str(broken)], log_dir)
+    assert f"--params-file {broken} is not a valid ROS 2 parameter file" in line
+
+
+def test_a_parameter_the_node_does_not_have_is_warned_about(tmp_path, log_dir, model_file) -> None:
+    params = params_file(tmp_path, model_path=str(model_file), borde_crop=0.1)
+    node = NodeProcess(node_command("--params-file", str(params)), source_env(log_dir))
+    try:
+        node.wait_ready()
+    finally:
+        rc = node.stop(signal.SIGINT)
+    assert rc == 0, node.output
+    assert "borde_crop is not a parameter of blur_imu_node: its value is ignored; did you mean border_crop?" \
+        in node.output
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_while_frames_arrive_at_60_hz_stops_the_node_cleanly(ros, log_dir, sig) -> None:
+    from geometry_msgs.msg import TwistWithCovarianceStamped
+    from sensor_msgs.msg import Image
+
+    # the shipped model, debug images and three inference threads: results in flight at any instant (the old
+    # shutdown, rclpy's signal handler ending the context first, logged publish errors in 3 of 3 runs so)
+    params = {"qos_reliability": "reliable", "fx": 100.0, "fy": 100.0, "publish_debug": True, "inference_workers": 3}
+    args = [arg for k, v in params.items() for arg in ("-p", f"{k}:={v}")]
+    node = NodeProcess(node_command(*args, "-r", "__ns:=/load"), source_env(log_dir))
+    context, executor = ros
+    camera = rclpy.create_node("camera", context=context, namespace="/load")
+    publisher = camera.create_publisher(Image, "image", QOS)
+    estimates: list = []
+    camera.create_subscription(TwistWithCovarianceStamped, "twist_with_covariance", estimates.append, QOS)
+    executor.add_node(camera)
+    frames = [Image(**encode_image(texture(i), "rgb8")) for i in range(4)]
+    stop = threading.Event()
+
+    def stream() -> None:
+        k = 0
+        while not stop.wait(1 / 60):
+            frames[k % 4].header.stamp = stamp_msg(100.0 + k / 60)
+            publisher.publish(frames[k % 4])
+            k += 1
+
+    streamer = threading.Thread(target=stream, daemon=True)
+    try:
+        node.wait_ready()
+        streamer.start()
+        assert wait_until(lambda: len(estimates) >= 10, 30), node.output
+        rc = node.stop(sig)  # the camera keeps publishing
+    finally:
+        stop.set()
+        if streamer.is_alive():
+            streamer.join(5)
+        executor.remove_node(camera)
+        camera.destroy_node()
+    assert rc == 0, node.output
+    assert "[ERROR]" not in node.output and "Traceback" not in node.output, node.output
 
 
 def _installed_launcher() -> Path:

@@ -281,6 +281,19 @@ def test_worker_survives_a_model_that_returns_nan(rig) -> None:
     assert r.vimu.pushed == [0, 1, 2] and r.worker.stats.failed == 1
 
 
+def test_no_result_reaches_the_sink_once_stop_is_called(rig) -> None:
+    """Shutdown: a frame still in inference when stop() gives up waiting publishes nothing afterwards."""
+    model = GatedModel(runs=1)
+    r = rig(model=model, disambiguation="previous_only")
+    r.submit(0)
+    assert model.started[0].wait(5)
+    r.worker.stop(timeout=0.05)  # returns while the inference thread is still in the network
+    model.gates[0].set()
+    r.worker.threads[0].join(5)
+    assert not r.worker.threads[0].is_alive()
+    assert r.sink.events == []  # neither 'inferred' nor the estimate: the node's publishers may be gone
+
+
 def test_new_stream_submission_resolves_the_pending_frame_first(rig) -> None:
     r = rig()
     r.submit(0, wait=True)
@@ -418,7 +431,8 @@ def test_uncalibrated_camera_info_without_fx_fy_says_there_is_no_output_until_on
 
 
 @pytest.mark.parametrize("k", [[math.nan, 0, 63.5, 0, 100, 47.5, 0, 0, 1], [100, 0, 63.5, 0, -5, 47.5, 0, 0, 1],
-                               [100, 0, 1e6, 0, 100, 47.5, 0, 0, 1]])
+                               [100, 0, 1e6, 0, 100, 47.5, 0, 0, 1], [1e-300, 0, 63.5, 0, 1e-300, 47.5, 0, 0, 1],
+                               [1e300, 0, 63.5, 0, 1e300, 47.5, 0, 0, 1]])
 @pytest.mark.parametrize("fallback", [UNSET, FallbackIntrinsics(80.0, 80.0, 60.0, 40.0)], ids=["no_fx", "fx_set"])
 def test_camera_info_with_unusable_intrinsics_is_rejected_with_the_camera_info_remedy(k, fallback) -> None:
     source = IntrinsicsSource("/cam/camera_info")

@@ -28,6 +28,8 @@ BAD_IMAGE = "bad_image"
 MODEL_OUTPUT = "model_output"  # NaN / Inf (or otherwise unusable) flow or depth
 FEW_POINTS = "too_few_points"  # fewer than MIN_POINTS usable flow/depth grid points left for the solve
 INFERENCE = "inference_error"  # onnxruntime failed on the frame
+FOCAL_RANGE = (0.01, 1000.0)  # plausible focal lengths, in units of the image's larger side
+
 REASONS = (TOO_LARGE, ENCODING, EMPTY, DATA_SIZE, DECODE, CAMERA_INFO_SIZE, BAD_INTRINSICS, NO_INTRINSICS,
            STAMP_REPEAT, STAMP_BACK, BAD_IMAGE, MODEL_OUTPUT, FEW_POINTS, INFERENCE)
 
@@ -120,6 +122,13 @@ class IntrinsicsSource:
             intrinsics.validate(remedy)
         except ValueError as exc:
             raise InputError(BAD_INTRINSICS, str(exc)) from None
+        lo, hi = (ratio * max(width, height) for ratio in FOCAL_RANGE)
+        if not (lo <= min(intrinsics.fx, intrinsics.fy) and max(intrinsics.fx, intrinsics.fy) <= hi):
+            raise InputError(
+                BAD_INTRINSICS,
+                f"focal length fx={intrinsics.fx}, fy={intrinsics.fy} px is implausible for a {width}x{height} "
+                f"image (a lens gives {lo:g} to {hi:g} px); {remedy}",
+            )
         if not (-width <= intrinsics.cx <= 2 * width and -height <= intrinsics.cy <= 2 * height):
             raise InputError(
                 BAD_INTRINSICS,
