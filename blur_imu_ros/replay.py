@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import functools
 import logging
 import math
 import signal
@@ -45,7 +46,7 @@ from .bagio import (
     jazzy_typestore,
     stamp_seconds,
 )
-from .decoding import ImageDecodeError, decode_compressed, decode_image
+from .decoding import ImageDecodeError, ImageTooLargeError, decode_compressed, decode_image
 from .evaluation import Evaluation, EvaluationOptions, GroundTruthCollector, evaluate
 from .messages import build_messages, output_vectors, rosbags_types, rotation_from_parameter
 from .model import ModelError
@@ -371,7 +372,8 @@ class _Run:
     def __init__(self, opt: ReplayOptions, bag: InputBag, vimu: VisualImu, settings: NodeSettings,
                  topics: _Topics, *, compressed: bool) -> None:
         self.opt, self.bag, self.vimu, self.settings, self.topics = opt, bag, vimu, settings, topics
-        self.decode = decode_compressed if compressed else decode_image
+        limit = settings.max_image_pixels  # compressed: checked from the header, before decoding
+        self.decode = functools.partial(decode_compressed, max_pixels=limit) if compressed else decode_image
         self.intrinsics = IntrinsicsSource(topics.camera_info or "camera_info")
         self.stamps = StampGuard()
         self.gt = GroundTruthCollector()
@@ -464,6 +466,8 @@ class _Run:
                 check_pixel_count(msg.width, msg.height, self.settings.max_image_pixels)
             try:
                 rgb = self.decode(msg)
+            except ImageTooLargeError as exc:
+                raise InputError("too_large", str(exc)) from None
             except ImageDecodeError as exc:
                 raise InputError("decode_failed", str(exc)) from None
             check_pixel_count(rgb.shape[1], rgb.shape[0], self.settings.max_image_pixels)

@@ -386,6 +386,33 @@ def test_a_file_that_is_not_a_bag_gives_one_clear_line(work: Path, model_path: P
     assert "does not exist" in capsys.readouterr().err
 
 
+def test_an_empty_directory_is_not_called_a_truncated_bag(work: Path, model_path: Path, capsys) -> None:
+    empty = work / "empty_dir"
+    empty.mkdir()
+    assert run(empty, model_path) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"input {empty} is a directory with no bag in it" in err[0], err
+    assert "truncated" not in err[0] and "reindex" not in err[0]
+
+
+COMPRESSED_BAG = Path(__file__).resolve().parent / "data" / "rotation_compressed"
+
+
+@pytest.mark.skipif(not COMPRESSED_BAG.is_dir(), reason="test/data/rotation_compressed not recorded")
+def test_compressed_frames_over_max_image_pixels_are_rejected_from_their_header(work: Path, model_path: Path,
+                                                                                monkeypatch) -> None:
+    from blur_imu_ros import decoding
+
+    params = work / "small_limit.yaml"
+    params.write_text("blur_imu_node:\n  ros__parameters:\n    max_image_pixels: 64\n")
+    monkeypatch.setattr(decoding.cv2, "imdecode", lambda *a: pytest.fail("decoded before the size check"))
+    report = work / "small_limit_report"
+    assert main([str(COMPRESSED_BAG), "--image-topic", "/camera/image_raw/compressed", "--model", str(model_path),
+                 "--params", str(params), "--report", str(report), "--no-progress"]) == 0
+    metrics = json.loads((report / "metrics.json").read_text())
+    assert metrics["rejected_by_reason"] == {"too_large": 12} and metrics["estimates_out"] == 0  # 12 frames
+
+
 class _InterruptAfter:
     """The pooling model, sending this process SIGINT (Ctrl-C) during its n-th inference."""
 
