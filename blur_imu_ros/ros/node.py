@@ -369,7 +369,8 @@ def main(args: list[str] | None = None) -> int:
                   "--params-file FILE, -r from:=to and --log-level LEVEL")
         return 1
     finally:
-        rclpy.logging.set_logger_level("rcl", LoggingSeverity.UNSET)
+        if rclpy.logging.get_logger_effective_level("rcl") == LoggingSeverity.FATAL:  # not set by --log-level
+            rclpy.logging.set_logger_level("rcl", LoggingSeverity.UNSET)
     try:
         node = BlurImuNode()
     except StartupError as exc:
@@ -384,9 +385,8 @@ def main(args: list[str] | None = None) -> int:
         while not stop.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=SPIN_PERIOD_S)
     finally:
-        node.worker.stop()
         executor.remove_node(node)
-        node.destroy_node()
+        node.destroy_node()  # stops the inference threads first
         executor.shutdown()
         rclpy.try_shutdown()
         for sig, handler in handlers.items():
