@@ -5,7 +5,9 @@ with rewritten headers), camera_info values (NaN, Inf, zero, negative, other siz
 models), stamp sequences (repeats, small and large steps either way, second wraps) and run-time parameter
 sets, through :class:`~blur_imu_ros.ros.intake.Intake` and the pipeline behind it. Properties: nothing but a
 named InputError leaves the intake; every accepted frame ends as an estimate or a failure with a named
-reason; every estimate is finite; a refused parameter set names a parameter it changed.
+reason; every estimate is finite and no numeric warning is raised; a refused parameter set names a
+parameter it changed. The intake reads K and the size of a camera_info; the distortion fields ride along
+in every drawn message, so the suite covers them once the intake reads them too.
 
 `make test` runs a small deterministic profile; BLUR_IMU_FUZZ_EXAMPLES=N (e.g. 5000) runs N random examples
 per property for soak runs.
@@ -31,7 +33,7 @@ from blur_imu_ros.ros.parameters import PARAMETERS, READ_ONLY, SPECS
 
 SOAK_EXAMPLES = int(os.environ.get("BLUR_IMU_FUZZ_EXAMPLES", "0"))
 FUZZ = settings(
-    max_examples=SOAK_EXAMPLES or 150,
+    max_examples=SOAK_EXAMPLES or 300,
     derandomize=not SOAK_EXAMPLES,  # make test: the same examples on every run; soak runs explore
     deadline=None,
     database=None,
