@@ -59,6 +59,7 @@ class SyncRun:
         self.values = {**defaults(), "exposure_time": TAU, **self.params}
         settings = settings_from(self.values)
         self.vimu = VisualImu(config=settings.config, model=self.model)
+        self.estimators = {settings.config.estimator}  # every estimator that was in use
         self.intake = Intake(self.vimu, settings, lambda key, text: self.warnings.append((key, text)))
 
     def set_parameters(self, changes: dict[str, Any]) -> str | None:
@@ -69,9 +70,11 @@ class SyncRun:
         except ValueError as exc:
             return str(exc)
         self.values = values
-        if settings.config.disambiguation != self.vimu.config.disambiguation:  # as the worker's apply_config
+        old, new = self.vimu.config, settings.config
+        if (new.disambiguation, new.estimator) != (old.disambiguation, old.estimator):  # as worker.apply_config
             self.estimates += self.vimu.finish()
         self.vimu.config = settings.config
+        self.estimators.add(new.estimator)
         return None
 
     def send(self, step: Any, msg: Any) -> str | None:

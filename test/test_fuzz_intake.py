@@ -191,8 +191,12 @@ def _apply(run: SyncRun, changes: dict) -> None:
 
 
 def _check_estimates(run: SyncRun) -> None:
-    assert len(run.estimates) + sum(run.failed.values()) == run.accepted, (run.accepted, run.failed)
-    assert run.vimu.stats.frames_without_motion == sum(run.failed.values())
+    """Each accepted frame resolved once: an estimate, a failure with a reason, or (``frames`` estimator only)
+    no registered neighbour to estimate from."""
+    without = run.vimu.stats.frames_without_motion
+    assert len(run.estimates) + without == run.accepted, (run.accepted, without, run.failed)
+    unresolved = without - sum(run.failed.values())
+    assert unresolved >= 0 and (unresolved == 0 or "frames" in run.estimators), (unresolved, run.estimators)
     for est in run.estimates:
         assert np.isfinite(est.angular_velocity).all() and np.isfinite(est.linear_velocity).all()
         assert np.isfinite(est.covariance).all() and np.isfinite(est.stamp)
