@@ -11,7 +11,7 @@ from intake_harness import SyncRun, compressed_msg, info_msg, raw_msg
 from node_harness import TAU, KnownMotionModel, texture
 
 from blur_imu_ros import decoding
-from blur_imu_ros.pipeline import PipelineConfig, VisualImu
+from blur_imu_ros.pipeline import MODE_BLUR, PipelineConfig, VisualImu
 from blur_imu_ros.ros import inputs
 from blur_imu_ros.solver import TooFewPointsError
 
@@ -100,3 +100,14 @@ def test_a_network_output_with_too_few_usable_points_is_counted_as_too_few_point
     for i in range(2):
         run.send(run.intake.image, raw_msg(texture(i), T0 + i * DT))
     assert run.failed == {inputs.FEW_POINTS: 2} and run.estimates == []
+
+
+def test_frames_that_register_go_through_the_fused_estimator_of_a_global_shutter_camera() -> None:
+    """Found by the fuzz suite: identical frames register, and the fused solve's per-point times must be an
+    array also when readout_time is 0."""
+    run = SyncRun(params={"fx": 100.0, "fy": 100.0, "estimator": "fused"})
+    for i in range(3):
+        assert run.send(run.intake.image, raw_msg(texture(0), T0 + i * DT)) is None
+    run.finish()
+    assert run.failed == {} and len(run.estimates) == 3
+    assert run.vimu.stats.registration_failures == 0 and run.vimu.stats.modes[MODE_BLUR] < 3

@@ -395,6 +395,9 @@ def test_a_signal_while_frames_arrive_at_60_hz_stops_the_node_cleanly(ros, log_d
         streamer.start()
         assert wait_until(lambda: len(estimates) >= 10, 30), node.output
         rc = node.stop(sig)  # the camera keeps publishing
+    except BaseException:
+        node.stop(signal.SIGKILL)
+        raise
     finally:
         stop.set()
         if streamer.is_alive():

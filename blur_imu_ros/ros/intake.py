@@ -81,8 +81,9 @@ class Intake:
         return self._accept(rgb, msg.header)
 
     def camera_info(self, msg: Any) -> Submission | None:
-        """A sensor_msgs/CameraInfo (K, width, height); returns the held first image once it can go on."""
-        notice = self.intrinsics.update(list(msg.k), int(msg.width), int(msg.height), self.settings.fallback)
+        """A sensor_msgs/CameraInfo (K, size, distortion, P); returns the held first image once it can go on."""
+        notice = self.intrinsics.update(list(msg.k), int(msg.width), int(msg.height), self.settings.fallback,
+                                        str(msg.distortion_model), list(msg.d), list(msg.p))
         if notice:
             self.warn("camera_info_uncalibrated", notice)
         early, self._early = self._early, None
@@ -95,7 +96,8 @@ class Intake:
         verdict = self.stamps.check(stamp, s.config.max_frame_gap)
         height, width = rgb.shape[:2]
         try:
-            intrinsics = self.intrinsics.for_image(width, height, s.fallback)
+            intrinsics = self.intrinsics.for_image(width, height, s.fallback, s.input_rectified)
+            lens = self.intrinsics.lens(s.input_rectified)
         except InputError as exc:
             if exc.reason != inputs.NO_INTRINSICS or self.intrinsics.latest is not None:
                 raise
@@ -105,7 +107,7 @@ class Intake:
                 raise
             return None
         try:
-            frame = self.vimu.prepare(rgb, stamp, intrinsics)
+            frame = self.vimu.prepare(rgb, stamp, intrinsics, lens)
         except ValueError as exc:
             raise InputError(inputs.BAD_IMAGE, str(exc)) from None
         self.stamps.accept(stamp)

@@ -153,12 +153,14 @@ class InferenceWorker:
     def apply_config(self, config: PipelineConfig) -> None:
         """Swap the estimator's settings between two ring-buffer steps.
 
-        A change of ``disambiguation`` ends the stream first (the buffer was filled under the old mode's
-        rules): a frame still waiting for its next neighbour is resolved against its previous one, as at
-        any stream end, and published before the change.
+        A change of ``disambiguation`` or ``estimator`` ends the stream first (the buffer was filled under
+        the old mode's rules): a frame still waiting for its next neighbour is resolved against its previous
+        one, as at any stream end, and published before the change.
         """
         with self._pipeline:
-            if config.disambiguation != self.vimu.config.disambiguation and self._stream_open:
+            old = self.vimu.config
+            changed = (config.disambiguation, config.estimator) != (old.disambiguation, old.estimator)
+            if changed and self._stream_open:
                 paired = self._pair(self._finish_locked())
                 self._by_index.clear()
                 if paired:

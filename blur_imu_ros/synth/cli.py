@@ -3,7 +3,12 @@
   blur-imu-synth samples --out DIR --count N [--seed S] [--workers 2] [--size 320x224]
   blur-imu-synth sequence --out BAG --frames N [--fps 30] [--seed S] [--preset mixed]
       [--exposure 0.01] [--size 320x240] [--storage sqlite3|mcap|ros1] [--encoding rgb8|mono8]
-      [--compressed] [--camera camera.yaml]
+      [--compressed] [--camera camera.yaml] [--lens MODEL=K1,K2,...] [--readout-time S]
+  blur-imu-synth textures --texture-dir DIR [--texture-dir DIR2 ...] [--manifest FILE]
+
+samples and sequence take the texture options too: --texture-dir DIR (repeatable; photos under it,
+recursively, become texture tiles), --texture-split, --procedural-share, --tiles-per-photo
+(docs/textures.md).
 """
 
 from __future__ import annotations
@@ -17,11 +22,14 @@ from pathlib import Path
 import yaml
 
 from blur_imu_ros.intrinsics import Intrinsics
+from blur_imu_ros.undistort import Distortion, parse_distortion
 
 from .bags import ENCODINGS, write_bag
+from .photo_bank import SPLITS, find_photos, manifest
 from .render import SynthConfig
 from .sequence import PRESETS, render_sequence
 from .shards import CODECS, write_dataset
+from .textures import TextureConfig
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -33,6 +41,18 @@ def parse_size(text: str) -> tuple[int, int]:
     if w < 8 or h < 8:
         raise argparse.ArgumentTypeError(f"size {text!r} too small; use at least 8x8")
     return w, h
+
+
+def parse_lens(text: str) -> Distortion:
+    """'MODEL=K1,K2,...' (camera_info's distortion_model and D) -> Distortion."""
+    model, _, coeffs = text.partition("=")
+    try:
+        lens = parse_distortion(model.strip(), [float(v) for v in coeffs.split(",")] if coeffs else [])
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--lens {text!r}: {exc}") from None
+    if lens is None:
+        raise argparse.ArgumentTypeError(f"--lens {text!r} has no non-zero coefficient; leave it out for a pinhole")
+    return lens
 
 
 def load_camera(path: str | Path) -> tuple[Intrinsics, int, int]:
@@ -57,9 +77,16 @@ def load_camera(path: str | Path) -> tuple[Intrinsics, int, int]:
     return intr, size[0], size[1]
 
 
+def texture_config(args: argparse.Namespace) -> TextureConfig:
+    """The texture options as a TextureConfig (folders made absolute, so that sequence.yaml stays valid)."""
+    dirs = tuple(str(Path(d).resolve()) for d in args.texture_dir or ())
+    return TextureConfig(photo_dirs=dirs, split=args.texture_split, procedural_share=args.procedural_share,
+                         tiles_per_photo=args.tiles_per_photo)
+
+
 def _samples(args: argparse.Namespace) -> int:
     w, h = args.size
-    cfg = SynthConfig(height=h, width=w)
+    cfg = SynthConfig(height=h, width=w, textures=texture_config(args))
     start = time.perf_counter()
     done = 0
 
@@ -86,13 +113,14 @@ def _sequence(args: argparse.Namespace) -> int:
             intr = intr.scale(w / cw, h / ch)  # render at --size with the camera's field of view
         else:
             w, h = cw, ch
-    cfg = SynthConfig(height=h, width=w)
+    cfg = SynthConfig(height=h, width=w, textures=texture_config(args))
     if Path(args.out).exists() and not args.overwrite:
         raise SystemExit(f"blur-imu-synth: error: {args.out} exists; delete it or pass --overwrite")
     if args.exposure is not None and args.exposure < 0:
         raise SystemExit("--exposure must be >= 0 seconds (0: sharp frames)")
     start = time.perf_counter()
-    seq = render_sequence(args.seed, cfg, args.frames, args.fps, args.preset, args.exposure, intr)
+    seq = render_sequence(args.seed, cfg, args.frames, args.fps, args.preset, args.exposure, intr,
+                          distortion=args.lens, readout_time=args.readout_time)
     rendered = time.perf_counter() - start
     command = "blur-imu-synth " + " ".join(shlex.quote(a) for a in args.argv)
     info = write_bag(seq, args.out, storage=args.storage, encoding=args.encoding, compressed=args.compressed,
@@ -100,6 +128,35 @@ def _sequence(args: argparse.Namespace) -> int:
     print(f"wrote {args.out} ({len(seq.frames)} frames, {w}x{h}, exposure {seq.exposure_time * 1e3:.1f} ms, "
           f"{args.fps:g} Hz, rendered in {rendered:.1f} s) and {info}")
     return 0
+
+
+def _textures(args: argparse.Namespace) -> int:
+    photos = find_photos(args.texture_dir)
+    record = manifest(photos)
+    print(f"{len(photos)} photos; per source " + " / ".join(SPLITS) + ":")
+    for source, counts in record["counts"].items():
+        print(f"  {source}: " + " / ".join(str(counts[s]) for s in SPLITS))
+    totals = [sum(c[s] for c in record["counts"].values()) for s in SPLITS]
+    print("  all: " + " / ".join(map(str, totals)))
+    if args.manifest:
+        Path(args.manifest).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.manifest).write_text(yaml.safe_dump(record, sort_keys=False))
+        print(f"wrote {args.manifest}")
+    return 0
+
+
+def add_texture_options(p: argparse.ArgumentParser, split: str) -> None:
+    """--texture-dir and the options that shape the bank (defaults: TextureConfig)."""
+    t = TextureConfig()
+    p.add_argument("--texture-dir", action="append", metavar="DIR",
+                   help="folder of photos (searched recursively) to texture the surfaces with; repeatable "
+                        "(default: procedural textures and scikit-image's sample photos)")
+    p.add_argument("--texture-split", choices=[*SPLITS, "all"], default=split,
+                   help=f"which photos of the folders to use, split by each file's hash (default {split})")
+    p.add_argument("--procedural-share", type=float, default=t.procedural_share,
+                   help=f"share of surfaces textured procedurally when photos are used (default {t.procedural_share})")
+    p.add_argument("--tiles-per-photo", type=int, default=t.tiles_per_photo,
+                   help=f"texture tiles cut from each photo (default {t.tiles_per_photo})")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -115,6 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--size", type=parse_size, default=(320, 224), help="WIDTHxHEIGHT (default 320x224)")
     s.add_argument("--codec", choices=sorted(CODECS), default="jpeg",
                    help="image storage: jpeg (quality 95, 4:4:4, default), png or webp (lossless)")
+    add_texture_options(s, "train")
     s.set_defaults(func=_samples)
     q = sub.add_parser("sequence", help="record a rendered sequence with ground truth as a bag")
     q.add_argument("--out", required=True, help="bag path: a rosbag2 directory, or FILE.bag with --storage ros1")
@@ -125,12 +183,22 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--exposure", type=float, default=None, help="exposure time in s (default: random 2-30 ms)")
     q.add_argument("--size", type=parse_size, default=None, help="WIDTHxHEIGHT (default 320x240 or the camera's)")
     q.add_argument("--camera", help="YAML with fx fy cx cy width height (or a ROS calibration file)")
+    q.add_argument("--lens", type=parse_lens, default=None,
+                   help="distorted lens, camera_info's model and D: plumb_bob=k1,k2,p1,p2,k3, "
+                   "rational_polynomial=k1,k2,p1,p2,k3,k4,k5,k6 or equidistant=k1,k2,k3,k4 (default: pinhole)")
+    q.add_argument("--readout-time", type=float, default=0.0,
+                   help="rolling shutter: row r opens readout_time*r/height s after row 0 (default 0: global)")
     q.add_argument("--storage", choices=["sqlite3", "mcap", "ros1"], default="sqlite3")
     q.add_argument("--encoding", choices=ENCODINGS, default="rgb8")
     q.add_argument("--compressed", action="store_true", help="write /camera/image_raw/compressed (jpeg) instead")
     q.add_argument("--jpeg-quality", type=int, default=90, help="JPEG quality with --compressed (default 90)")
     q.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    add_texture_options(q, "validation")
     q.set_defaults(func=_sequence)
+    t = sub.add_parser("textures", help="list the photos of texture folders by source and split; write the manifest")
+    t.add_argument("--texture-dir", action="append", required=True, metavar="DIR", help="folder of photos; repeatable")
+    t.add_argument("--manifest", help="write the split record (YAML: every photo's path, sha256 and split) here")
+    t.set_defaults(func=_textures)
     return parser
 
 
@@ -140,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     args.argv = argv
     try:
         return args.func(args)
-    except (ValueError, FileExistsError) as exc:
+    except (ValueError, FileExistsError, FileNotFoundError) as exc:
         print(f"blur-imu-synth: error: {exc}", file=sys.stderr)
         return 2
 
