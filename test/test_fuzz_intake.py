@@ -6,8 +6,7 @@ models), stamp sequences (repeats, small and large steps either way, second wrap
 sets, through :class:`~blur_imu_ros.ros.intake.Intake` and the pipeline behind it. Properties: nothing but a
 named InputError leaves the intake; every accepted frame ends as an estimate or a failure with a named
 reason; every estimate is finite and no numeric warning is raised; a refused parameter set names a
-parameter it changed. The intake reads K and the size of a camera_info; the distortion fields ride along
-in every drawn message, so the suite covers them once the intake reads them too.
+parameter it changed.
 
 `make test` runs a small deterministic profile; BLUR_IMU_FUZZ_EXAMPLES=N (e.g. 5000) runs N random examples
 per property for soak runs.
@@ -108,14 +107,20 @@ def compressed_payloads(draw):
     return fmt, data
 
 
+GOOD_K = [100.0, 0.0, 63.5, 0.0, 100.0, 47.5, 0.0, 0.0, 1.0]
+
+
 @st.composite
 def camera_infos(draw):
-    k = draw(st.one_of(st.lists(FLOATS, min_size=9, max_size=9), st.lists(FLOATS, max_size=12),
-                       st.just([100.0, 0.0, 63.5, 0.0, 100.0, 47.5, 0.0, 0.0, 1.0])))
-    return info_msg(k=k, width=draw(st.sampled_from([0, 128, 64, 640])), height=draw(st.sampled_from([0, 96, 48, 480])),
-                    distortion_model=draw(st.sampled_from(["plumb_bob", "rational_polynomial", "equidistant", "",
-                                                           "fisheye", "unknown"])),
-                    d=draw(st.lists(FLOATS, max_size=14)))
+    """A camera_info: K of any values and length, or a good one of the test images' size with any distortion."""
+    if draw(st.booleans()):
+        k = draw(st.one_of(st.lists(FLOATS, min_size=9, max_size=9), st.lists(FLOATS, max_size=12)))
+        width, height = draw(st.sampled_from([(0, 0), (128, 96), (64, 48), (640, 480)]))
+    else:
+        k, (width, height) = GOOD_K, (128, 96)
+    d = draw(st.one_of(st.lists(FLOATS, max_size=14), st.lists(st.floats(-0.5, 0.5), min_size=4, max_size=8)))
+    model = draw(st.sampled_from(["plumb_bob", "rational_polynomial", "equidistant", "", "fisheye", "unknown"]))
+    return info_msg(k=k, width=width, height=height, distortion_model=model, d=d)
 
 
 STAMP_STEPS_NS = st.one_of(

@@ -283,6 +283,22 @@ def test_worker_survives_a_model_that_returns_nan(rig) -> None:
     assert r.vimu.pushed == [0, 1, 2] and r.worker.stats.failed == 1
 
 
+def test_an_estimator_error_in_the_ring_buffer_is_a_failed_frame_and_the_worker_goes_on(rig) -> None:
+    r = rig(disambiguation="previous_only")
+    push_frame = r.vimu.push_frame
+
+    def broken_once(frame):
+        if frame.index == 1:
+            raise TypeError("a bug in the estimator")
+        return push_frame(frame)
+
+    r.vimu.push_frame = broken_once
+    for i in range(3):
+        r.submit(i, wait=True)
+    assert wait_until(lambda: r.sink.of("estimate") == [0, 2], 5)
+    assert r.sink.of("failed") == [1] and isinstance(r.sink.errors[0], TypeError)
+
+
 def test_no_result_reaches_the_sink_once_stop_is_called(rig) -> None:
     """Shutdown: a frame still in inference when stop() gives up waiting publishes nothing afterwards."""
     model = GatedModel(runs=1)

@@ -305,7 +305,14 @@ class InferenceWorker:
                 results += self._finish_locked()
             index = submission.frame.index
             self._by_index[index] = submission
-            results += self.vimu.push_frame(submission.frame)
+            try:
+                results += self.vimu.push_frame(submission.frame)
+            except Exception as exc:  # an estimator error must not stop the worker, which holds the pushing role
+                self.vimu.reset()
+                self._stream_open = False
+                self._by_index.clear()
+                self._call(self.sink.failed, submission, exc)
+                return
             self._stream_open = True
             self.stats.pushed += 1
             paired = self._pair(results)
@@ -326,7 +333,12 @@ class InferenceWorker:
             self._call(self.sink.estimates, paired)
 
     def _finish_locked(self) -> list[Estimate]:
-        results = self.vimu.finish()
+        try:
+            results = self.vimu.finish()
+        except Exception:  # as in _push; the frame it would have resolved has no estimate
+            LOG.exception("blur_imu_ros: the estimator failed on the last frame of a stream")
+            self.vimu.reset()
+            results = []
         self._stream_open = False
         return results
 
