@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from ..bagio import stamp_seconds
 from ..decoding import SUPPORTED_ENCODINGS, ImageDecodeError, ImageTooLargeError, decode_compressed, decode_image
 from ..pipeline import VisualImu
 from . import inputs
@@ -21,11 +22,6 @@ from .parameters import NodeSettings, settings_from
 from .worker import Submission
 
 COMPRESSION_RATIO_LIMIT = 3  # bytes per pixel: no jpeg/png of max_image_pixels is larger than the raw RGB image
-
-
-def stamp_seconds(stamp: Any) -> float:
-    """A builtin_interfaces/Time as seconds."""
-    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
 
 
 class Intake:
@@ -41,7 +37,7 @@ class Intake:
         self.warn = warn
         self.intrinsics = IntrinsicsSource(camera_info_topic)
         self.stamps = StampGuard()
-        self._early: tuple[np.ndarray, Any] | None = None  # an image that came before the first camera_info
+        self._early: tuple[np.ndarray, Any] | None = None  # (rgb, message) of an image before the first camera_info
         self._told: set[str] = set()
 
     def reconfigure(self, values: Mapping[str, Any]) -> NodeSettings:
@@ -63,7 +59,7 @@ class Intake:
             reason = (inputs.ENCODING if str(msg.encoding) not in SUPPORTED_ENCODINGS
                       else inputs.EMPTY if int(msg.width) <= 0 or int(msg.height) <= 0 else inputs.DATA_SIZE)
             raise InputError(reason, str(exc)) from None
-        return self._accept(rgb, msg.header)
+        return self._accept(rgb, msg)
 
     def compressed(self, msg: Any) -> Submission | None:
         """A sensor_msgs/CompressedImage (jpeg/png), its size checked from its header before it is decoded."""
@@ -78,7 +74,7 @@ class Intake:
             raise InputError(inputs.TOO_LARGE, str(exc)) from None
         except ImageDecodeError as exc:
             raise InputError(inputs.EMPTY if size == 0 else inputs.DECODE, str(exc)) from None
-        return self._accept(rgb, msg.header)
+        return self._accept(rgb, msg)
 
     def camera_info(self, msg: Any) -> Submission | None:
         """A sensor_msgs/CameraInfo (K, size, distortion, P); returns the held first image once it can go on."""
@@ -89,10 +85,10 @@ class Intake:
         early, self._early = self._early, None
         return None if early is None else self._accept(*early)
 
-    def _accept(self, rgb: np.ndarray, header: Any) -> Submission | None:
-        """Checks and prepare one decoded (H,W,3) RGB image; InputError when it is skipped."""
+    def _accept(self, rgb: np.ndarray, msg: Any) -> Submission | None:
+        """Checks and prepare the decoded (H,W,3) RGB image of ``msg``; InputError when it is skipped."""
         s = self.settings
-        stamp = stamp_seconds(header.stamp)
+        stamp = stamp_seconds(msg)
         verdict = self.stamps.check(stamp, s.config.max_frame_gap)
         height, width = rgb.shape[:2]
         try:
@@ -102,7 +98,7 @@ class Intake:
             if exc.reason != inputs.NO_INTRINSICS or self.intrinsics.latest is not None:
                 raise
             # Drivers publish an image before its camera_info: the first image waits for the first camera_info.
-            early, self._early = self._early, (rgb, header)
+            early, self._early = self._early, (rgb, msg)
             if early is not None:
                 raise
             return None
@@ -116,7 +112,7 @@ class Intake:
         overlap = verdict.overlap_warning(s.config.exposure_time)
         if overlap:
             self.warn("exposure_overlap", overlap)
-        frame_id = s.frame_id or str(header.frame_id)
+        frame_id = s.frame_id or str(msg.header.frame_id)
         if not frame_id and "frame_id" not in self._told:
             self._told.add("frame_id")
             self.warn("frame_id", "images carry no frame_id and the frame_id parameter is empty: the outputs have no "
@@ -124,4 +120,4 @@ class Intake:
         return Submission(frame, frame_id, verdict.new_stream)
 
 
-__all__ = ["COMPRESSION_RATIO_LIMIT", "Intake", "stamp_seconds"]
+__all__ = ["COMPRESSION_RATIO_LIMIT", "Intake"]
