@@ -39,7 +39,7 @@ from .model import ModelMetadata, ModelRunner, default_model_path
 from .preprocess import crop_resize, crop_to_aspect, normalize
 from .registration import Registration, register
 from .rolling_shutter import network_row_offsets
-from .solver import MotionFit, flow_from_motion, solve_motion_field
+from .solver import MotionFit, check_sampling, flow_from_motion, solve_motion_field
 from .undistort import Distortion, Undistorter, output_scale
 
 LOG = logging.getLogger("blur_imu_ros")
@@ -242,10 +242,10 @@ class _Resolver:
     last_velocity: np.ndarray | None = None
 
 
-def _row_offset(frame: Frame, rows: np.ndarray) -> np.ndarray | float:
+def _row_offset(frame: Frame, rows: np.ndarray) -> np.ndarray:
     """Mid-exposure time (s) of network-input rows (px, fractional) minus the frame's mid_stamp (rolling shutter)."""
     if frame.row_offsets is None or frame.readout_time == 0:
-        return 0.0
+        return np.zeros(len(rows))  # an array also for a global shutter: Correspondences.dt is indexed per point
     return np.interp(rows, np.arange(len(frame.row_offsets)), frame.row_offsets)
 
 
@@ -271,11 +271,18 @@ class VisualImu:
         meta = self.model.metadata
         self.input_shape = (meta.input_height, meta.input_width)
         self.check_shape = (meta.input_height // 2, meta.input_width // 2)
+        self.check_config(config)
         self.stats = PipelineStats()
         self._buffer: deque[Frame] = deque(maxlen=3)
         self._resolver = _Resolver()
         self._next_index = 0
         self._undistort = Undistorter()
+
+    def check_config(self, config: PipelineConfig) -> None:
+        """ValueError when ``config`` cannot work with this model: border_crop and sample_stride must leave
+        the solve enough points of the model's flow grid."""
+        meta = self.model.metadata
+        check_sampling(meta.output_height, meta.output_width, config.border_crop, config.sample_stride)
 
     # ------------------------------------------------------------------ stages
     def prepare(self, rgb: np.ndarray, stamp: float, intrinsics: Intrinsics,

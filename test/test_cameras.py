@@ -66,19 +66,19 @@ def test_intrinsics_source_undistorts_raw_images_and_takes_p_for_rectified_ones(
     source = IntrinsicsSource("/cam/camera_info")
     k = [K.fx, 0, K.cx, 0, K.fy, K.cy, 0, 0, 1]
     p = [150.0, 0, 160.0, 0, 0, 151.0, 120.0, 0, 0, 0, 1, 0]
-    source.update(k, 320, 240, "plumb_bob", [-0.15, 0.02, 0, 0, 0], p)
+    source.update(k, 320, 240, NO_FALLBACK, "plumb_bob", [-0.15, 0.02, 0, 0, 0], p)
     assert source.lens() == Distortion("plumb_bob", (-0.15, 0.02, 0, 0, 0))
     assert source.for_image(320, 240, NO_FALLBACK) == K
     assert source.describe_lens() == "undistorting: plumb_bob (-0.15, 0.02, 0, 0, 0)"
     assert source.lens(rectified=True) is None
     assert source.for_image(320, 240, NO_FALLBACK, rectified=True) == Intrinsics(150.0, 151.0, 160.0, 120.0)
-    source.update(k, 320, 240, "fisheye624", [0.1] * 6, p)
+    source.update(k, 320, 240, NO_FALLBACK, "fisheye624", [0.1] * 6, p)
     with pytest.raises(InputError, match=r"fisheye624.*not supported.*/cam/camera_info") as info:
         source.lens()
     assert info.value.reason == DISTORTION
     assert source.describe_lens().startswith("error: camera_info distortion_model 'fisheye624'")
     assert source.lens(rectified=True) is None  # rectified input: D is not used, so it cannot be wrong
-    source.update(k, 320, 240, "plumb_bob", [0.0] * 5, p)
+    source.update(k, 320, 240, NO_FALLBACK, "plumb_bob", [0.0] * 5, p)
     assert source.lens() is None
     assert source.describe_lens() == "none: camera_info distortion_model plumb_bob with zero D"
 
@@ -220,7 +220,8 @@ def test_benchmark_skips_real_camera_recordings_saying_why(bag: Path, text: str)
 def _frames(bag: Path) -> tuple[list[np.ndarray], np.ndarray, IntrinsicsSource, np.ndarray, np.ndarray]:
     source = IntrinsicsSource()
     info = _messages(bag, "/camera/camera_info")[0]
-    source.update(list(info.k), info.width, info.height, info.distortion_model, list(info.d), list(info.p))
+    source.update(list(info.k), info.width, info.height, NO_FALLBACK, info.distortion_model, list(info.d),
+                  list(info.p))
     images = _messages(bag, "/camera/image_raw/compressed")
     gt = _messages(bag, "/ground_truth/twist")
     gt_w = np.array([[m.twist.angular.x, m.twist.angular.y, m.twist.angular.z] for m in gt])
@@ -280,9 +281,10 @@ def test_rolling_shutter_recording_with_its_readout_time_matches_the_global_shut
     direction of time comes from the rendered frames). It isolates what readout_time does to the current
     estimator: the stamp. Measured: global shutter 0.0079, rolling shutter with readout_time 0.03 0.0081,
     with readout_time 0 0.090 (stamped 15 ms early)."""
-    gs = ratio(_replay(TWIN, tmp_path, GroundTruthOracle(TWIN)), "angular")
-    rs = _replay(ROLLING, tmp_path, GroundTruthOracle(ROLLING), readout_time=0.03)
-    rs0 = ratio(_replay(ROLLING, tmp_path, GroundTruthOracle(ROLLING)), "angular")
+    blur = {"estimator": "blur"}  # the estimator these figures were measured with
+    gs = ratio(_replay(TWIN, tmp_path, GroundTruthOracle(TWIN), **blur), "angular")
+    rs = _replay(ROLLING, tmp_path, GroundTruthOracle(ROLLING), readout_time=0.03, **blur)
+    rs0 = ratio(_replay(ROLLING, tmp_path, GroundTruthOracle(ROLLING), **blur), "angular")
     print(f"oracle omega ratio: global shutter {gs:.4f}, readout_time 0.03 {ratio(rs, 'angular'):.4f}, 0 {rs0:.4f}")
     assert rs["readout_time"] == 0.03
     assert ratio(rs, "angular") <= 1.1 * gs

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from node_harness import INTRINSICS, OMEGA, TAU, VELOCITY, KnownMotionModel, texture, wait_until
+from node_harness import DOMAIN, INTRINSICS, OMEGA, TAU, VELOCITY, KnownMotionModel, texture, wait_until
 
 from blur_imu_ros.intrinsics import Intrinsics
 from blur_imu_ros.pipeline import PipelineConfig, VisualImu
@@ -283,6 +283,35 @@ def test_worker_survives_a_model_that_returns_nan(rig) -> None:
     assert r.vimu.pushed == [0, 1, 2] and r.worker.stats.failed == 1
 
 
+def test_an_estimator_error_in_the_ring_buffer_is_a_failed_frame_and_the_worker_goes_on(rig) -> None:
+    r = rig(disambiguation="previous_only")
+    push_frame = r.vimu.push_frame
+
+    def broken_once(frame):
+        if frame.index == 1:
+            raise TypeError("a bug in the estimator")
+        return push_frame(frame)
+
+    r.vimu.push_frame = broken_once
+    for i in range(3):
+        r.submit(i, wait=True)
+    assert wait_until(lambda: r.sink.of("estimate") == [0, 2], 5)
+    assert r.sink.of("failed") == [1] and isinstance(r.sink.errors[0], TypeError)
+
+
+def test_no_result_reaches_the_sink_once_stop_is_called(rig) -> None:
+    """Shutdown: a frame still in inference when stop() gives up waiting publishes nothing afterwards."""
+    model = GatedModel(runs=1)
+    r = rig(model=model, disambiguation="previous_only")
+    r.submit(0)
+    assert model.started[0].wait(5)
+    r.worker.stop(timeout=0.05)  # returns while the inference thread is still in the network
+    model.gates[0].set()
+    r.worker.threads[0].join(5)
+    assert not r.worker.threads[0].is_alive()
+    assert r.sink.events == []  # neither 'inferred' nor the estimate: the node's publishers may be gone
+
+
 def test_new_stream_submission_resolves_the_pending_frame_first(rig) -> None:
     r = rig()
     r.submit(0, wait=True)
@@ -307,16 +336,17 @@ def test_apply_config_takes_effect_on_the_next_frame(rig) -> None:
     assert second.stamp == pytest.approx(100.033 + TAU, abs=1e-9)  # mid-exposure with the new tau
 
 
-def test_changing_disambiguation_mode_starts_a_new_stream(rig) -> None:
+def test_changing_disambiguation_mode_ends_the_stream_and_resolves_the_waiting_frame(rig) -> None:
     r = rig()
     r.submit(0, wait=True)
     r.submit(1, wait=True)
     assert wait_until(lambda: r.sink.of("estimate") == [0], 5)
     r.worker.apply_config(replace(r.vimu.config, disambiguation="previous_only"))
+    assert r.sink.of("estimate") == [0, 1]  # frame 1 waited for a next neighbour: resolved against frame 0
     r.submit(2)
-    assert wait_until(lambda: r.sink.of("estimate") == [0, 2], 5)  # frame 1 waited for a next neighbour: lost
+    assert wait_until(lambda: r.sink.of("estimate") == [0, 1, 2], 5)
     r.submit(3)
-    assert wait_until(lambda: r.sink.of("estimate") == [0, 2, 3], 5)
+    assert wait_until(lambda: r.sink.of("estimate") == [0, 1, 2, 3], 5)
 
 
 # -------------------------------------------------------------- parameters
@@ -393,7 +423,7 @@ def test_intrinsics_come_from_camera_info_of_the_same_size() -> None:
         source.for_image(128, 96, UNSET)
     assert err.value.reason == inputs.NO_INTRINSICS and "has not arrived" in str(err.value)
     assert source.for_image(128, 96, FallbackIntrinsics(90.0, 90.0, -1.0, -1.0)) == Intrinsics(90, 90, 63.5, 47.5)
-    assert source.update(K, 128, 96) is None
+    assert source.update(K, 128, 96, UNSET) is None
     assert source.for_image(128, 96, FallbackIntrinsics(90.0, 90.0, -1.0, -1.0)) == Intrinsics(100, 100, 63.5, 47.5)
     with pytest.raises(InputError) as err:
         source.for_image(640, 480, UNSET)
@@ -402,23 +432,35 @@ def test_intrinsics_come_from_camera_info_of_the_same_size() -> None:
 
 def test_uncalibrated_camera_info_falls_back_to_parameters_and_says_so_once() -> None:
     source = IntrinsicsSource("/cam/camera_info")
-    notice = source.update([0.0] * 9, 128, 96)
-    assert notice is not None and "uncalibrated" in notice and "fx, fy, cx, cy" in notice
-    assert source.update([0.0] * 9, 128, 96) is None
-    assert source.for_image(128, 96, FallbackIntrinsics(80.0, 80.0, 60.0, 40.0)) == Intrinsics(80, 80, 60, 40)
+    fallback = FallbackIntrinsics(80.0, 80.0, 60.0, 40.0)
+    notice = source.update([0.0] * 9, 128, 96, fallback)
+    assert notice is not None and "uncalibrated; using the fx, fy, cx, cy parameters instead" in notice
+    assert source.update([0.0] * 9, 128, 96, fallback) is None
+    assert source.for_image(128, 96, fallback) == Intrinsics(80, 80, 60, 40)
     with pytest.raises(InputError, match="uncalibrated") as err:
         source.for_image(128, 96, UNSET)
     assert err.value.reason == inputs.NO_INTRINSICS
 
 
+def test_uncalibrated_camera_info_without_fx_fy_says_there_is_no_output_until_one_is_set() -> None:
+    notice = IntrinsicsSource("/cam/camera_info").update([0.0] * 9, 128, 96, UNSET)
+    assert "using" not in notice
+    assert "the fx, fy parameters are not set: no output until a calibrated camera_info arrives" in notice
+
+
 @pytest.mark.parametrize("k", [[math.nan, 0, 63.5, 0, 100, 47.5, 0, 0, 1], [100, 0, 63.5, 0, -5, 47.5, 0, 0, 1],
-                               [100, 0, 1e6, 0, 100, 47.5, 0, 0, 1]])
-def test_camera_info_with_unusable_intrinsics_is_rejected(k) -> None:
-    source = IntrinsicsSource()
-    source.update(k, 128, 96)
+                               [100, 0, 1e6, 0, 100, 47.5, 0, 0, 1], [1e-300, 0, 63.5, 0, 1e-300, 47.5, 0, 0, 1],
+                               [1e300, 0, 63.5, 0, 1e300, 47.5, 0, 0, 1]])
+@pytest.mark.parametrize("fallback", [UNSET, FallbackIntrinsics(80.0, 80.0, 60.0, 40.0)], ids=["no_fx", "fx_set"])
+def test_camera_info_with_unusable_intrinsics_is_rejected_with_the_camera_info_remedy(k, fallback) -> None:
+    source = IntrinsicsSource("/cam/camera_info")
+    source.update(k, 128, 96, fallback)
     with pytest.raises(InputError) as err:
-        source.for_image(128, 96, UNSET)
+        source.for_image(128, 96, fallback)
     assert err.value.reason == inputs.BAD_INTRINSICS
+    text = str(err.value)
+    assert "fix the calibration that camera_info on /cam/camera_info carries" in text
+    assert "; set fx" not in text and "calibrate the camera or set" not in text
 
 
 def test_stamp_guard_rejects_repeats_and_small_steps_back_and_restarts_on_jumps() -> None:
@@ -435,6 +477,16 @@ def test_stamp_guard_rejects_repeats_and_small_steps_back_and_restarts_on_jumps(
     assert "exceeds max_frame_gap" in guard.check(11.0, 0.5).new_stream
     assert "jumped back" in guard.check(2.0, 0.5).new_stream
     assert guard.last == 10.0  # checks do not move it; accept does
+
+
+def test_frames_closer_than_the_exposure_time_are_warned_about() -> None:
+    guard = StampGuard()
+    assert guard.check(10.0, 0.5).overlap_warning(0.01) == ""  # the first frame has no interval
+    guard.accept(10.0)
+    assert guard.check(10.033, 0.5).overlap_warning(0.01) == ""
+    warning = guard.check(10.004, 0.5).overlap_warning(0.01)
+    assert "4.000 ms apart are closer than exposure_time 10.000 ms" in warning and "set exposure_time" in warning
+    assert guard.check(11.0, 0.5).overlap_warning(2.0) == ""  # a new stream: no interval to compare
 
 
 def test_pixel_limit() -> None:
@@ -569,7 +621,7 @@ def test_node_restores_the_core_logger_when_destroyed() -> None:
     core = logging.getLogger("blur_imu_ros")
     before = (core.level, core.propagate, list(core.handlers))
     context = rclpy.Context()
-    rclpy.init(context=context, domain_id=90)
+    rclpy.init(context=context, domain_id=DOMAIN)
     try:
         node = BlurImuNode(model=KnownMotionModel(), context=context)
         assert core.propagate is False and len(core.handlers) == len(before[2]) + 1  # bridged to the ROS logger

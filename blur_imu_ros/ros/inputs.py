@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from ..intrinsics import Intrinsics
+from ..solver import TooFewPointsError
 from ..undistort import Distortion, parse_distortion
 from .parameters import FallbackIntrinsics
 
@@ -26,10 +27,13 @@ STAMP_REPEAT = "stamp_repeated"
 STAMP_BACK = "stamp_backwards"
 BAD_IMAGE = "bad_image"
 MODEL_OUTPUT = "model_output"  # NaN / Inf (or otherwise unusable) flow or depth
+FEW_POINTS = "too_few_points"  # fewer than MIN_POINTS usable flow/depth grid points left for the solve
 INFERENCE = "inference_error"  # onnxruntime failed on the frame
 DISTORTION = "unsupported_distortion"  # camera_info's distortion model or D cannot be used
+FOCAL_RANGE = (0.01, 1000.0)  # plausible focal lengths, in units of the image's larger side
+
 REASONS = (TOO_LARGE, ENCODING, EMPTY, DATA_SIZE, DECODE, CAMERA_INFO_SIZE, BAD_INTRINSICS, NO_INTRINSICS,
-           STAMP_REPEAT, STAMP_BACK, BAD_IMAGE, MODEL_OUTPUT, INFERENCE, DISTORTION)
+           STAMP_REPEAT, STAMP_BACK, BAD_IMAGE, MODEL_OUTPUT, FEW_POINTS, INFERENCE, DISTORTION)
 
 
 class InputError(ValueError):
@@ -38,6 +42,13 @@ class InputError(ValueError):
     def __init__(self, reason: str, message: str) -> None:
         super().__init__(message)
         self.reason = reason
+
+
+def failure_reason(error: Exception) -> str:
+    """The reason key of a frame whose network run or solve raised ``error``."""
+    if isinstance(error, TooFewPointsError):
+        return FEW_POINTS
+    return MODEL_OUTPUT if isinstance(error, ValueError) else INFERENCE
 
 
 def check_pixel_count(width: int, height: int, limit: int) -> None:
@@ -86,8 +97,8 @@ class IntrinsicsSource:
         self._lens: Distortion | None = None
         self._lens_error = ""
 
-    def update(self, k: Sequence[float], width: int, height: int, distortion_model: str = "",
-               d: Sequence[float] = (), p: Sequence[float] = ()) -> str | None:
+    def update(self, k: Sequence[float], width: int, height: int, fallback: FallbackIntrinsics,
+               distortion_model: str = "", d: Sequence[float] = (), p: Sequence[float] = ()) -> str | None:
         """Store a camera_info; returns a message to log once when it is uncalibrated (K[0] == 0)."""
         info = CameraInfo(tuple(float(v) for v in k), int(width), int(height), str(distortion_model),
                           tuple(float(v) for v in d), tuple(float(v) for v in p))
@@ -100,8 +111,11 @@ class IntrinsicsSource:
         if self.latest.calibrated or self._told_uncalibrated:
             return None
         self._told_uncalibrated = True
-        return (f"camera_info on {self.topic} has K[0] == 0: the camera is uncalibrated; using the fx, fy, cx, cy "
-                "parameters instead (calibrate the camera for better estimates)")
+        if fallback.is_set:
+            return (f"camera_info on {self.topic} has K[0] == 0: the camera is uncalibrated; using the fx, fy, cx, "
+                    "cy parameters instead (calibrate the camera for better estimates)")
+        return (f"camera_info on {self.topic} has K[0] == 0: the camera is uncalibrated, and the fx, fy parameters "
+                "are not set: no output until a calibrated camera_info arrives or fx, fy, cx, cy are set")
 
     def lens(self, rectified: bool = False) -> Distortion | None:
         """The distortion to undo on images with the latest calibrated camera_info (None: pinhole input).
@@ -143,8 +157,12 @@ class IntrinsicsSource:
                 )
             intrinsics = info.rectified_intrinsics() if rectified else Intrinsics(info.k[0], info.k[4], info.k[2],
                                                                                    info.k[5])
+            matrix = "P" if rectified else "K = [fx 0 cx; 0 fy cy; 0 0 1]"
+            remedy = (f"fix the calibration that camera_info on {self.topic} carries ({matrix}, px); the fx, fy, "
+                      "cx, cy parameters apply only while camera_info is absent or has K[0] == 0")
         elif fallback.is_set:
             intrinsics = fallback.at(width, height)
+            remedy = "set the fx, fy, cx, cy parameters to the camera's calibration (px)"
         else:
             cause = "is uncalibrated (K[0] == 0)" if info is not None else "has not arrived"
             raise InputError(
@@ -153,23 +171,43 @@ class IntrinsicsSource:
                 "parameters are not set; publish a calibrated camera_info or set fx, fy, cx, cy (no output until then)",
             )
         try:
-            intrinsics.validate()
+            intrinsics.validate(remedy)
         except ValueError as exc:
             raise InputError(BAD_INTRINSICS, str(exc)) from None
+        lo, hi = (ratio * max(width, height) for ratio in FOCAL_RANGE)
+        if not (lo <= min(intrinsics.fx, intrinsics.fy) and max(intrinsics.fx, intrinsics.fy) <= hi):
+            raise InputError(
+                BAD_INTRINSICS,
+                f"focal length fx={intrinsics.fx}, fy={intrinsics.fy} px is implausible for a {width}x{height} "
+                f"image (a lens gives {lo:g} to {hi:g} px); {remedy}",
+            )
         if not (-width <= intrinsics.cx <= 2 * width and -height <= intrinsics.cy <= 2 * height):
             raise InputError(
                 BAD_INTRINSICS,
                 f"principal point cx={intrinsics.cx}, cy={intrinsics.cy} is far outside the {width}x{height} image; "
-                "check the calibration (K = [fx 0 cx; 0 fy cy; 0 0 1], pixels)",
+                f"{remedy}",
             )
         return intrinsics
 
 
 @dataclass(frozen=True)
 class StampVerdict:
-    """Outcome of the stamp check of an acceptable frame; ``new_stream`` is the reason a stream starts, or ''."""
+    """Outcome of the stamp check of an acceptable frame.
+
+    ``new_stream`` is the reason a stream starts, or ''; ``interval`` the time since the last accepted
+    frame (s), None for the first frame of a stream.
+    """
 
     new_stream: str
+    interval: float | None = None
+
+    def overlap_warning(self, exposure_time: float) -> str:
+        """A warning when frames come closer together than one exposure (s) lasts, else ''."""
+        if self.interval is None or self.interval >= exposure_time:
+            return ""
+        return (f"image stamps {self.interval * 1e3:.3f} ms apart are closer than exposure_time "
+                f"{exposure_time * 1e3:.3f} ms, which a camera cannot do: set exposure_time to the camera's shutter "
+                "time (or check the driver's stamps)")
 
 
 class StampGuard:
@@ -198,7 +236,7 @@ class StampGuard:
         if dt < 0:
             raise InputError(STAMP_BACK, f"image stamp {stamp:.9f} s is {-dt * 1e3:.3f} ms older than the previous "
                              "image's; dropped as out of order")
-        return StampVerdict("")
+        return StampVerdict("", dt)
 
     def accept(self, stamp: float) -> None:
         self.last = stamp
@@ -206,4 +244,5 @@ class StampGuard:
 
 __all__ = [
     "REASONS", "CameraInfo", "InputError", "IntrinsicsSource", "StampGuard", "StampVerdict", "check_pixel_count",
+    "failure_reason",
 ]

@@ -101,6 +101,7 @@ class InferenceWorker:
         self._last_pushed: Submission | None = None  # the frame that entered the ring buffer last
         self._newest_index = -1
         self._stop = False
+        self._in_sink = 0  # sink calls in progress
         self._last_arrival = clock()
         self._pipeline = threading.Lock()  # guards the VisualImu ring buffer and config
         self._stream_open = False  # frames pushed since the last finish/reset
@@ -115,7 +116,11 @@ class InferenceWorker:
             thread.start()
 
     def stop(self, timeout: float = 5.0) -> None:
-        """Stop the threads (inferences in progress finish first); pending frames are discarded."""
+        """Stop the threads (inferences in progress finish first); pending frames are discarded.
+
+        From this call on no result reaches the sink: once it returns (or ``timeout`` s have passed) the
+        sink's publishers may go. A result handed over when it was called is waited for.
+        """
         with self._cond:
             self._stop = True
             self._cond.notify_all()
@@ -123,6 +128,9 @@ class InferenceWorker:
         for thread in self.threads:
             if thread.is_alive():
                 thread.join(max(deadline - time.monotonic(), 0.0))
+        with self._cond:
+            while self._in_sink and self._cond.wait(max(deadline - time.monotonic(), 0.0)):
+                pass
 
     def submit(self, submission: Submission) -> None:
         """Queue a prepared frame (O(1), never blocks on inference); supersedes a frame still waiting."""
@@ -145,16 +153,18 @@ class InferenceWorker:
     def apply_config(self, config: PipelineConfig) -> None:
         """Swap the estimator's settings between two ring-buffer steps.
 
-        A change of ``disambiguation`` or ``estimator`` starts a new stream (the buffer was filled under the
-        old mode's rules), which loses the estimate of a frame still waiting for its next neighbour.
+        A change of ``disambiguation`` or ``estimator`` ends the stream first (the buffer was filled under
+        the old mode's rules): a frame still waiting for its next neighbour is resolved against its previous
+        one, as at any stream end, and published before the change.
         """
         with self._pipeline:
             old = self.vimu.config
             changed = (config.disambiguation, config.estimator) != (old.disambiguation, old.estimator)
             if changed and self._stream_open:
-                self.vimu.reset()
-                self._stream_open = False
+                paired = self._pair(self._finish_locked())
                 self._by_index.clear()
+                if paired:
+                    self._call(self.sink.estimates, paired)
             self.vimu.config = config
 
     @property
@@ -295,14 +305,21 @@ class InferenceWorker:
                 results += self._finish_locked()
             index = submission.frame.index
             self._by_index[index] = submission
-            results += self.vimu.push_frame(submission.frame)
+            try:
+                results += self.vimu.push_frame(submission.frame)
+            except Exception as exc:  # an estimator error must not stop the worker, which holds the pushing role
+                self.vimu.reset()
+                self._stream_open = False
+                self._by_index.clear()
+                self._call(self.sink.failed, submission, exc)
+                return
             self._stream_open = True
             self.stats.pushed += 1
             paired = self._pair(results)
             for old in [i for i in self._by_index if i < index - 2]:
                 del self._by_index[old]
-        if paired:
-            self._call(self.sink.estimates, paired)
+            if paired:  # under the lock, so estimates of a stream ended by apply_config keep their order
+                self._call(self.sink.estimates, paired)
 
     def _finish_idle(self) -> None:
         """No frame for max_frame_gap: resolve the stream's last frame and start afresh."""
@@ -316,7 +333,12 @@ class InferenceWorker:
             self._call(self.sink.estimates, paired)
 
     def _finish_locked(self) -> list[Estimate]:
-        results = self.vimu.finish()
+        try:
+            results = self.vimu.finish()
+        except Exception:  # as in _push; the frame it would have resolved has no estimate
+            LOG.exception("blur_imu_ros: the estimator failed on the last frame of a stream")
+            self.vimu.reset()
+            results = []
         self._stream_open = False
         return results
 
@@ -324,10 +346,19 @@ class InferenceWorker:
         return [(est, self._by_index[est.frame_index]) for est in results]
 
     def _call(self, method: Callable[..., None], *args: object) -> None:
+        """Hand a result to the sink, unless the worker is stopping (then it is dropped)."""
+        with self._cond:
+            if self._stop:
+                return
+            self._in_sink += 1
         try:
             method(*args)
-        except Exception:  # a failing sink (e.g. publishing during shutdown) must not stop the worker
+        except Exception:  # a failing sink must not stop the worker
             LOG.exception("blur_imu_ros: error while handing a result to the node")
+        finally:
+            with self._cond:
+                self._in_sink -= 1
+                self._cond.notify_all()
 
 
 __all__ = ["InferenceWorker", "Submission", "WorkerSink", "WorkerStats"]
