@@ -41,6 +41,7 @@ from .solver import motion_field_design, motion_field_matrix
 # Median length of a 2-D Gaussian residual in units of its per-component sigma is sqrt(2 ln 2); 1-D: 0.6745.
 _MEDIAN_TO_SIGMA = 1.0 / math.sqrt(2.0 * math.log(2.0))
 MIN_TRACKS = 6
+TWIST_MODELS = ("constant", "linear")
 _PINNED = 1e12  # prior precision that holds a component at 0 (the rotation-only model's translation)
 
 
@@ -52,10 +53,16 @@ class FusedConfig:
     min_track_sigma / min_blur_sigma: floors of the families' sigmas (px of their images).
     max_iterations / tolerance: Gauss-Newton steps and the step size (m/s, rad/s) that ends them.
     linear_prior / angular_prior: standard deviations (m/s, rad/s) of a zero-mean prior on v and w; 0 = none.
+    twist_model: "constant" (the twist's rate held at zero in the solve) or "linear" (solved with the rate
+        priors). Measured with the shipped network (w RMSE / zero velocity, frames estimator): similar on
+        the rendered validation sequences and the demo bag, better with "linear" on 20 ms violent sequences
+        (0.04-0.08 vs 0.05-0.16), worse on 30 ms rotation sequences (0.03-0.04 vs 0.01-0.04); and with one
+        neighbour "linear" hands the velocity at the frame to the blur alone (the tracks only see its
+        average over the interval), which a network that misreads blur length gets wrong. Default constant.
     linear_acceleration_prior / angular_acceleration_prior: standard deviations (m/s^2, rad/s^2) of a
-        zero-mean prior on the twist's rate, which one neighbour alone cannot measure (a hand-held or
-        drone camera turning at 8 rad/s and 2 Hz reaches 100 rad/s^2); 0 holds the twist constant over the
-        window.
+        zero-mean prior on the twist's rate, which one neighbour alone cannot measure; the covariance always
+        includes it (so a one-neighbour estimate, the average over its interval, reports the spread of the
+        velocity at the frame); 0 holds the rate at zero.
     blur_length_weight / blur_orientation_weight: factors on the information of the blur's length (along
         each pixel's blur) and orientation (across it) families; a network's errors are correlated over the
         frame, so its N pixels carry less than N independent measurements would. 0 leaves a family out.
@@ -73,10 +80,11 @@ class FusedConfig:
     tolerance: float = 1e-5
     linear_prior: float = 0.0
     angular_prior: float = 0.0
-    linear_acceleration_prior: float = 10.0
-    angular_acceleration_prior: float = 50.0
-    blur_length_weight: float = 0.1
-    blur_orientation_weight: float = 0.1
+    twist_model: str = "constant"
+    linear_acceleration_prior: float = 5.0
+    angular_acceleration_prior: float = 20.0
+    blur_length_weight: float = 0.01
+    blur_orientation_weight: float = 0.01
     log_depth_sigma: float = 0.02
 
     def validate(self) -> None:
@@ -87,6 +95,7 @@ class FusedConfig:
             (self.max_iterations >= 1 and self.tolerance > 0, "max_iterations must be >= 1, tolerance > 0"),
             (self.linear_prior >= 0 and self.angular_prior >= 0, "priors must be >= 0 (0 = no prior)"),
             (self.log_depth_sigma > 0, "log_depth_sigma must be > 0"),
+            (self.twist_model in TWIST_MODELS, f"twist_model must be one of {TWIST_MODELS}"),
         ]
         for ok, message in checks:
             if not ok:
@@ -367,6 +376,12 @@ def _robust_cost(terms: list, xi: np.ndarray, sigma: float, cfg: FusedConfig) ->
     return float(np.sum(c2 * np.log1p(np.where(np.isfinite(u2), u2, 1e6) / c2)))
 
 
+def _covariance(normal: np.ndarray, prior: np.ndarray, spread: np.ndarray) -> np.ndarray:
+    """(6,6) covariance of the twist from a normal matrix solved with ``prior``, the rate's prior replaced by
+    ``spread`` (a constant-twist solve still reports what a twist changing over the window leaves open)."""
+    return _inverse(normal - np.diag(prior) + np.diag(spread))[:6, :6]
+
+
 def _inverse(normal: np.ndarray) -> np.ndarray:
     """Covariance from a normal matrix; ValueError when it is (nearly) singular."""
     scale = 1.0 / np.sqrt(np.diag(normal))
@@ -399,11 +414,12 @@ def solve_fused(
         raise ValueError(f"only {n_tracks} inter-frame correspondences with a valid depth (need >= {MIN_TRACKS})")
     velocity = [1.0 / sd**2 if sd else 0.0 for sd in (cfg.linear_prior, cfg.angular_prior)]
     rate = [1.0 / sd**2 if sd else _PINNED for sd in (cfg.linear_acceleration_prior, cfg.angular_acceleration_prior)]
-    prior = np.repeat(velocity + rate, 3)
+    spread = np.repeat(velocity + rate, 3)  # the covariance's prior: the rate free within its prior
+    prior = spread if cfg.twist_model == "linear" else np.repeat([*velocity, _PINNED, _PINNED], 3)
     start = np.concatenate([np.zeros(3), _kabsch_rotation(terms), np.zeros(6)])
     xi, normal, (track_sigma,), steps = _gauss_newton([(terms, cfg.min_track_sigma, 1.0)], start, prior, cfg,
                                                       cfg.min_track_sigma)  # fmt: skip
-    covariance = _inverse(normal)[:6, :6]
+    covariance = _covariance(normal, prior, spread)
     # Model selection: a rotation alone (v pinned at 0) unless translation lowers the robust cost by more
     # than its three parameters' BIC penalty; a rotating camera's tracks otherwise trade t_x / w_y noise.
     pinned = prior + np.repeat([_PINNED, 0.0, _PINNED, 0.0], 3)
@@ -428,7 +444,7 @@ def solve_fused(
         xi, normal, _, more = _gauss_newton(families, xi, prior, cfg, None)
         steps += more
         if translation:
-            covariance = _inverse(normal)[:6, :6]
+            covariance = _covariance(normal, prior, spread)
     return FusedFit(
         linear=xi[0:3].copy(),
         angular=xi[3:6].copy(),

@@ -184,11 +184,12 @@ def test_covariance_grows_as_neighbours_drop_out(sequence):
     def angular_variance(estimates) -> dict[int, float]:
         return {e.frame_index: float(np.trace(e.covariance[3:, 3:])) for e in estimates}
 
-    two = angular_variance(run(sequence)[0])
-    one = angular_variance(run(sequence, disambiguation="previous_only")[0])  # the previous frame alone
-    blur = angular_variance(run(sequence, estimator="blur")[0])
+    # frames alone: an exact (oracle) blur term would itself pin the velocity at the frame
+    two = angular_variance(run(sequence, estimator="frames")[0])
+    one = angular_variance(run(sequence, estimator="frames", disambiguation="previous_only")[0])  # previous only
     for k in range(1, 7):
-        assert two[k] < one[k] < blur[k]
+        # one interval shows the average over it, not the velocity at the frame: the rate prior's spread
+        assert 10 * two[k] < one[k]
 
 
 def test_a_frame_skipped_by_the_drop_policy_still_serves_as_a_neighbour(sequence):
