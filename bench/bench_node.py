@@ -1,7 +1,7 @@
 """Benchmark of the running node: sustained output rate, latency, CPU and memory at 30/60/120 Hz input.
 
     PYTHONPATH=. nice -n 10 .venv/bin/python bench/bench_node.py [--model M.onnx] [--rates 30 60 120]
-        [--frames 600] [--disambiguation three_frame] [--num-threads 1] [--workers 2]
+        [--frames 600] [--disambiguation three_frame] [--estimator E] [--num-threads 1] [--workers 2]
 
 For each rate a fresh node process (``python -m blur_imu_ros.ros.node``, default parameters, sensor-data QoS)
 receives 640x480 rgb8 images and camera_info from a publisher process over DDS on this machine; this process
@@ -122,7 +122,8 @@ def run_rate(args: argparse.Namespace, rate: float, log_dir: str) -> dict[str, f
 
     env = ros_env(log_dir)
     node_cmd = [sys.executable, "-m", "blur_imu_ros.ros.node", "--ros-args", "-p", f"model_path:={args.model}",
-                "-p", f"disambiguation:={args.disambiguation}", "-p", f"num_threads:={args.num_threads}",
+                "-p", f"disambiguation:={args.disambiguation}", "-p", f"estimator:={args.estimator}",
+                "-p", f"num_threads:={args.num_threads}",
                 "-p", f"inference_workers:={args.workers}", "-p", f"qos_reliability:={args.qos}"]
     node = subprocess.Popen(node_cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     node_out = Lines(node)
@@ -209,6 +210,8 @@ def main() -> None:
     from blur_imu_ros.ros.parameters import defaults
 
     node_defaults = defaults()
+    parser.add_argument("--estimator", default=node_defaults["estimator"], choices=["fused", "blur", "frames"],
+                        help="the node's estimator (default: the node's)")
     parser.add_argument("--num-threads", type=int, default=node_defaults["num_threads"],
                         help="onnxruntime threads per inference thread of the node (default: the node's)")
     parser.add_argument("--workers", type=int, default=node_defaults["inference_workers"],
@@ -223,6 +226,7 @@ def main() -> None:
     if not Path(args.model).is_file():
         raise SystemExit(f"model {args.model} not found; pass --model")
     print(f"model {args.model}, {WIDTH}x{HEIGHT} rgb8, {args.frames} frames per rate, {args.disambiguation}, "
+          f"estimator {args.estimator}, "
           f"num_threads {args.num_threads} x {args.workers} workers, {args.qos} QoS, {os.cpu_count()} CPUs, "
           f"load {os.getloadavg()[0]:.1f}")
     with tempfile.TemporaryDirectory(prefix="bench_node_log_") as log_dir:

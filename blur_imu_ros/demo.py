@@ -29,6 +29,7 @@ import numpy as np
 
 from .bagio import CAMERA_INFO_TYPES, IMAGE_TYPES, BagError, InputBag, stamp_seconds
 from .evaluation import Evaluation, GroundTruthCollector, evaluate
+from .replay import node_settings
 from .report import error_table, write_report
 
 PROG = "blur-imu-demo"
@@ -221,7 +222,9 @@ def run_demo(bag: Path, report: Path, rate: float = 1.0, params: Path | None = N
     rec = load_recording(bag)
     print(f"{PROG}: {bag}: {rec.frames} frames on {rec.image_topic}, exposure {rec.exposure_time * 1e3:.1f} ms; "
           f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}", flush=True)
-    cmd = node_command(rec, params or installed_params())
+    params = params or installed_params()
+    estimator = node_settings(params).config.estimator
+    cmd = node_command(rec, params)
     log_path = report / "node.log"
     with log_path.open("w") as log:
         node = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
@@ -261,13 +264,14 @@ def run_demo(bag: Path, report: Path, rate: float = 1.0, params: Path | None = N
         "estimates_out": int(stamps.size),
         "fps": stamps.size / seconds,
         "exposure_time": rec.exposure_time,
+        "estimator": estimator,
         "timing": {"wall_s": seconds, "rate_factor": rate},
         "transport": "DDS (node subprocess, ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST)",
         **(evaluation or Evaluation(None, None)).metrics(),
     }
     written = write_report(report, metrics, stamps, angular, linear, evaluation)
     print(f"\n{PROG}: {frames} frames played in {seconds:.1f} s, {stamps.size} estimates received "
-          f"({stamps.size / seconds:.1f} /s); error against the bag's ground truth:\n")
+          f"({stamps.size / seconds:.1f} /s); estimator {estimator}; error against the bag's ground truth:\n")
     print(error_table(metrics))
     print(f"\nreport: {report.resolve()} ({', '.join(p.name for p in written)})")
     return 0

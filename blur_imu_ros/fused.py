@@ -66,6 +66,10 @@ class FusedConfig:
     blur_length_weight / blur_orientation_weight: factors on the information of the blur's length (along
         each pixel's blur) and orientation (across it) families; a network's errors are correlated over the
         frame, so its N pixels carry less than N independent measurements would. 0 leaves a family out.
+    covariance_scale: factor on the fit's covariance: the tracks' errors are not independent (a smeared
+        corner errs along the blur on both sides of the window). Calibrated with blur-imu-validate (12 x 20
+        development frames, shipped network): the factor brings the RMS of error / reported stddev from
+        1.5-3.0 to about 1.
     log_depth_sigma: standard deviation of the depth map's log depth at the tracked points. Measured on the
         rendered validation sequences, the demo bag and 30 ms sweep sequences, the frames estimator's w error
         grows as the depths are freed (0.02: w/zero 0.07-0.23; 0.1: 0.06-0.24; 0.25: 0.07-0.38), even with
@@ -80,12 +84,13 @@ class FusedConfig:
     tolerance: float = 1e-5
     linear_prior: float = 0.0
     angular_prior: float = 0.0
-    twist_model: str = "constant"
+    twist_model: str = "linear"
     linear_acceleration_prior: float = 5.0
     angular_acceleration_prior: float = 20.0
     blur_length_weight: float = 0.01
     blur_orientation_weight: float = 0.01
     log_depth_sigma: float = 0.02
+    covariance_scale: float = 6.8
 
     def validate(self) -> None:
         """Raise ValueError naming the bad setting."""
@@ -94,7 +99,7 @@ class FusedConfig:
             (self.min_track_sigma > 0 and self.min_blur_sigma > 0, "sigma floors must be > 0 px"),
             (self.max_iterations >= 1 and self.tolerance > 0, "max_iterations must be >= 1, tolerance > 0"),
             (self.linear_prior >= 0 and self.angular_prior >= 0, "priors must be >= 0 (0 = no prior)"),
-            (self.log_depth_sigma > 0, "log_depth_sigma must be > 0"),
+            (self.log_depth_sigma > 0 and self.covariance_scale > 0, "log_depth_sigma, covariance_scale must be > 0"),
             (self.twist_model in TWIST_MODELS, f"twist_model must be one of {TWIST_MODELS}"),
         ]
         for ok, message in checks:
@@ -415,7 +420,10 @@ def solve_fused(
     velocity = [1.0 / sd**2 if sd else 0.0 for sd in (cfg.linear_prior, cfg.angular_prior)]
     rate = [1.0 / sd**2 if sd else _PINNED for sd in (cfg.linear_acceleration_prior, cfg.angular_acceleration_prior)]
     spread = np.repeat(velocity + rate, 3)  # the covariance's prior: the rate free within its prior
-    prior = spread if cfg.twist_model == "linear" else np.repeat([*velocity, _PINNED, _PINNED], 3)
+    # the rate is solved for only where neighbours on both sides of the frame measure it
+    both_sides = any((t.dt < 0).any() for t in terms) and any((t.dt > 0).any() for t in terms)
+    solve_rate = cfg.twist_model == "linear" and both_sides
+    prior = spread if solve_rate else np.repeat([*velocity, _PINNED, _PINNED], 3)
     start = np.concatenate([np.zeros(3), _kabsch_rotation(terms), np.zeros(6)])
     xi, normal, (track_sigma,), steps = _gauss_newton([(terms, cfg.min_track_sigma, 1.0)], start, prior, cfg,
                                                       cfg.min_track_sigma)  # fmt: skip
@@ -445,6 +453,7 @@ def solve_fused(
         steps += more
         if translation:
             covariance = _covariance(normal, prior, spread)
+    covariance = covariance * cfg.covariance_scale
     return FusedFit(
         linear=xi[0:3].copy(),
         angular=xi[3:6].copy(),

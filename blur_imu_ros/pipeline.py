@@ -193,6 +193,7 @@ class Frame:
     depth: np.ndarray | None = None  # (H,W) measured depth at network input resolution (m, NaN = none)
     motion: FrameMotion | None = None
     registration: Registration | None = None  # from the previous frame of the stream into this one
+    registration_s: float = 0.0  # s spent registering it to the previous frame
     readout_time: float = 0.0  # s, rolling-shutter readout of the raw image (0: global shutter)
     row_offsets: np.ndarray | None = None  # (H,) s, mid-exposure of each network-input row minus mid_stamp
 
@@ -405,7 +406,10 @@ class VisualImu:
                 self.stats.last_reset_reason = reason
                 out += self.finish()
         if self._buffer and self.config.estimator != "blur" and self.config.disambiguation != "none":
-            frame.registration = register(self._buffer[-1].track_gray, frame.track_gray)
+            t0 = time.perf_counter()
+            frame.registration = register(self._buffer[-1].track_gray, frame.track_gray, None,
+                                          self._predicted_homography(self._buffer[-1], frame))
+            frame.registration_s = time.perf_counter() - t0
             if not frame.registration.ok:
                 self.stats.registration_failures += 1
                 self.stats.last_registration_failure = frame.registration.reason
@@ -418,6 +422,16 @@ class VisualImu:
             previous = self._buffer[-2] if len(self._buffer) >= 2 else None
             out += self._resolve(frame, previous, None)
         return out
+
+    def _predicted_homography(self, before: Frame, after: Frame) -> np.ndarray | None:
+        """Where ``after`` should see ``before``'s pixels if the camera kept turning as last estimated:
+        K R^T K^-1 with R = exp(w dt) (pixels of the network input), or None without an estimate yet."""
+        if self._resolver.last_velocity is None:
+            return None
+        k = before.intrinsics
+        kmat = np.array([[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]])
+        rot = cv2.Rodrigues(self._resolver.last_velocity[3:] * (after.mid_stamp - before.mid_stamp))[0]
+        return kmat @ rot.T @ np.linalg.inv(kmat)
 
     def finish(self) -> list[Estimate]:
         """End of a stream: resolve the last frame against its previous one; clear the buffer."""

@@ -28,6 +28,7 @@ class TrackerConfig:
         lk_window * 2**lk_levels / 2 px is found).
     max_fb_error: forward-backward round-trip error above which a track is dropped (px).
     min_tracks: fewer good tracks than this make the registration a failure.
+    outlier_px: epipolar distance (px) beyond which register() drops a track as no rigid motion's.
     """
 
     max_corners: int = 150
@@ -38,6 +39,7 @@ class TrackerConfig:
     lk_levels: int = 4
     max_fb_error: float = 1.0
     min_tracks: int = 12
+    outlier_px: float = 1.5
 
     def validate(self) -> None:
         """Raise ValueError naming the bad setting."""
@@ -46,7 +48,7 @@ class TrackerConfig:
             (0 < self.corner_quality < 1, "corner_quality must be in (0, 1)"),
             (self.corner_distance > 0 and self.corner_block >= 3, "corner_distance must be > 0, corner_block >= 3"),
             (self.lk_window >= 5 and self.lk_levels >= 0, "lk_window must be >= 5 px and lk_levels >= 0"),
-            (self.max_fb_error > 0, "max_fb_error must be > 0 px"),
+            (self.max_fb_error > 0 and self.outlier_px > 0, "max_fb_error and outlier_px must be > 0 px"),
             (self.min_tracks >= 3, "min_tracks must be >= 3"),
         ]
         for ok, message in checks:
@@ -72,10 +74,14 @@ class Registration:
         return Registration(self.points_b, self.points_a, self.ok, self.reason)
 
 
-def track_corners(gray_a: np.ndarray, gray_b: np.ndarray, config: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
+def track_corners(
+    gray_a: np.ndarray, gray_b: np.ndarray, config: TrackerConfig, predicted: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Corners of a and where they are in b, (N,2) float32 px each, forward-backward checked.
 
-    gray_a, gray_b: uint8 gray images of one size.
+    gray_a, gray_b: uint8 gray images of one size. predicted: optional 3x3 homography that maps a's pixels to
+    where b is expected to see them (e.g. the rotation of the last velocity estimate): LK starts there, which
+    keeps large motions and rolls (patches rotated by tenths of a radian) within its reach.
     """
     if gray_a.shape != gray_b.shape or gray_a.dtype != np.uint8 or gray_b.dtype != np.uint8 or gray_a.ndim != 2:
         raise ValueError(
@@ -89,8 +95,14 @@ def track_corners(gray_a: np.ndarray, gray_b: np.ndarray, config: TrackerConfig)
         return empty, empty
     lk = dict(winSize=(config.lk_window, config.lk_window), maxLevel=config.lk_levels,
               criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))  # fmt: skip
-    p_b, status, _ = cv2.calcOpticalFlowPyrLK(gray_a, gray_b, corners, None, **lk)
-    p_back, status_back, _ = cv2.calcOpticalFlowPyrLK(gray_b, gray_a, p_b, None, **lk)
+    if predicted is None:
+        p_b, status, _ = cv2.calcOpticalFlowPyrLK(gray_a, gray_b, corners, None, **lk)
+    else:
+        guess = cv2.perspectiveTransform(corners.astype(np.float32), predicted.astype(np.float64)).astype(np.float32)
+        p_b, status, _ = cv2.calcOpticalFlowPyrLK(gray_a, gray_b, corners, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+                                                  **lk)  # fmt: skip
+    p_back, status_back, _ = cv2.calcOpticalFlowPyrLK(gray_b, gray_a, p_b, corners.copy(),
+                                                      flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)  # fmt: skip
     h, w = gray_a.shape
     fb = np.linalg.norm((p_back - corners).reshape(-1, 2), axis=1)
     pb = p_b.reshape(-1, 2)
@@ -99,10 +111,24 @@ def track_corners(gray_a: np.ndarray, gray_b: np.ndarray, config: TrackerConfig)
     return corners.reshape(-1, 2)[good], pb[good]
 
 
-def register(gray_a: np.ndarray, gray_b: np.ndarray, config: TrackerConfig | None = None) -> Registration:
-    """Register frame a to frame b (uint8 gray, one size): their corresponding pixels, or a failure and why."""
+def register(
+    gray_a: np.ndarray, gray_b: np.ndarray, config: TrackerConfig | None = None, predicted: np.ndarray | None = None
+) -> Registration:
+    """Register frame a to frame b (uint8 gray, one size): their corresponding pixels, or a failure and why.
+
+    predicted: optional 3x3 homography a -> b that LK starts from (track_corners). Tracks that no rigid motion
+    explains (the epipolar geometry of MAGSAC++, ``outlier_px``) are dropped.
+    """
     cfg = config or TrackerConfig()
-    p_a, p_b = track_corners(gray_a, gray_b, cfg)
+    p_a, p_b = track_corners(gray_a, gray_b, cfg, predicted)
+    if len(p_a) >= 8:
+        try:
+            _, mask = cv2.findFundamentalMat(p_a, p_b, cv2.USAC_MAGSAC, cfg.outlier_px, 0.999)
+        except cv2.error:  # degenerate tracks (a camera at rest: every point where it was): nothing to reject
+            mask = None
+        if mask is not None:
+            keep = mask.ravel().astype(bool)
+            p_a, p_b = p_a[keep], p_b[keep]
     n = len(p_a)
     ok = n >= cfg.min_tracks
     reason = "" if ok else f"{n} good tracks < {cfg.min_tracks} (texture-poor or heavily blurred frames)"

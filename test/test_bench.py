@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from node_harness import INTRINSICS, KnownMotionModel, texture
 
-from blur_imu_ros.bench.accuracy import SweepPoint, crossover, score
+from blur_imu_ros.bench.accuracy import SweepPoint, crossover, score, sweep_table
 from blur_imu_ros.bench.cli import build_parser, settings_from
 from blur_imu_ros.bench.methods import MethodRun, oracle_run, vo_run
 from blur_imu_ros.bench.recordings import BagImage, Recording, load_bag, rendered_recording
@@ -50,14 +50,18 @@ def test_scores_pool_several_recordings():
     np.testing.assert_allclose(s.angular.rmse, [np.sqrt(3 / 6), 0.0, np.sqrt(12 / 6)])
 
 
-def test_crossover_names_the_first_exposure_where_the_model_is_ahead():
-    def point(ms: float, vo: float, model: float) -> SweepPoint:
-        return SweepPoint(ms * 1e-3, ms, vo, 0, model, 0.01, 20)
+def test_crossover_names_the_first_exposure_where_an_estimator_is_ahead():
+    def point(ms: float, vo: float, fused: float, frames: float = 0.2) -> SweepPoint:
+        return SweepPoint(ms * 1e-3, ms, vo, 0, {"fused": fused, "frames": frames, "blur": 0.9}, 0.01, 20)
 
-    assert "overtakes VO at 10 ms" in crossover([point(2, 0.1, 0.3), point(10, 0.5, 0.3), point(30, 1.5, 0.4)])
-    assert "changes again" in crossover([point(2, 0.1, 0.3), point(10, 0.5, 0.3), point(30, 0.1, 0.4)])
-    assert crossover([point(2, 0.1, 0.3)]).startswith("VO is ahead")
-    assert crossover([point(2, 0.1, float("nan"))]).startswith("no model")
+    rising = [point(2, 0.1, 0.3), point(10, 0.5, 0.3), point(30, 1.5, 0.4)]
+    assert "'fused' overtakes VO at 10 ms" in crossover(rising, "fused", "vo")
+    assert "changes again" in crossover([point(2, 0.1, 0.3), point(10, 0.5, 0.3), point(30, 0.1, 0.4)], "fused", "vo")
+    assert crossover([point(2, 0.1, 0.3)], "fused", "vo").startswith("VO is ahead")
+    assert crossover([point(2, 0.1, 0.1, frames=0.2)], "fused", "frames").startswith("'fused' is ahead of 'frames'")
+    assert crossover([point(2, 0.1, float("nan"))], "fused", "vo").startswith("no model")
+    rows = [line.strip("|").split("|") for line in sweep_table(rising).splitlines()[2:]]
+    assert [r[-1].strip() for r in rows] == ["VO", "frames", "frames"]  # the best of VO and the three estimators
 
 
 def test_a_recorded_bag_loads_with_exact_stamps_and_its_oracle():

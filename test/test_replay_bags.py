@@ -87,9 +87,32 @@ SHIPPED_BOUNDS: dict[str, Bounds] = {
     # readout_time set), measured 2026-12-18: omega ratio 0.881 and 0.926, sign accuracy 0.917 both
     "distorted": Bounds(omega_ratio_max=0.98, sign_accuracy_min=0.8),
     "rolling_shutter": Bounds(omega_ratio_max=1.03, sign_accuracy_min=0.8),
+    # the RGB-D recording (mixed motion), measured 2026-12-18: omega ratio 0.895, v ratio 1.30, sign 0.917
+    "rgbd": Bounds(omega_ratio_max=1.0, sign_accuracy_min=0.8, linear_ratio_max=1.4),
 }
-# Until then, by motion preset: clearly better than standing still and than a coin in the motion that
-# dominates (an untrained network measures ratios 0.98-1.02 and sign accuracies 0.5-0.6 on these bags).
+# The default estimator (fused: the registrations to the neighbouring frames with the network's depth, plus
+# the blur) on the same bags with the shipped network, measured 2026-12-18: rotation family omega ratio
+# 0.035 (through the lens 0.035, rolling shutter with its readout_time 0.058), rgbd (mixed motion) 0.089
+# with v ratio 0.50, translation omega ratio 2.70 (0.11-0.22 rad/s RMS where the truth is near zero: the
+# network's depth mis-scales the translation's flow, the rotation absorbs it) with v ratio 0.87; sign
+# accuracy 1.0 everywhere. Bounds = measured x 1.5 + 0.02 (ratios), 0.9 (sign). The rolling-shutter bag's
+# v (0.10-0.26 m/s where the truth is 0.01) is not bounded: the translation model absorbs a misfit there.
+_FUSED_ROTATION = Bounds(omega_ratio_max=0.075, sign_accuracy_min=0.9)
+FUSED_BOUNDS: dict[str, Bounds] = {
+    "rotation": _FUSED_ROTATION,
+    "rotation_compressed": _FUSED_ROTATION,
+    "rotation_mono8": _FUSED_ROTATION,
+    "rotation_mono8.bag": _FUSED_ROTATION,
+    "rotation_mono8_mcap": _FUSED_ROTATION,
+    "distorted": _FUSED_ROTATION,
+    "rolling_shutter": Bounds(omega_ratio_max=0.11, sign_accuracy_min=0.9),
+    "rgbd": Bounds(omega_ratio_max=0.15, sign_accuracy_min=0.9, linear_ratio_max=0.76),
+    "translation": Bounds(omega_ratio_max=4.07, sign_accuracy_min=0.9, linear_ratio_max=1.33),
+    "static": Bounds(omega_ratio_max=None, sign_accuracy_min=None),
+}
+# Blur estimator bounds not measured on a bag yet, by motion preset: clearly better than standing still and
+# than a coin in the motion that dominates (an untrained network measures ratios 0.98-1.02 and sign
+# accuracies 0.5-0.6 on these bags).
 SHIPPED_DEFAULTS: dict[str, Bounds] = {
     "rotation": Bounds(omega_ratio_max=0.8, sign_accuracy_min=0.6),
     "mixed": Bounds(omega_ratio_max=0.8, sign_accuracy_min=0.6),
@@ -134,8 +157,9 @@ class GroundTruthOracle:
         return flow.astype(np.float32), self.depth.copy()
 
 
-def replay_bag(bag: Path, model, tmp: Path, name: str) -> tuple[dict, Path]:
-    """Replay with the default parameters, and the recording's rolling-shutter readout_time where it has one."""
+def replay_bag(bag: Path, model, tmp: Path, name: str, estimator: str | None = None) -> tuple[dict, Path]:
+    """Replay with the default parameters (estimator: None = the default), and the recording's rolling-shutter
+    readout_time where it has one."""
     seq = sequence_of(bag)
     topics = seq["topics"]
     out = tmp / f"{name}.csv"
@@ -146,7 +170,7 @@ def replay_bag(bag: Path, model, tmp: Path, name: str) -> tuple[dict, Path]:
         params = tmp / f"{name}_params.yaml"
         params.write_text(yaml.safe_dump(data))
     result = replay(ReplayOptions(
-        input=bag, image_topic=topics["image"], csv=out, progress=False, params=params,
+        input=bag, image_topic=topics["image"], csv=out, progress=False, params=params, estimator=estimator,
         gt_imu_topic=topics["ground_truth_imu"], gt_twist_topic=topics["ground_truth_twist"],
     ), model=model)
     assert result.status == "complete", result.error
@@ -175,7 +199,8 @@ def check_bounds(metrics: dict, bounds: Bounds, bag: Path) -> None:
 @pytest.mark.skipif(not BAGS, reason="no recorded bags in test/data (run test/data/make_bags.sh)")
 @pytest.mark.parametrize("bag", BAGS, ids=BAG_IDS)
 def test_oracle_network_recovers_the_ground_truth_through_the_replay(bag: Path, tmp_path: Path) -> None:
-    metrics, _ = replay_bag(bag, GroundTruthOracle(bag), tmp_path, "oracle")
+    # the blur estimator: the oracle's flow is the motion field of the true motion, so the blur solve returns it
+    metrics, _ = replay_bag(bag, GroundTruthOracle(bag), tmp_path, "oracle", estimator="blur")
     check_bounds(metrics, ORACLE_BOUNDS.get(bag.name, ORACLE_DEFAULT), bag)
 
 
@@ -183,12 +208,42 @@ def test_oracle_network_recovers_the_ground_truth_through_the_replay(bag: Path, 
 @pytest.mark.skipif(not default_model_path().is_file(), reason="the shipped model models/blur_imu_unet.onnx is absent")
 @pytest.mark.parametrize("bag", BAGS, ids=BAG_IDS)
 def test_shipped_model_accuracy_on_recorded_bags(bag: Path, tmp_path: Path) -> None:
+    """The single-frame network through the blur estimator (the paper's method)."""
     preset = sequence_of(bag).get("preset")
     bounds = SHIPPED_BOUNDS.get(bag.name) or SHIPPED_DEFAULTS.get(preset)
     if bounds is None:
         pytest.skip(f"{bag.name}: no measured bounds yet, and a {preset} camera has no zero-velocity margin to beat")
-    metrics, _ = replay_bag(bag, None, tmp_path, "shipped")
+    metrics, _ = replay_bag(bag, None, tmp_path, "shipped", estimator="blur")
     check_bounds(metrics, bounds, bag)
+
+
+@pytest.mark.skipif(not BAGS, reason="no recorded bags in test/data (run test/data/make_bags.sh)")
+@pytest.mark.skipif(not default_model_path().is_file(), reason="the shipped model models/blur_imu_unet.onnx is absent")
+@pytest.mark.parametrize("bag", BAGS, ids=BAG_IDS)
+def test_default_estimator_accuracy_on_recorded_bags(bag: Path, tmp_path: Path) -> None:
+    """The default estimator (fused) with the shipped network: every bag has measured bounds."""
+    metrics, _ = replay_bag(bag, None, tmp_path, "default")
+    assert metrics["estimator"] == "fused"
+    check_bounds(metrics, FUSED_BOUNDS[bag.name], bag)
+
+
+def test_measured_depth_of_an_rgbd_bag_is_paired_with_every_frame(tmp_path: Path) -> None:
+    bag = DATA / "rgbd"
+    seq = sequence_of(bag)
+    topics = seq["topics"]
+    runs = {}
+    for depth in (None, topics["depth"]):
+        result = replay(ReplayOptions(input=bag, image_topic=topics["image"], depth_topic=depth, progress=False,
+                                      gt_imu_topic=topics["ground_truth_imu"],
+                                      gt_twist_topic=topics["ground_truth_twist"]))  # fmt: skip
+        runs[depth] = result
+    with_depth = runs[topics["depth"]].metrics
+    assert with_depth["frames_with_depth"] == with_depth["estimates_out"] == seq["num_frames"]
+    assert runs[None].metrics["frames_with_depth"] == 0
+    # the rendered depth replaces the network's: other estimates, translation still within its bound
+    linear = [np.array([r.linear for r in runs[k].rows]) for k in runs]
+    assert np.abs(linear[0] - linear[1]).max() > 1e-3
+    assert ratio(with_depth, "linear") < 0.76
 
 
 def variant_groups() -> list[list[Path]]:

@@ -171,14 +171,21 @@ def blur_length(recordings: list[Recording]) -> float:
     return float(np.median(np.concatenate(lengths)))
 
 
+def sweep_rate(exposure: float) -> float:
+    """Frame rate (Hz) of the sweep at one exposure: 30 Hz, or 15 Hz where the exposure outlasts 30 Hz's interval."""
+    return 30.0 if exposure < 0.9 / 30.0 else 15.0
+
+
 def exposure_sweep(exposures: list[float], seeds: list[int], frames: int, height: int, width: int, preset: str,
                    model: FlowDepthModel | None, config: PipelineConfig | None = None,
                    progress: Callable[[str], None] = lambda _: None) -> list[SweepPoint]:
-    """Render the same motion (seeds, preset, camera) at each exposure time and score VO, model and oracle."""
+    """Render the same motion (seeds, preset, camera) at each exposure time (at sweep_rate's frame rate) and score
+    VO, the model's three estimators and the oracle."""
     points = []
     for tau in exposures:
         progress(f"exposure {tau * 1e3:g} ms")
-        recs = [rendered_recording(seed, preset, frames, height, width, exposure_time=tau) for seed in seeds]
+        fps = sweep_rate(tau)
+        recs = [rendered_recording(seed, preset, frames, height, width, exposure_time=tau, fps=fps) for seed in seeds]
         vo = score(recs, [vo_run(r) for r in recs])
         oracle = score(recs, [oracle_run(r, config) for r in recs])
 

@@ -5,8 +5,8 @@ Sections (``--sections``, all by default):
   classical two-frame VO, zero velocity and the oracle on every recorded bag and on rendered validation
   sequences (seeds from 800000 on: never used for training);
 - sweep: the same motion rendered at several exposure times: VO vs model vs oracle on ω RMSE;
-- stages: decode / preprocess / inference / solve / disambiguation / message building, p50 and p99, at
-  640x480 rgb8;
+- stages: decode / undistort / preprocess / inference / solve / registration / resolve / message building, p50
+  and p99, at 640x480 rgb8, per estimator;
 - scaling: cost per frame against input resolution and against sample_stride;
 - dds: the node fed 640x480 rgb8 over DDS at 30, 60 and 120 Hz, and RSS over a long run
   (bench/bench_node.py's measurement);
@@ -115,7 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sequences", type=int, help="rendered validation sequences (default 4; quick 2)")
     p.add_argument("--frames", type=int, help="frames per rendered sequence (default 20; quick 4)")
     p.add_argument("--size", type=_size, help="rendered frame size HxW (default 240x320; quick 96x128)")
-    p.add_argument("--exposures", type=_floats, help="sweep exposures in ms (default 2,5,10,20,30)")
+    p.add_argument("--exposures", type=_floats, help="sweep exposures in ms (default 2,5,10,20,30,45,60)")
     p.add_argument("--sweep-seeds", type=int, help="sequences per sweep exposure (default 2; quick 1)")
     p.add_argument("--stage-frames", type=int, help="frames timed per stage measurement (default 200; quick 10)")
     p.add_argument("--dds-seconds", type=float, help="seconds per DDS rate (default 20; quick 1.5)")
@@ -210,7 +210,8 @@ def sweep_section(report: Report, s: Settings, model) -> None:
     seeds = [BENCH_FIRST_SEED + 100 + k for k in range(s.sweep_seeds)]
     h, w = s.size
     report.add("## Exposure sweep: where classical VO breaks down",
-               f"Seeds {', '.join(map(str, seeds))}, {s.frames} frames each at 30 Hz, {w}x{h}: per preset the same "
+               f"Seeds {', '.join(map(str, seeds))}, {s.frames} frames each at 30 Hz (15 Hz from 30 ms), {w}x{h}: "
+               "per preset the same "
                "motion, camera and room at every exposure. ω RMSE is the RMS of the error vector's norm (rad/s); "
                "VO frames without an estimate count as zero velocity.")
     report.data["sweep"] = {}
@@ -233,18 +234,24 @@ def stage_frames(s: Settings) -> tuple[list[np.ndarray], object]:
 
 
 def stages_section(report: Report, s: Settings, runner, frames, intrinsics) -> None:
+    from ..pipeline import ESTIMATORS, PipelineConfig
     from .stages import BENCH_LENS, resized, stage_costs, stage_table
 
-    _log("stage costs at 640x480")
     vga, k = resized(frames, intrinsics, 480, 640)
-    times = stage_costs(runner, vga, k, s.stage_frames, distortion=BENCH_LENS)
     report.add("## Stage costs per frame (640x480 rgb8)",
-               f"{times.frames} frames after {5} warm-up frames; network input "
-               f"{runner.metadata.input_height}x{runner.metadata.input_width}, {times.fps:.1f} frames/s "
-               "sequentially (the node overlaps nothing but decoding with inference). undistort: camera_info's "
-               f"lens ({BENCH_LENS.describe()}) remapped to a pinhole image (0 with input_rectified or zero D).",
-               stage_table(times))
-    report.data["stages"] = times.to_dict()
+               f"Per estimator, {s.stage_frames} frames after 5 warm-up frames; network input "
+               f"{runner.metadata.input_height}x{runner.metadata.input_width}; sequential (the node overlaps "
+               "nothing but decoding with inference). undistort: camera_info's lens "
+               f"({BENCH_LENS.describe()}) remapped to a pinhole image (0 with input_rectified or zero D). "
+               "registration + resolve is what the fused and frames estimators add to the blur estimator's "
+               "direction check.")
+    report.data["stages"] = {}
+    for estimator in ESTIMATORS:
+        _log(f"stage costs at 640x480, estimator {estimator}")
+        times = stage_costs(runner, vga, k, s.stage_frames, PipelineConfig(estimator=estimator),
+                            distortion=BENCH_LENS)  # fmt: skip
+        report.add(f"### estimator {estimator}: {times.fps:.1f} frames/s", stage_table(times))
+        report.data["stages"][estimator] = times.to_dict()
 
 
 def scaling_section(report: Report, s: Settings, runner, frames, intrinsics) -> None:
@@ -277,12 +284,16 @@ def dds_section(report: Report, s: Settings, args: argparse.Namespace, model_pat
     node = defaults()  # the node runs with its own defaults: num_threads onnxruntime threads per worker
     threads, workers = node["num_threads"], node["inference_workers"]
     frames = {r: max(2, round(r * s.dds_seconds)) for r in s.dds_rates}
-    _log(f"DDS: {', '.join(f'{frames[r]} frames at {r:g} Hz' for r in s.dds_rates)}")
-    results = node_over_dds(model_path, s.dds_rates, frames, threads, workers)
+    _log(f"DDS: {', '.join(f'{frames[r]} frames at {r:g} Hz' for r in s.dds_rates)}, estimator {node['estimator']}")
+    results = node_over_dds(model_path, s.dds_rates, frames, threads, workers, estimator=node["estimator"])
+    _log("DDS: the same rates with estimator blur")
+    blur = node_over_dds(model_path, s.dds_rates, frames, threads, workers, estimator="blur")
+    ratios = ", ".join(f"{a['rate']:g} Hz in: {a['output_hz']:.1f} vs {b['output_hz']:.1f} Hz "
+                       f"({a['output_hz'] / b['output_hz'] - 1:+.1%})" for a, b in zip(results, blur, strict=True))
     if s.dds_memory_frames > 0:
         _log(f"DDS memory run: {s.dds_memory_frames} frames at {s.dds_memory_rate:g} Hz")
         memory = node_over_dds(model_path, (s.dds_memory_rate,), {s.dds_memory_rate: s.dds_memory_frames},
-                               threads, workers)
+                               threads, workers, estimator=node["estimator"])
         memory_text = (f"Memory over a long run ({s.dds_memory_frames} frames at {s.dds_memory_rate:g} Hz; RSS "
                        "growth = at end vs after 100 frames):")
     else:
@@ -295,8 +306,11 @@ def dds_section(report: Report, s: Settings, args: argparse.Namespace, model_pat
                "process; this process listens to twist_with_covariance. Latency: image stamp (publication time) "
                "to estimate received (three_frame estimates wait for the next frame). Frames without estimate: "
                "skipped while inference was busy, or lost in transport. CPU: node process, in cores.",
-               node_table(results), memory_text, *([node_table(memory)] if s.dds_memory_frames > 0 else []))
-    report.data["dds"] = {"rates": results, "memory": memory[0]}
+               f"Estimator {node['estimator']} (the default):", node_table(results),
+               "Estimator blur, measured in the same run:", node_table(blur),
+               f"Output rate, {node['estimator']} vs blur: {ratios}.",
+               memory_text, *([node_table(memory)] if s.dds_memory_frames > 0 else []))
+    report.data["dds"] = {"rates": results, "blur_rates": blur, "memory": memory[0]}
 
 
 def scripts_section(report: Report, s: Settings, model_path: Path | None) -> None:

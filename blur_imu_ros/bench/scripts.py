@@ -67,10 +67,11 @@ def run_script(name: str, args: list[str]) -> tuple[int, str]:
 
 
 def node_over_dds(model: Path, rates: tuple[float, ...], frames: dict[float, int], threads: int, workers: int,
-                  disambiguation: str = "three_frame", qos: str = "reliable") -> list[dict]:
+                  disambiguation: str = "three_frame", qos: str = "reliable", estimator: str = "fused") -> list[dict]:
     """bench/bench_node.py's measurement (a fresh node and publisher process per run) at each rate.
 
-    frames: frames to send per rate; threads, workers: the node's num_threads and inference_workers.
+    frames: frames to send per rate; threads, workers: the node's num_threads and inference_workers; estimator: the
+    node's estimator.
     Returns its result dicts (rate, sent, estimates, output_hz, p50_ms,
     p99_ms, first/last_quarter_p50_ms, cpu_cores, rss_100_mib, rss_end_mib, dropped, received_by_node ...).
     """
@@ -79,7 +80,7 @@ def node_over_dds(model: Path, rates: tuple[float, ...], frames: dict[float, int
     with tempfile.TemporaryDirectory(prefix="blur_imu_bench_ros_log_") as log_dir:
         for rate in rates:
             args = argparse.Namespace(model=str(model), frames=int(frames[rate]), disambiguation=disambiguation,
-                                      num_threads=threads, workers=workers, qos=qos)
+                                      num_threads=threads, workers=workers, qos=qos, estimator=estimator)
             try:
                 results.append(bench_node.run_rate(args, rate, log_dir))
             except SystemExit as exc:  # bench_node reports a node that did not start this way

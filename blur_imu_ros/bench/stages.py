@@ -4,8 +4,9 @@ One frame goes through what the node does with it: decode the sensor_msgs/Image 
 camera_info lens remapped to a pinhole image, :class:`~blur_imu_ros.undistort.Undistorter`, the step
 :meth:`VisualImu.prepare` starts with; 0 without a lens), preprocess
 (:meth:`VisualImu.prepare`: crop, resize, normalise, gray copy), inference (the ONNX model), solve (the
-motion-field least squares and the fitted flow for the direction check), disambiguation
-(:meth:`VisualImu.push_frame`: ring buffer and the photometric direction check) and message building
+motion-field least squares and the fitted flow for the direction check), registration (corners tracked
+from the previous frame, for the fused and frames estimators), resolve (the rest of
+:meth:`VisualImu.push_frame`: ring buffer and the photometric direction check or the fused solve) and message building
 (Imu, TwistStamped, TwistWithCovarianceStamped). Frames are rendered once and resized to each input size
 (intrinsics scaled to match), so the content is the same at every size.
 """
@@ -28,7 +29,7 @@ from ..pipeline import FlowDepthModel, PipelineConfig, VisualImu
 from ..undistort import Distortion, Undistorter, output_scale
 from .tables import markdown_table, number, percentile_ms
 
-STAGES = ("decode", "undistort", "preprocess", "inference", "solve", "disambiguation", "messages", "total")
+STAGES = ("decode", "undistort", "preprocess", "inference", "solve", "registration", "resolve", "messages", "total")
 WARMUP = 5  # frames not counted (onnxruntime's first runs, caches)
 BENCH_LENS = Distortion("plumb_bob", (-0.15, 0.02, 0.0, 0.0, 0.0))
 """The lens of the stage runs: a moderate wide-angle barrel distortion, as camera_info would carry it."""
@@ -120,8 +121,9 @@ def stage_costs(model: FlowDepthModel, frames: Sequence[np.ndarray], intrinsics:
         if k < WARMUP:
             continue
         solve = (t3 - t2) - motion.inference_s
-        for stage, seconds in zip(STAGES, (t1 - t0, t1u - t1, t2 - t1u, motion.inference_s, solve, t4 - t3, t5 - t4,
-                                           t5 - t0), strict=True):
+        register = frame.registration_s
+        for stage, seconds in zip(STAGES, (t1 - t0, t1u - t1, t2 - t1u, motion.inference_s, solve, register,
+                                           t4 - t3 - register, t5 - t4, t5 - t0), strict=True):
             times.seconds[stage].append(seconds)
     return times
 

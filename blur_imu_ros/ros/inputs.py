@@ -30,9 +30,10 @@ MODEL_OUTPUT = "model_output"  # NaN / Inf (or otherwise unusable) flow or depth
 FEW_POINTS = "too_few_points"  # fewer than MIN_POINTS usable flow/depth grid points left for the solve
 INFERENCE = "inference_error"  # onnxruntime failed on the frame
 DISTORTION = "unsupported_distortion"  # camera_info's distortion model or D cannot be used
+DEPTH = "bad_depth"  # a depth image that cannot be decoded (the colour frames go on without it)
 FOCAL_RANGE = (0.01, 1000.0)  # plausible focal lengths, in units of the image's larger side
 
-REASONS = (TOO_LARGE, ENCODING, EMPTY, DATA_SIZE, DECODE, CAMERA_INFO_SIZE, BAD_INTRINSICS, NO_INTRINSICS,
+REASONS = (DEPTH, TOO_LARGE, ENCODING, EMPTY, DATA_SIZE, DECODE, CAMERA_INFO_SIZE, BAD_INTRINSICS, NO_INTRINSICS,
            STAMP_REPEAT, STAMP_BACK, BAD_IMAGE, MODEL_OUTPUT, FEW_POINTS, INFERENCE, DISTORTION)
 
 

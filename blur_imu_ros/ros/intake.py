@@ -14,7 +14,15 @@ from typing import Any
 import numpy as np
 
 from ..bagio import stamp_seconds
-from ..decoding import SUPPORTED_ENCODINGS, ImageDecodeError, ImageTooLargeError, decode_compressed, decode_image
+from ..decoding import (
+    SUPPORTED_ENCODINGS,
+    ImageDecodeError,
+    ImageTooLargeError,
+    decode_compressed,
+    decode_depth,
+    decode_image,
+)
+from ..depth_pairing import DepthPairing
 from ..pipeline import VisualImu
 from . import inputs
 from .inputs import InputError, IntrinsicsSource, StampGuard, check_pixel_count
@@ -38,6 +46,8 @@ class Intake:
         self.intrinsics = IntrinsicsSource(camera_info_topic)
         self.stamps = StampGuard()
         self._early: tuple[np.ndarray, Any] | None = None  # (rgb, message) of an image before the first camera_info
+        self.depths = DepthPairing()
+        self.frames_with_depth = 0
         self._told: set[str] = set()
 
     def reconfigure(self, values: Mapping[str, Any]) -> NodeSettings:
@@ -76,6 +86,14 @@ class Intake:
             raise InputError(inputs.EMPTY if size == 0 else inputs.DECODE, str(exc)) from None
         return self._accept(rgb, msg)
 
+    def depth(self, msg: Any) -> None:
+        """A measured depth sensor_msgs/Image (16UC1 mm or 32FC1 m) registered to the colour image: kept for the
+        colour frame of the same stamp (an aligned depth topic arrives with, or just before, its image)."""
+        try:
+            self.depths.add(stamp_seconds(msg), decode_depth(msg))
+        except ImageDecodeError as exc:
+            raise InputError(inputs.DEPTH, f"depth image: {exc}") from None
+
     def camera_info(self, msg: Any) -> Submission | None:
         """A sensor_msgs/CameraInfo (K, size, distortion, P); returns the held first image once it can go on."""
         notice = self.intrinsics.update(list(msg.k), int(msg.width), int(msg.height), self.settings.fallback,
@@ -102,10 +120,16 @@ class Intake:
             if early is not None:
                 raise
             return None
+        depth = self.depths.match(stamp) if self.depths.received else None
+        if depth is not None and depth.shape != rgb.shape[:2]:
+            self.warn("depth_size", f"depth image {depth.shape[1]}x{depth.shape[0]} does not match the colour image "
+                      f"{width}x{height}: not used; remap depth to the depth image registered to the colour camera")
+            depth = None
         try:
-            frame = self.vimu.prepare(rgb, stamp, intrinsics, lens)
+            frame = self.vimu.prepare(rgb, stamp, intrinsics, lens, depth)
         except ValueError as exc:
             raise InputError(inputs.BAD_IMAGE, str(exc)) from None
+        self.frames_with_depth += depth is not None
         self.stamps.accept(stamp)
         if verdict.new_stream:
             self.warn("new_stream", f"{verdict.new_stream}; starting a new stream")

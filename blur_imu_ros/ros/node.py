@@ -143,6 +143,8 @@ class BlurImuNode(Node):
                                                        input_qos)
         else:
             self._image_sub = self.create_subscription(Image, "image", self._on_image, input_qos)
+        # measured depth registered to the colour image (optional: nothing arrives unless it is remapped)
+        self._depth_sub = self.create_subscription(Image, "depth", self._on_depth, input_qos)
 
         self._bridge = _LogBridge(self)
         core_log = logging.getLogger("blur_imu_ros")
@@ -224,6 +226,9 @@ class BlurImuNode(Node):
     # -------------------------------------------------------------- inputs
     def _on_camera_info(self, msg: CameraInfo) -> None:
         self._take(self.intake.camera_info, msg)
+
+    def _on_depth(self, msg: Image) -> None:
+        self._take(self.intake.depth, msg)
 
     def _on_image(self, msg: Image) -> None:
         self.monitor.image_received()
@@ -309,6 +314,8 @@ class BlurImuNode(Node):
             ("inference threads", f"{len(self.worker.threads)} x {s.num_threads} onnxruntime thread(s)"),
             ("exposure time (s)", f"{s.config.exposure_time}"),
             ("estimator", s.config.estimator),
+            ("depth", f"{self._depth_sub.topic_name}: {self.intake.depths.received} received, "
+                      f"{self.intake.frames_with_depth} frames paired" if self.intake.depths.received else "network"),
             ("disambiguation", s.config.disambiguation),
             ("estimates by mode", ", ".join(f"{m} {n}" for m, n in self.vimu.stats.modes.items())),
             ("registration failures", str(self.vimu.stats.registration_failures)),

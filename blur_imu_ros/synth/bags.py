@@ -45,6 +45,7 @@ COMPRESSED_TOPIC = "/camera/image_raw/compressed"
 CAMERA_INFO_TOPIC = "/camera/camera_info"
 GT_IMU_TOPIC = "/ground_truth/imu"
 GT_TWIST_TOPIC = "/ground_truth/twist"
+DEPTH_TOPIC = "/camera/aligned_depth_to_color/image_raw"  # 16UC1 millimetres, registered to the colour image
 STORAGES = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}
 ENCODINGS = ("rgb8", "mono8")
 
@@ -68,6 +69,15 @@ class _Messages:
         fields = encode_image(rgb, encoding)
         fields["data"] = np.frombuffer(fields["data"], np.uint8)
         return self.t["sensor_msgs/msg/Image"](header=self.header(stamp_ns), **fields)
+
+    def depth(self, stamp_ns: int, depth: np.ndarray) -> Any:
+        """16UC1 depth in millimetres (0 = no measurement), as RGB-D cameras publish their aligned depth."""
+        with np.errstate(invalid="ignore"):
+            mm = np.where(np.isfinite(depth) & (depth > 0), np.round(depth * 1000.0), 0).clip(0, 65535)
+        data = np.ascontiguousarray(mm.astype("<u2")).view(np.uint8).ravel()
+        h, w = depth.shape
+        return self.t["sensor_msgs/msg/Image"](header=self.header(stamp_ns), height=h, width=w, encoding="16UC1",
+                                               is_bigendian=0, step=2 * w, data=data)  # fmt: skip
 
     def compressed(self, stamp_ns: int, rgb: np.ndarray, encoding: str, quality: int) -> Any:
         if encoding == "mono8":
@@ -117,7 +127,8 @@ class _Messages:
         return self.store.serialize_cdr(msg, msg.__msgtype__)
 
 
-def sequence_info(seq: Sequence, *, encoding: str, compressed: bool, storage: str, command: str | None) -> dict:
+def sequence_info(seq: Sequence, *, encoding: str, compressed: bool, storage: str, command: str | None,
+                  depth: bool = False) -> dict:
     """What sequence.yaml records about a recording."""
     k = seq.intrinsics
     return {
@@ -142,6 +153,7 @@ def sequence_info(seq: Sequence, *, encoding: str, compressed: bool, storage: st
             "camera_info": CAMERA_INFO_TOPIC,
             "ground_truth_imu": GT_IMU_TOPIC,
             "ground_truth_twist": GT_TWIST_TOPIC,
+            **({"depth": DEPTH_TOPIC} if depth else {}),
         },
         "start_ns": int(seq.frames[0].stamp_ns) if seq.frames else None,
         "textures": dataclasses.asdict(seq.textures),
@@ -160,9 +172,13 @@ def write_bag(
     jpeg_quality: int = 90,
     command: str | None = None,
     overwrite: bool = False,
+    depth: bool = False,
 ) -> Path:
     """Write seq as a bag at path (rosbag2 directory, or a ROS 1 file when storage == 'ros1',
-    which needs a path ending in .bag). Returns the path of the sequence.yaml written."""
+    which needs a path ending in .bag). Returns the path of the sequence.yaml written.
+
+    depth: also write each frame's rendered depth (z at the exposure's start) as an RGB-D camera's aligned depth
+    (DEPTH_TOPIC, 16UC1 mm), just before its image."""
     path = Path(path)
     if encoding not in ENCODINGS:
         raise ValueError(f"unknown encoding {encoding!r}; use one of {', '.join(ENCODINGS)}")
@@ -179,7 +195,7 @@ def write_bag(
         if not overwrite:
             raise FileExistsError(f"{path} exists; delete it or pass --overwrite")
         shutil.rmtree(path) if path.is_dir() else path.unlink()
-    info = sequence_info(seq, encoding=encoding, compressed=compressed, storage=storage, command=command)
+    info = sequence_info(seq, encoding=encoding, compressed=compressed, storage=storage, command=command, depth=depth)
     m = _Messages(ros1)
     writer = Ros1Writer(path) if ros1 else Ros2Writer(path, version=9, storage_plugin=STORAGES[storage])
     if not ros1:
@@ -194,9 +210,13 @@ def write_bag(
             "imu": writer.add_connection(GT_IMU_TOPIC, "sensor_msgs/msg/Imu", typestore=m.store),
             "twist": writer.add_connection(GT_TWIST_TOPIC, "geometry_msgs/msg/TwistStamped", typestore=m.store),
         }
+        if depth:
+            conns["depth"] = writer.add_connection(DEPTH_TOPIC, "sensor_msgs/msg/Image", typestore=m.store)
         for i, frame in enumerate(seq.frames):
             m.seq = i
             s, t_img, t_mid = frame.sample, frame.stamp_ns, frame.mid_exposure_ns
+            if depth:
+                writer.write(conns["depth"], t_img, m.serialize(m.depth(t_img, s.depth)))
             if compressed:
                 img = m.compressed(t_img, s.image, encoding, jpeg_quality)
             else:

@@ -3,7 +3,7 @@
   blur-imu-synth samples --out DIR --count N [--seed S] [--workers 2] [--size 320x224]
   blur-imu-synth sequence --out BAG --frames N [--fps 30] [--seed S] [--preset mixed]
       [--exposure 0.01] [--size 320x240] [--storage sqlite3|mcap|ros1] [--encoding rgb8|mono8]
-      [--compressed] [--camera camera.yaml] [--lens MODEL=K1,K2,...] [--readout-time S]
+      [--compressed] [--depth] [--camera camera.yaml] [--lens MODEL=K1,K2,...] [--readout-time S]
   blur-imu-synth textures --texture-dir DIR [--texture-dir DIR2 ...] [--manifest FILE]
 
 samples and sequence take the texture options too: --texture-dir DIR (repeatable; photos under it,
@@ -124,7 +124,7 @@ def _sequence(args: argparse.Namespace) -> int:
     rendered = time.perf_counter() - start
     command = "blur-imu-synth " + " ".join(shlex.quote(a) for a in args.argv)
     info = write_bag(seq, args.out, storage=args.storage, encoding=args.encoding, compressed=args.compressed,
-                     jpeg_quality=args.jpeg_quality, command=command, overwrite=args.overwrite)
+                     jpeg_quality=args.jpeg_quality, command=command, overwrite=args.overwrite, depth=args.depth)
     print(f"wrote {args.out} ({len(seq.frames)} frames, {w}x{h}, exposure {seq.exposure_time * 1e3:.1f} ms, "
           f"{args.fps:g} Hz, rendered in {rendered:.1f} s) and {info}")
     return 0
@@ -192,6 +192,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--encoding", choices=ENCODINGS, default="rgb8")
     q.add_argument("--compressed", action="store_true", help="write /camera/image_raw/compressed (jpeg) instead")
     q.add_argument("--jpeg-quality", type=int, default=90, help="JPEG quality with --compressed (default 90)")
+    q.add_argument("--depth", action="store_true",
+                   help="also write the rendered depth as an RGB-D camera's aligned depth (16UC1 mm)")
     q.add_argument("--overwrite", action="store_true", help="replace an existing output")
     add_texture_options(q, "validation")
     q.set_defaults(func=_sequence)

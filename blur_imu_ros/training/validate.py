@@ -220,7 +220,8 @@ def validate(
     recorded = RecordingModel(ModelRunner(model_path, num_threads=threads))
     base = config or PipelineConfig()
     model_est = [run_pipeline(seq, recorded, base) for seq in sequences]
-    oracle_est = [run_pipeline(seq, OracleModel(seq.height, seq.width), base) for seq in sequences]
+    oracle = dataclasses.replace(base, estimator="blur")  # GT flow + depth: the limit of the blur method
+    oracle_est = [run_pipeline(seq, OracleModel(seq.height, seq.width), oracle) for seq in sequences]
     fd = flow_depth_errors(recorded, sequences)
     result = {"model": str(model_path), "split": split, "sequences": count, "frames_per_sequence": frames,
               "first_seed": SPLITS[split], "config": dataclasses.asdict(base), "presets": [s.preset for s in sequences],
@@ -236,7 +237,9 @@ def validate(
             "angular": v.angular.to_dict(), "linear": v.linear.to_dict(),
             "angular_normalised_error_rms": v.angular_normalised_rms.tolist(),
             "linear_normalised_error_rms": v.linear_normalised_rms.tolist(),
-            "calibrated_covariance_scale": base.covariance_scale * v.covariance_factor,
+            # the blur estimator's covariance_scale, or the registration-based solve's (fused, frames)
+            "calibrated_covariance_scale": (base.covariance_scale if base.estimator == "blur"
+                                            else base.fused.covariance_scale) * v.covariance_factor,
             "angular_magnitude_ratio": magnitude_ratio(ests, sequences),
             "by_exposure": by_exposure(ests, sequences),
         }
@@ -301,7 +304,8 @@ def markdown_table(result: dict) -> str:
         "Covariance check (RMS of error / reported stddev, 1 = honest): w x/y/z "
         + _axes(result["model_velocity"]["angular_normalised_error_rms"], 2)
         + ", v x/y/z " + _axes(result["model_velocity"]["linear_normalised_error_rms"], 2)
-        + f"; covariance_scale that calibrates it: {result['model_velocity']['calibrated_covariance_scale']:.3g}",
+        + f"; {'covariance_scale' if result['config']['estimator'] == 'blur' else 'FusedConfig.covariance_scale'} "
+        f"that calibrates it: {result['model_velocity']['calibrated_covariance_scale']:.3g}",
         "",
         f"By exposure time (median |w_est| / |w_true| over frames with |w_true| > {MAGNITUDE_MIN_ANGULAR:g} rad/s; "
         "1 = the right size):",

@@ -27,6 +27,8 @@ synth sequence --out distorted --seed 101 --preset rotation --exposure 0.012 --c
     --lens plumb_bob=-0.15,0.02,0,0,0 "${common[@]}"
 synth sequence --out rolling_shutter --seed 101 --preset rotation --exposure 0.012 --compressed \
     --readout-time 0.030 "${common[@]}"
+# an RGB-D camera: mixed motion with its aligned depth (16UC1 mm), jpeg colour
+synth sequence --out rgbd --seed 505 --preset mixed --exposure 0.010 --compressed --depth "${common[@]}"
 du -sh "$here"
 
 # the longer demo recording that `make demo` replays (10 s, jpeg like image_transport's compressed stream)
