@@ -67,9 +67,9 @@ class FusedConfig:
         each pixel's blur) and orientation (across it) families; a network's errors are correlated over the
         frame, so its N pixels carry less than N independent measurements would. 0 leaves a family out.
     covariance_scale: factor on the fit's covariance: the tracks' errors are not independent (a smeared
-        corner errs along the blur on both sides of the window). Calibrated with blur-imu-validate (12 x 20
-        development frames, shipped network): the factor brings the RMS of error / reported stddev from
-        1.5-3.0 to about 1.
+        corner errs along the blur on both sides of the window). Calibrated with blur-imu-validate on the
+        development split (12 x 20 frames, shipped network): the mean squared error / reported variance over
+        the six axes is 1 with this factor (RMS per axis 0.96-1.97 at 6.8).
     log_depth_sigma: standard deviation of the depth map's log depth at the tracked points. Measured on the
         rendered validation sequences, the demo bag and 30 ms sweep sequences, the frames estimator's w error
         grows as the depths are freed (0.02: w/zero 0.07-0.23; 0.1: 0.06-0.24; 0.25: 0.07-0.38), even with
@@ -90,7 +90,7 @@ class FusedConfig:
     blur_length_weight: float = 0.01
     blur_orientation_weight: float = 0.01
     log_depth_sigma: float = 0.02
-    covariance_scale: float = 6.8
+    covariance_scale: float = 17.8
 
     def validate(self) -> None:
         """Raise ValueError naming the bad setting."""

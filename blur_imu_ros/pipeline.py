@@ -382,9 +382,12 @@ class VisualImu:
         return bilinear(depth, (u.ravel() + 0.5) * stride - 0.5, (v.ravel() + 0.5) * stride - 0.5).reshape(h, w)
 
     # ------------------------------------------------------------- ring buffer
-    def push(self, rgb: np.ndarray, stamp: float, intrinsics: Intrinsics) -> list[Estimate]:
-        """Offline use: prepare, estimate and buffer one frame; returns the estimates now resolved."""
-        frame = self.prepare(rgb, stamp, intrinsics)
+    def push(
+        self, rgb: np.ndarray, stamp: float, intrinsics: Intrinsics, depth: np.ndarray | None = None
+    ) -> list[Estimate]:
+        """Offline use: prepare, estimate and buffer one frame (depth: optional measured depth (H,W) m
+        registered to it); returns the estimates now resolved."""
+        frame = self.prepare(rgb, stamp, intrinsics, depth=depth)
         self.estimate_motion(frame)
         return self.push_frame(frame)
 
