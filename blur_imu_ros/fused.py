@@ -51,7 +51,8 @@ class FusedConfig:
 
     robust_scale: Cauchy scale in units of each family's estimated sigma.
     min_track_sigma / min_blur_sigma: floors of the families' sigmas (px of their images).
-    max_iterations / tolerance: Gauss-Newton steps and the step size (m/s, rad/s) that ends them.
+    max_iterations / tolerance: Gauss-Newton steps of the first solve and the step size (m/s, rad/s) that
+        ends them; refine_iterations: steps of the rotation-only and the blur stages, which start close.
     linear_prior / angular_prior: standard deviations (m/s, rad/s) of a zero-mean prior on v and w; 0 = none.
     twist_model: "constant" (the twist's rate held at zero in the solve) or "linear" (solved with the rate
         priors). Measured with the shipped network (w RMSE / zero velocity, frames estimator): similar on
@@ -70,18 +71,14 @@ class FusedConfig:
         corner errs along the blur on both sides of the window). Calibrated with blur-imu-validate on the
         development split (12 x 20 frames, shipped network): the mean squared error / reported variance over
         the six axes is 1 with this factor (RMS per axis 0.96-1.97 at 6.8).
-    log_depth_sigma: standard deviation of the depth map's log depth at the tracked points. Measured on the
-        rendered validation sequences, the demo bag and 30 ms sweep sequences, the frames estimator's w error
-        grows as the depths are freed (0.02: w/zero 0.07-0.23; 0.1: 0.06-0.24; 0.25: 0.07-0.38), even with
-        the network's depth (AbsRel ~0.5): its depth still separates translation from rotation better than
-        two 33 ms baselines do, so the default holds the depths nearly fixed.
-    """
+"""
 
     robust_scale: float = 2.4
     min_track_sigma: float = 0.2
     min_blur_sigma: float = 0.2
-    max_iterations: int = 10
-    tolerance: float = 1e-5
+    max_iterations: int = 8
+    refine_iterations: int = 2
+    tolerance: float = 1e-3
     linear_prior: float = 0.0
     angular_prior: float = 0.0
     twist_model: str = "linear"
@@ -89,7 +86,6 @@ class FusedConfig:
     angular_acceleration_prior: float = 20.0
     blur_length_weight: float = 0.01
     blur_orientation_weight: float = 0.01
-    log_depth_sigma: float = 0.02
     covariance_scale: float = 17.8
 
     def validate(self) -> None:
@@ -99,7 +95,8 @@ class FusedConfig:
             (self.min_track_sigma > 0 and self.min_blur_sigma > 0, "sigma floors must be > 0 px"),
             (self.max_iterations >= 1 and self.tolerance > 0, "max_iterations must be >= 1, tolerance > 0"),
             (self.linear_prior >= 0 and self.angular_prior >= 0, "priors must be >= 0 (0 = no prior)"),
-            (self.log_depth_sigma > 0 and self.covariance_scale > 0, "log_depth_sigma, covariance_scale must be > 0"),
+            (self.covariance_scale > 0, "covariance_scale must be > 0"),
+            (self.refine_iterations >= 1, "refine_iterations must be >= 1"),
             (self.twist_model in TWIST_MODELS, f"twist_model must be one of {TWIST_MODELS}"),
         ]
         for ok, message in checks:
@@ -205,55 +202,35 @@ def se3_exp_motion(rho: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 class _InterFrame:
-    """One neighbour's correspondences: predicted pixels under a twist, and their linearisation.
+    """All neighbours' correspondences: predicted pixels under a twist and its rate, and their linearisation."""
 
-    Each point's inverse depth rho is an unknown of its own, held near the depth map's value by a prior on
-    log depth (``log_depth_sigma``): a wrong depth map then bends the translation's scale, which it sets,
-    rather than the rotation, which the tracks' epipolar geometry fixes without it.
-    """
-
-    def __init__(self, c: Correspondences, intrinsics: Intrinsics, log_depth_sigma: float) -> None:
+    def __init__(self, c: Correspondences, intrinsics: Intrinsics) -> None:
         k = intrinsics
         self.k = k
         self.dt = c.dt
+        self.half_dt2 = 0.5 * c.dt**2
         self.targets = c.targets.T  # (2,N)
         x = (c.points[:, 0] - k.cx) / k.fx
         y = (c.points[:, 1] - k.cy) / k.fy
-        self.bearings = np.column_stack([x, y, np.ones_like(x)])  # (N,3), z = 1
-        self.prior_rho = 1.0 / c.depth
-        self.rho = self.prior_rho.copy()
-        self.rho_precision = 1.0 / (log_depth_sigma * self.prior_rho) ** 2
+        self.points = np.column_stack([x, y, np.ones_like(x)]) * c.depth[:, None]  # (N,3) m in frame k
 
-    def copy(self) -> _InterFrame:
-        other = object.__new__(_InterFrame)
-        other.__dict__.update(self.__dict__)
-        other.rho = self.rho.copy()
-        return other
-
-    def linearise(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Residual targets - prediction (2,N) px (NaN behind the camera), d prediction / d [xi, xi'] (12,2,N)
-        and d prediction / d rho (2,N).
+    def linearise(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Residual targets - prediction (2,N) px (NaN behind the camera) and d prediction / d [xi, xi'] (12,2,N).
 
         d / d xi is the motion field at the predicted point times dt (a small extra motion at the
         neighbour's pose): exact to first order in the rotation over dt, enough for the steps to converge to
         the exact residual's solution.
         """
-        k = self.k
-        s, half_s2 = self.dt, 0.5 * self.dt**2
-        rot, t = se3_exp_motion(np.outer(s, xi[0:3]) + np.outer(half_s2, xi[6:9]),
-                                np.outer(s, xi[3:6]) + np.outer(half_s2, xi[9:12]))  # fmt: skip
-        points = self.bearings / self.rho[:, None]
-        moved = np.einsum("nji,nj->ni", rot, points - t)  # R^T (X - t)
+        k, s, h = self.k, self.dt, self.half_dt2
+        rot, t = se3_exp_motion(np.outer(s, xi[0:3]) + np.outer(h, xi[6:9]),
+                                np.outer(s, xi[3:6]) + np.outer(h, xi[9:12]))  # fmt: skip
+        moved = np.einsum("nji,nj->ni", rot, self.points - t)  # R^T (X - t)
         with np.errstate(divide="ignore", invalid="ignore"):
             inv_z = np.where(moved[:, 2] > 1e-6, 1.0 / moved[:, 2], np.nan)
         xp, yp = moved[:, 0] * inv_z, moved[:, 1] * inv_z
         pred = np.stack([k.fx * xp + k.cx, k.fy * yp + k.cy])
         field = motion_field_design(xp, yp, inv_z, k.fx, k.fy)
-        jac_xi = np.concatenate([field * s, field * half_s2])  # (12,2,N)
-        d_moved = -np.einsum("nji,nj->ni", rot, self.bearings) / (self.rho**2)[:, None]
-        jac_rho = np.stack([k.fx * (d_moved[:, 0] - xp * d_moved[:, 2]) * inv_z,
-                            k.fy * (d_moved[:, 1] - yp * d_moved[:, 2]) * inv_z])  # fmt: skip
-        return self.targets - pred, jac_xi, jac_rho
+        return self.targets - pred, np.concatenate([field * s, field * h])
 
 
 class _Blur:
@@ -275,107 +252,89 @@ class _Blur:
         self.length = length if component == "along" else np.zeros_like(length)
         self.per_pixel = b.per_pixel
 
-    def linearise(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray, None]:
-        """Residual (1,N) px of the flow oriented to agree with the prediction, its Jacobian (12,1,N), and
-        None: no depth unknowns."""
+    def linearise(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Residual (1,N) px of the flow oriented to agree with the prediction and its Jacobian (12,1,N)."""
         pred = np.tensordot(xi[:6], self.jac, axes=1)
         dot = self.flow[0] * pred[0] + self.flow[1] * pred[1]
         sign = np.where(dot < 0, -1.0, 1.0) if self.per_pixel else (-1.0 if dot.sum() < 0 else 1.0)
         unit = self.unit * sign
         jac = np.zeros((12, 1, len(dot)))
         jac[:6, 0] = self.jac[:, 0] * unit[0] + self.jac[:, 1] * unit[1]
-        return (self.length - (pred[0] * unit[0] + pred[1] * unit[1]))[None], jac, None
+        return (self.length - (pred[0] * unit[0] + pred[1] * unit[1]))[None], jac
 
 
 def _sigma(r: np.ndarray, floor: float) -> float:
     """Robust per-component noise (px) from the residual lengths of (c,N) residuals, c = 1 or 2."""
+    r = r[:, np.isfinite(r).all(axis=0)]
     to_sigma = _MEDIAN_TO_SIGMA if r.shape[0] == 2 else 1.0 / 0.6745
-    return max(floor, float(np.median(np.sqrt((r * r).sum(axis=0)))) * to_sigma)
+    return max(floor, float(np.median(np.sqrt((r * r).sum(axis=0)))) * to_sigma) if r.size else floor
 
 
-def _kabsch_rotation(terms: list[_InterFrame]) -> np.ndarray:
-    """Angular velocity (3,) rad/s of the rotation-only fit of each term's bearings, averaged over their dt."""
+def _kabsch_rotation(term: _InterFrame) -> np.ndarray:
+    """Angular velocity (3,) rad/s of the rotation-only fit of each side's bearings (previous, next frame)."""
     num = np.zeros(3)
     den = 0.0
-    for term in terms:
-        k = term.k
-        src = term.bearings / np.linalg.norm(term.bearings, axis=1, keepdims=True)
-        dst = np.column_stack([(term.targets[0] - k.cx) / k.fx, (term.targets[1] - k.cy) / k.fy,
+    k = term.k
+    src_all = term.points / np.linalg.norm(term.points, axis=1, keepdims=True)
+    dst_all = np.column_stack([(term.targets[0] - k.cx) / k.fx, (term.targets[1] - k.cy) / k.fy,
                                np.ones(term.targets.shape[1])])  # fmt: skip
-        dst /= np.linalg.norm(dst, axis=1, keepdims=True)
-        u, _, vt = np.linalg.svd(dst.T @ src)
+    dst_all /= np.linalg.norm(dst_all, axis=1, keepdims=True)
+    for side in (term.dt < 0, term.dt > 0):
+        if side.sum() < 3:
+            continue
+        u, _, vt = np.linalg.svd(dst_all[side].T @ src_all[side])
         m = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt  # dst = M src, M = R^T
-        dt = float(np.mean(term.dt))
+        dt = float(np.mean(term.dt[side]))
         num += -cv2.Rodrigues(m)[0].ravel() * dt
         den += dt * dt
     return num / den
 
 
-def _finite_residuals(terms: list, xi: np.ndarray) -> np.ndarray:
-    r = np.concatenate([t.linearise(xi)[0] for t in terms], axis=1)
-    return r[:, np.isfinite(r).all(axis=0)]
-
-
 def _gauss_newton(
-    families: list[tuple[list, float, float]],
+    families: list[tuple[_InterFrame | _Blur, float, float]],
     xi: np.ndarray,
     prior: np.ndarray,
     cfg: FusedConfig,
     sigma_floor: float | None,
+    max_steps: int,
 ) -> tuple[np.ndarray, np.ndarray, list[float], int]:
-    """Robust Gauss-Newton over the families [(terms, sigma, weight)] from xi (weight: information factor).
+    """Robust Gauss-Newton over the families [(term, sigma, weight)] from xi (weight: information factor).
 
-    Inter-frame terms carry per-point inverse depths, eliminated by their Schur complement at each step
-    and updated in the terms. sigma_floor None: every family's sigma stays as given; otherwise the (single)
-    family's sigma is re-estimated from its residuals at every step, floored there. Returns xi, the normal
-    matrix of xi with the depths marginalised (the inverse covariance), the sigmas and the steps taken.
+    sigma_floor None: every family's sigma stays as given; otherwise each family's sigma is re-estimated
+    from its residuals at every step, floored there. Returns xi, the normal matrix (the inverse covariance),
+    the sigmas and the steps taken.
     """
     sigmas = [sigma for _, sigma, _ in families]
     normal = np.diag(prior)
     steps = 0
-    while steps < cfg.max_iterations:
+    while steps < max_steps:
         steps += 1
         normal = np.diag(prior)
         rhs = -prior * xi
-        depth_updates = []
-        for k, (terms, _, weight) in enumerate(families):
-            linear = [t.linearise(xi) for t in terms]
+        for k, (term, _, weight) in enumerate(families):
+            r, jac = term.linearise(xi)
             if sigma_floor is not None:
-                r_all = np.concatenate([r for r, _, _ in linear], axis=1)
-                sigmas[k] = _sigma(r_all[:, np.isfinite(r_all).all(axis=0)], sigma_floor)
-            s = sigmas[k]
-            for term, (r, jac, jac_rho) in zip(terms, linear, strict=True):
-                finite = np.isfinite(r).all(axis=0) & np.isfinite(jac).all(axis=(0, 1))
-                r = np.where(finite, r, 0.0)
-                jac = np.where(finite, jac, 0.0)
-                w = finite * weight / (1.0 + (r * r).sum(axis=0) / (cfg.robust_scale * s) ** 2) / s**2
-                jw = jac * w
-                normal = normal + jw.reshape(12, -1) @ jac.reshape(12, -1).T
-                rhs = rhs + jw.reshape(12, -1) @ r.reshape(-1)
-                if jac_rho is None:
-                    continue
-                jac_rho = np.where(finite, jac_rho, 0.0)
-                h_xr = np.einsum("jcn,cn->jn", jw, jac_rho)  # (12,N)
-                h_rr = (jac_rho * jac_rho * w).sum(axis=0) + term.rho_precision  # (N,)
-                g_r = (jac_rho * r * w).sum(axis=0) - term.rho_precision * (term.rho - term.prior_rho)
-                normal = normal - (h_xr / h_rr) @ h_xr.T
-                rhs = rhs - h_xr @ (g_r / h_rr)
-                depth_updates.append((term, h_xr, h_rr, g_r))
+                sigmas[k] = _sigma(r, sigma_floor)
+            finite = np.isfinite(r).all(axis=0) & np.isfinite(jac).all(axis=(0, 1))
+            if not finite.all():
+                r, jac = r[:, finite], jac[:, :, finite]
+            w = weight / (1.0 + (r * r).sum(axis=0) / (cfg.robust_scale * sigmas[k]) ** 2) / sigmas[k] ** 2
+            jw = (jac * w).reshape(12, -1)
+            normal = normal + jw @ jac.reshape(12, -1).T
+            rhs = rhs + jw @ r.reshape(-1)
         try:
             step = np.linalg.solve(normal, rhs)
         except np.linalg.LinAlgError:
             raise ValueError("the inter-frame correspondences do not determine the motion (degenerate)") from None
         xi = xi + step
-        for term, h_xr, h_rr, g_r in depth_updates:
-            term.rho = np.maximum(term.rho + (g_r - step @ h_xr) / h_rr, 1e-3 * term.prior_rho)
-        if float(np.max(np.abs(step))) < cfg.tolerance:
+        if float(np.max(np.abs(step[:6]))) < cfg.tolerance:
             break
     return xi, normal, sigmas, steps
 
 
-def _robust_cost(terms: list, xi: np.ndarray, sigma: float, cfg: FusedConfig) -> float:
-    """The Cauchy cost of the terms' residuals at xi in chi-square units (about sum |r/sigma|^2 when small)."""
-    r = np.concatenate([t.linearise(xi)[0] for t in terms], axis=1)
+def _robust_cost(term: _InterFrame, xi: np.ndarray, sigma: float, cfg: FusedConfig) -> float:
+    """The Cauchy cost of the term's residuals at xi in chi-square units (about sum |r/sigma|^2 when small)."""
+    r, _ = term.linearise(xi)
     u2 = (r * r).sum(axis=0) / sigma**2
     c2 = cfg.robust_scale**2
     return float(np.sum(c2 * np.log1p(np.where(np.isfinite(u2), u2, 1e6) / c2)))
@@ -384,16 +343,12 @@ def _robust_cost(terms: list, xi: np.ndarray, sigma: float, cfg: FusedConfig) ->
 def _covariance(normal: np.ndarray, prior: np.ndarray, spread: np.ndarray) -> np.ndarray:
     """(6,6) covariance of the twist from a normal matrix solved with ``prior``, the rate's prior replaced by
     ``spread`` (a constant-twist solve still reports what a twist changing over the window leaves open)."""
-    return _inverse(normal - np.diag(prior) + np.diag(spread))[:6, :6]
-
-
-def _inverse(normal: np.ndarray) -> np.ndarray:
-    """Covariance from a normal matrix; ValueError when it is (nearly) singular."""
-    scale = 1.0 / np.sqrt(np.diag(normal))
-    vals, vecs = np.linalg.eigh(normal * np.outer(scale, scale))
+    full = normal - np.diag(prior) + np.diag(spread)
+    scale = 1.0 / np.sqrt(np.diag(full))
+    vals, vecs = np.linalg.eigh(full * np.outer(scale, scale))
     if not vals[0] > 1e-12 * vals[-1]:
         raise ValueError("the inter-frame correspondences do not determine the motion (degenerate)")
-    return (vecs / vals) @ vecs.T * np.outer(scale, scale)
+    return ((vecs / vals) @ vecs.T * np.outer(scale, scale))[:6, :6]
 
 
 def solve_fused(
@@ -404,52 +359,53 @@ def solve_fused(
 ) -> FusedFit:
     """The camera's twist from inter-frame correspondences (one set per neighbour) and, optionally, its blur.
 
-    intrinsics: of the image the correspondences' pixels are in. Two stages: the correspondences alone
-    (their sigma re-estimated at every step), then, with a blur, both families from that solution with each
-    family's sigma measured there and held: a family cannot shed its weight by drifting away from its own
-    data. Raises ValueError when fewer than MIN_TRACKS usable correspondences remain or the equations do not
-    determine the twist.
+    intrinsics: of the image the correspondences' pixels are in. Stages: the correspondences alone (their
+    sigma re-estimated at every step); the same with the translation held at 0, kept unless translation
+    lowers the robust cost by more than its BIC penalty (a rotating camera's tracks otherwise trade t_x
+    and w_y noise); then, with a blur, both families from that solution with each family's sigma measured
+    there and held, so that a family cannot shed its weight by drifting away from its own data. Raises
+    ValueError when fewer than MIN_TRACKS usable correspondences remain or the equations do not determine
+    the twist.
     """
     cfg = config or FusedConfig()
     cfg.validate()
-    terms = [_InterFrame(c, intrinsics, cfg.log_depth_sigma) for c in (c.usable() for c in correspondences)
-             if len(c.dt)]  # fmt: skip
-    n_tracks = sum(len(t.dt) for t in terms)
+    usable = [c.usable() for c in correspondences]
+    n_tracks = sum(len(c.dt) for c in usable)
     if n_tracks < MIN_TRACKS:
         raise ValueError(f"only {n_tracks} inter-frame correspondences with a valid depth (need >= {MIN_TRACKS})")
+    fields = ("points", "targets", "depth", "dt")
+    merged = Correspondences(*(np.concatenate([getattr(c, f) for c in usable]) for f in fields))
+    term = _InterFrame(merged, intrinsics)
     velocity = [1.0 / sd**2 if sd else 0.0 for sd in (cfg.linear_prior, cfg.angular_prior)]
     rate = [1.0 / sd**2 if sd else _PINNED for sd in (cfg.linear_acceleration_prior, cfg.angular_acceleration_prior)]
     spread = np.repeat(velocity + rate, 3)  # the covariance's prior: the rate free within its prior
     # the rate is solved for only where neighbours on both sides of the frame measure it
-    both_sides = any((t.dt < 0).any() for t in terms) and any((t.dt > 0).any() for t in terms)
-    solve_rate = cfg.twist_model == "linear" and both_sides
-    prior = spread if solve_rate else np.repeat([*velocity, _PINNED, _PINNED], 3)
-    start = np.concatenate([np.zeros(3), _kabsch_rotation(terms), np.zeros(6)])
-    xi, normal, (track_sigma,), steps = _gauss_newton([(terms, cfg.min_track_sigma, 1.0)], start, prior, cfg,
-                                                      cfg.min_track_sigma)  # fmt: skip
+    both_sides = bool((term.dt < 0).any() and (term.dt > 0).any())
+    prior = spread if cfg.twist_model == "linear" and both_sides else np.repeat([*velocity, _PINNED, _PINNED], 3)
+    start = np.concatenate([np.zeros(3), _kabsch_rotation(term), np.zeros(6)])
+    xi, normal, (track_sigma,), steps = _gauss_newton([(term, cfg.min_track_sigma, 1.0)], start, prior, cfg,
+                                                      cfg.min_track_sigma, cfg.max_iterations)  # fmt: skip
     covariance = _covariance(normal, prior, spread)
-    # Model selection: a rotation alone (v pinned at 0) unless translation lowers the robust cost by more
-    # than its three parameters' BIC penalty; a rotating camera's tracks otherwise trade t_x / w_y noise.
     pinned = prior + np.repeat([_PINNED, 0.0, _PINNED, 0.0], 3)
-    rotating = [t.copy() for t in terms]
-    xi_rot, _, _, more = _gauss_newton([(rotating, track_sigma, 1.0)], start, pinned, cfg, None)
+    still = xi * np.repeat([0.0, 1.0, 0.0, 1.0], 3)
+    xi_rot, _, _, more = _gauss_newton([(term, track_sigma, 1.0)], still, pinned, cfg, None, cfg.refine_iterations)
     steps += more
-    gain = _robust_cost(rotating, xi_rot, track_sigma, cfg) - _robust_cost(terms, xi, track_sigma, cfg)
+    gain = _robust_cost(term, xi_rot, track_sigma, cfg) - _robust_cost(term, xi, track_sigma, cfg)
     translation = gain > 3.0 * math.log(2.0 * n_tracks)
     if not translation:
-        xi, prior, terms = xi_rot * np.repeat([0.0, 1.0, 0.0, 1.0], 3), pinned, rotating
+        xi, prior = xi_rot * np.repeat([0.0, 1.0, 0.0, 1.0], 3), pinned
     blur_sigma = math.nan
     weights = (("along", cfg.blur_length_weight), ("across", cfg.blur_orientation_weight))
     use_blur = blur is not None and blur.flow.shape[1] >= MIN_TRACKS and any(w for _, w in weights)
     if use_blur:
-        track_sigma = _sigma(_finite_residuals(terms, xi), cfg.min_track_sigma)
-        families = [(terms, track_sigma, 1.0)]
+        track_sigma = _sigma(term.linearise(xi)[0], cfg.min_track_sigma)
+        families: list[tuple[_InterFrame | _Blur, float, float]] = [(term, track_sigma, 1.0)]
         for component, weight in weights:
             if weight:
-                term = _Blur(blur, component)
-                families.append(([term], _sigma(_finite_residuals([term], xi), cfg.min_blur_sigma), weight))
+                part = _Blur(blur, component)
+                families.append((part, _sigma(part.linearise(xi)[0], cfg.min_blur_sigma), weight))
         blur_sigma = families[1][1]
-        xi, normal, _, more = _gauss_newton(families, xi, prior, cfg, None)
+        xi, normal, _, more = _gauss_newton(families, xi, prior, cfg, None, cfg.refine_iterations)
         steps += more
         if translation:
             covariance = _covariance(normal, prior, spread)

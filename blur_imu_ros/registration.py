@@ -24,22 +24,29 @@ class TrackerConfig:
     max_corners / corner_quality / corner_distance / corner_block: goodFeaturesToTrack. Few strong corners
         track blurred frames better than many weak ones, which smear along the blur (on rendered sequences
         with 30 ms exposures: w error 0.014-0.037 vs 0.04-0.07 rad/s for 300 corners at quality 0.005).
-    lk_window / lk_levels: calcOpticalFlowPyrLK window side and pyramid levels (a motion of up to about
-        lk_window * 2**lk_levels / 2 px is found).
+    The defaults track at half resolution (the network input's 320x224 halved): blurred frames carry little
+    detail at full size, and on the rendered validation, 30 ms rotation and violent sequences and the demo
+    bag the frames estimator's w error went down (e.g. 0.145 / 0.072 / 0.065 -> 0.097 / 0.058 / 0.063 of
+    the zero-velocity error on the validation sequences) at 2.9 instead of 5.3 ms per registration.
+    lk_window / lk_levels / lk_iterations: calcOpticalFlowPyrLK window side, pyramid levels (a motion of
+        up to about lk_window * 2**lk_levels / 2 px is found) and iterations per level.
     max_fb_error: forward-backward round-trip error above which a track is dropped (px).
     min_tracks: fewer good tracks than this make the registration a failure.
     outlier_px: epipolar distance (px) beyond which register() drops a track as no rigid motion's.
+    half_resolution: register() tracks in half-size images (window and distances in their pixels).
     """
 
     max_corners: int = 150
     corner_quality: float = 0.02
-    corner_distance: float = 7.0
+    corner_distance: float = 4.0
     corner_block: int = 7
-    lk_window: int = 21
+    lk_window: int = 15
     lk_levels: int = 4
+    lk_iterations: int = 30
     max_fb_error: float = 1.0
     min_tracks: int = 12
     outlier_px: float = 1.5
+    half_resolution: bool = True
 
     def validate(self) -> None:
         """Raise ValueError naming the bad setting."""
@@ -94,7 +101,7 @@ def track_corners(
     if corners is None:
         return empty, empty
     lk = dict(winSize=(config.lk_window, config.lk_window), maxLevel=config.lk_levels,
-              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))  # fmt: skip
+              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, config.lk_iterations, 0.01))  # fmt: skip
     if predicted is None:
         p_b, status, _ = cv2.calcOpticalFlowPyrLK(gray_a, gray_b, corners, None, **lk)
     else:
@@ -120,7 +127,15 @@ def register(
     explains (the epipolar geometry of MAGSAC++, ``outlier_px``) are dropped.
     """
     cfg = config or TrackerConfig()
-    p_a, p_b = track_corners(gray_a, gray_b, cfg, predicted)
+    if cfg.half_resolution:
+        # corners tracked in half-size images (pyrDown), coordinates mapped back: 4x fewer pixels to warp
+        half = np.diag([0.5, 0.5, 1.0]) @ np.array([[1.0, 0.0, 0.5], [0.0, 1.0, 0.5], [0.0, 0.0, 1.0]])
+        to_half = np.array([[1.0, 0.0, -0.5], [0.0, 1.0, -0.5], [0.0, 0.0, 1.0]]) @ half
+        guess = None if predicted is None else to_half @ predicted @ np.linalg.inv(to_half)
+        p_a, p_b = track_corners(cv2.pyrDown(gray_a), cv2.pyrDown(gray_b), cfg, guess)
+        p_a, p_b = (p_a + 0.5) * 2.0 - 0.5, (p_b + 0.5) * 2.0 - 0.5
+    else:
+        p_a, p_b = track_corners(gray_a, gray_b, cfg, predicted)
     if len(p_a) >= 8:
         try:
             _, mask = cv2.findFundamentalMat(p_a, p_b, cv2.USAC_MAGSAC, cfg.outlier_px, 0.999)

@@ -92,8 +92,9 @@ class VoConfig:
     @property
     def tracker(self) -> TrackerConfig:
         """The shared corner tracker's settings (min_tracks is checked per model here, not by the tracker)."""
-        return TrackerConfig(self.max_corners, self.corner_quality, self.corner_distance, self.corner_block,
-                             self.lk_window, self.lk_levels, self.max_fb_error)  # fmt: skip
+        return TrackerConfig(max_corners=self.max_corners, corner_quality=self.corner_quality,
+                             corner_distance=self.corner_distance, corner_block=self.corner_block,
+                             lk_window=self.lk_window, lk_levels=self.lk_levels, max_fb_error=self.max_fb_error)
 
 
 @dataclass(frozen=True)
