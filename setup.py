@@ -43,6 +43,7 @@ setup(
             "blur-imu-replay = blur_imu_ros.replay:main",
             "blur-imu-synth = blur_imu_ros.synth.cli:main",
             "blur-imu-train = blur_imu_ros.training.train:main",
+            "blur-imu-adapt = blur_imu_ros.training.adapt:main",
             "blur-imu-export = blur_imu_ros.training.export:main",
             "blur-imu-validate = blur_imu_ros.training.validate:main",
             "blur-imu-train-curve = blur_imu_ros.training.curve:main",

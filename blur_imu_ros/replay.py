@@ -26,7 +26,7 @@ from collections.abc import Sequence
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import yaml
@@ -51,7 +51,7 @@ from .depth_pairing import DepthPairing
 from .evaluation import Evaluation, EvaluationOptions, GroundTruthCollector, evaluate
 from .messages import build_messages, output_vectors, rosbags_types, rotation_from_parameter
 from .model import ModelError
-from .pipeline import ESTIMATORS, Estimate, FlowDepthModel, PipelineConfig, VisualImu
+from .pipeline import ESTIMATORS, Estimate, FlowDepthModel, Frame, PipelineConfig, VisualImu
 from .report import error_table, write_report
 from .ros.inputs import InputError, IntrinsicsSource, StampGuard, check_pixel_count
 from .ros.parameters import NODE_NAME, SPECS, NodeSettings, defaults, settings_from
@@ -216,6 +216,16 @@ class ReplayResult:
         return {"complete": EXIT_OK, "interrupted": EXIT_INTERRUPTED}.get(self.status, EXIT_FAILED)
 
 
+class ReplayObserver(Protocol):
+    """Sees what the pipeline makes of the bag (blur-imu-adapt collects its training frames this way)."""
+
+    def frame(self, frame: Frame) -> None:
+        """Every frame the pipeline accepted, with its network output (``frame.motion``), before its estimate."""
+
+    def estimate(self, estimate: Estimate) -> None:
+        """Every estimate, in the camera's optical frame (before output_frame_rotation)."""
+
+
 class _Interrupt:
     """SIGINT -> stop after the current frame; a second SIGINT raises KeyboardInterrupt as usual."""
 
@@ -283,8 +293,10 @@ def _check_outputs(opt: ReplayOptions) -> None:
         raise ReplayError(f"--report {folder} already holds {', '.join(existing)}; pass --overwrite to replace them")
 
 
-def replay(options: ReplayOptions, model: FlowDepthModel | None = None) -> ReplayResult:
-    """Run the replay described by ``options``; ``model`` replaces the ONNX model (tests, benchmarks).
+def replay(options: ReplayOptions, model: FlowDepthModel | None = None,
+           observer: ReplayObserver | None = None) -> ReplayResult:
+    """Run the replay described by ``options``; ``model`` replaces the ONNX model (tests, benchmarks);
+    ``observer`` is shown every frame and estimate.
 
     Raises ReplayError/BagError/ModelError before any output is written when the inputs cannot be used;
     failures part-way (a damaged bag, an interruption) return a result with that status after closing the
@@ -338,7 +350,7 @@ def replay(options: ReplayOptions, model: FlowDepthModel | None = None) -> Repla
 
         topics = _Topics(opt.image_topic, info_topic, opt.gt_imu_topic, opt.gt_twist_topic, opt.depth_topic)
         run = _Run(opt, bag, vimu, settings, topics,
-                   compressed=image_conns[0].msgtype.endswith("CompressedImage"))
+                   compressed=image_conns[0].msgtype.endswith("CompressedImage"), observer=observer)
         if info_conns:  # camera_info recorded before --start (e.g. latched once) still counts
             first = bag.first_message(info_conns)
             if first is not None:
@@ -380,8 +392,9 @@ class _Run:
     """One pass over the bag: the node's input checks, the pipeline, the writers, ground truth, counters."""
 
     def __init__(self, opt: ReplayOptions, bag: InputBag, vimu: VisualImu, settings: NodeSettings,
-                 topics: _Topics, *, compressed: bool) -> None:
+                 topics: _Topics, *, compressed: bool, observer: ReplayObserver | None = None) -> None:
         self.opt, self.bag, self.vimu, self.settings, self.topics = opt, bag, vimu, settings, topics
+        self.observer = observer
         limit = settings.max_image_pixels  # compressed: checked from the header, before decoding
         self.decode = functools.partial(decode_compressed, max_pixels=limit) if compressed else decode_image
         self.intrinsics = IntrinsicsSource(topics.camera_info or "camera_info")
@@ -533,6 +546,8 @@ class _Run:
         self.stamps.accept(stamp)
         self.frames_with_depth += depth is not None
         self.frame_ids[frame.index] = self.settings.frame_id or str(msg.header.frame_id)
+        if self.observer is not None:
+            self.observer.frame(frame)
         estimates = self.vimu.push_frame(frame)
         t2 = time.perf_counter()
         self.timing.decode += t1 - t0
@@ -552,6 +567,8 @@ class _Run:
     def _emit(self, estimates: list[Estimate]) -> None:
         rotation = self.settings.rotation
         for est in estimates:
+            if self.observer is not None:
+                self.observer.estimate(est)
             frame_id = self.frame_ids.pop(est.frame_index, self.settings.frame_id)
             vec = output_vectors(est, rotation)
             row = EstimateRow(est.stamp, est.image_stamp, est.frame_index, vec.angular, vec.linear, vec.covariance,
