@@ -34,6 +34,7 @@ import torch
 from ..bagio import BagError
 from ..model import ModelError, ModelMetadata, default_model_path
 from ..replay import ReplayError, ReplayOptions, default_params_path, node_settings, replay
+from .data import photometric_jitter
 from .export import export_onnx, git_commit
 from .losses import blur_losses
 from .network import BlurNet
@@ -47,6 +48,7 @@ LABELS_FILE = "labels.npz"
 CHECKPOINT_FILE = "last.pt"
 LOG_FILE = "adapt_log.csv"
 LABEL_ESTIMATORS = ("frames", "fused")
+TRAINABLE = ("all", "heads")
 
 
 class AdaptError(RuntimeError):
@@ -60,14 +62,17 @@ class AdaptConfig:
     steps: int = 300
     batch_size: int = 4
     crop: tuple[int, int] = (128, 160)  # rows, columns of the random crops (multiples of the output stride)
-    lr: float = 2e-4  # AdamW, after a linear warm-up
+    lr: float = 1e-3  # AdamW, after a linear warm-up
     warmup_steps: int = 20
     weight_decay: float = 1e-4
     weight_orientation: float = 1.0
     weight_length: float = 1.0
     weight_depth: float = 1.0  # L1 log-depth against the base network's depth
     weight_epe: float = 0.05
-    weight_pose: float = 0.5  # L1 on the solved motion against the estimated one, px equivalent
+    weight_pose: float = 10.0  # L1 on the solved motion against the estimated one, px equivalent
+    # "heads": only the flow and depth heads learn (what generalised to another recording, docs/adaptation.md);
+    # "all": every layer
+    trainable: str = "heads"
     threads: int = 1
     seed: int = 0
     checkpoint_minutes: float = 2.0
@@ -118,9 +123,9 @@ class AdaptOptions:
 
 
 # ---------------------------------------------------------------- labels
-def collect_labels(options: AdaptOptions, base: Path, stride: int) -> tuple[dict[str, np.ndarray], dict]:
+def collect_labels(options: AdaptOptions, base: Path, metadata: ModelMetadata) -> tuple[dict[str, np.ndarray], dict]:
     """Replay the bag with a PseudoLabeller; returns the stacked labels and what the replay counted."""
-    labeller = PseudoLabeller(stride, options.labels)
+    labeller = PseudoLabeller(metadata, options.labels)
     result = replay(ReplayOptions(
         input=options.bag, image_topic=options.image_topic, camera_info_topic=options.camera_info_topic,
         exposure_time=options.exposure_time, params=options.params, model=base, estimator=options.estimator,
@@ -140,7 +145,8 @@ def collect_labels(options: AdaptOptions, base: Path, stride: int) -> tuple[dict
     return stack_labels(labeller.labels), summary
 
 
-def load_or_collect_labels(options: AdaptOptions, base: Path, stride: int) -> tuple[dict[str, np.ndarray], dict]:
+def load_or_collect_labels(options: AdaptOptions, base: Path,
+                           metadata: ModelMetadata) -> tuple[dict[str, np.ndarray], dict]:
     """The work folder's labels when they were made from the same inputs, else a fresh replay's (saved there)."""
     path = options.folder / LABELS_FILE
     key = options.key(base)
@@ -151,7 +157,7 @@ def load_or_collect_labels(options: AdaptOptions, base: Path, stride: int) -> tu
                 return {k: data[k] for k in data.files if k not in ("key", "summary")}, json.loads(str(data["summary"]))
         raise AdaptError(f"work folder {options.folder} holds an adaptation of other inputs ({stored['bag']}); "
                          "pass another --work-dir or delete that folder")
-    labels, summary = collect_labels(options, base, stride)
+    labels, summary = collect_labels(options, base, metadata)
     options.folder.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
     np.savez(tmp, key=json.dumps(key), summary=json.dumps(summary), **labels)
@@ -160,22 +166,54 @@ def load_or_collect_labels(options: AdaptOptions, base: Path, stride: int) -> tu
 
 
 # ---------------------------------------------------------------- fine-tuning
+def augment(image: np.ndarray, flow: np.ndarray, depth: np.ndarray, motion: np.ndarray, intrinsics: np.ndarray,
+            *, mirror: bool, turn: bool) -> dict[str, np.ndarray]:
+    """A sample mirrored left-right and/or turned by 180 deg, with its labels transformed exactly.
+
+    image (H,W,3), flow (2,h,w) px, depth (h,w), motion (6,) = (t, theta) over the exposure in the optical
+    frame, intrinsics (4,) fx fy cx cy at the image. Mirroring x -> -x maps t to (-tx, ty, tz) and the
+    rotation (an axial vector) to (theta_x, -theta_y, -theta_z); a turn about the optical axis maps both
+    to (-x, -y, z).
+    """
+    height, width = image.shape[:2]
+    fx, fy, cx, cy = intrinsics
+    t, theta = motion[:3].copy(), motion[3:].copy()
+    if mirror:
+        image, flow, depth = image[:, ::-1], flow[:, :, ::-1] * np.array([-1, 1], np.float32)[:, None, None], \
+            depth[:, ::-1]
+        cx = width - 1 - cx
+        t, theta = t * [-1, 1, 1], theta * [1, -1, -1]
+    if turn:
+        image, flow, depth = image[::-1, ::-1], -flow[:, ::-1, ::-1], depth[::-1, ::-1]
+        cx, cy = width - 1 - cx, height - 1 - cy
+        t, theta = t * [-1, -1, 1], theta * [-1, -1, 1]
+    return {"image": np.ascontiguousarray(image), "flow": np.ascontiguousarray(flow),
+            "depth": np.ascontiguousarray(depth), "motion": np.concatenate([t, theta]).astype(np.float32),
+            "intrinsics": np.array([fx, fy, cx, cy], np.float32)}
+
+
 class Adapter:
     """The network, optimiser and labels; :meth:`run` fine-tunes to ``config.steps`` (resuming a checkpoint)."""
 
-    def __init__(self, net: BlurNet, labels: dict[str, np.ndarray], config: AdaptConfig, folder: Path,
-                 key: dict[str, str]) -> None:
+    def __init__(self, net: BlurNet, metadata: ModelMetadata, labels: dict[str, np.ndarray], config: AdaptConfig,
+                 folder: Path, key: dict[str, str]) -> None:
         self.net, self.labels, self.cfg, self.folder, self.key = net, labels, config, folder, key
+        self.mean = torch.tensor(metadata.mean).view(1, 3, 1, 1)
+        self.std = torch.tensor(metadata.std).view(1, 3, 1, 1)
         torch.set_num_threads(config.threads)
         torch.manual_seed(config.seed)
-        self.opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+        if config.trainable not in TRAINABLE:
+            raise AdaptError(f"trainable {config.trainable!r}: use one of {', '.join(TRAINABLE)}")
+        params = net.parameters() if config.trainable == "all" else [
+            p for head in (net.flow_head, net.depth_head) for p in head.parameters()]
+        self.opt = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
         self.step = 0
         self.seconds_before = 0.0
         self.started = time.time()
         self.first_loss = math.nan
         self._stop = False
         self.stride = net.output_stride
-        _, _, height, width = labels["image"].shape
+        _, height, width, _ = labels["image"].shape
         crop = tuple(min(c, s) // self.stride * self.stride for c, s in zip(config.crop, (height, width), strict=True))
         if min(crop) < 4 * self.stride:
             raise AdaptError(f"crop {config.crop} is too small for the network's output stride {self.stride}")
@@ -211,22 +249,26 @@ class Adapter:
         os.replace(tmp, self.checkpoint_path)
 
     def batch(self, rng: np.random.Generator) -> dict[str, torch.Tensor]:
-        """Random crops (aligned to the output grid) of randomly drawn labelled frames."""
-        n = len(self.labels["image"])
-        pick = rng.integers(0, n, self.cfg.batch_size)
-        _, _, height, width = self.labels["image"].shape
+        """Random crops (aligned to the output grid) of randomly drawn labelled frames, each mirrored and/or
+        turned by 180 deg at random (labels transformed with it) and photometrically jittered."""
+        n, height, width, _ = self.labels["image"].shape
         (ch, cw), s = self.crop, self.stride
-        out: dict[str, list[np.ndarray]] = {"image": [], "flow": [], "depth": [], "intrinsics": []}
-        for i in pick:
+        out: dict[str, list[np.ndarray]] = {"image": [], "flow": [], "depth": [], "intrinsics": [], "motion": []}
+        for i in rng.integers(0, n, self.cfg.batch_size):
             y0 = int(rng.integers(0, (height - ch) // s + 1)) * s
             x0 = int(rng.integers(0, (width - cw) // s + 1)) * s
-            out["image"].append(self.labels["image"][i, :, y0 : y0 + ch, x0 : x0 + cw])
-            g = np.s_[:, y0 // s : (y0 + ch) // s, x0 // s : (x0 + cw) // s]
-            out["flow"].append(self.labels["flow"][i][g])
-            out["depth"].append(self.labels["depth"][i][g[1:]])
-            out["intrinsics"].append(self.labels["intrinsics"][i] - np.array([0, 0, x0, y0], np.float32))
-        batch = {k: torch.from_numpy(np.stack(v).astype(np.float32)) for k, v in out.items()}
-        batch["motion"] = torch.from_numpy(self.labels["motion"][pick].astype(np.float32))
+            grid = np.s_[y0 // s : (y0 + ch) // s, x0 // s : (x0 + cw) // s]
+            sample = augment(
+                self.labels["image"][i, y0 : y0 + ch, x0 : x0 + cw], self.labels["flow"][i][(slice(None), *grid)],
+                self.labels["depth"][i][grid], self.labels["motion"][i],
+                self.labels["intrinsics"][i] - np.array([0, 0, x0, y0], np.float32),
+                mirror=bool(rng.integers(2)), turn=bool(rng.integers(2)),
+            )
+            for key, value in sample.items():
+                out[key].append(value)
+        batch = {k: torch.from_numpy(np.stack(v).astype(np.float32)) for k, v in out.items() if k != "image"}
+        image = torch.from_numpy(np.stack(out["image"])).permute(0, 3, 1, 2).float() / 255.0
+        batch["image"] = (photometric_jitter(image, rng) - self.mean) / self.std
         return batch
 
     def losses(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -329,8 +371,8 @@ def adapt(options: AdaptOptions, config: AdaptConfig | None = None) -> dict:
         raise AdaptError(f"--output {options.output} must end in .onnx")
     base = options.base_model()
     net, metadata = blurnet_from_onnx(base)
-    labels, summary = load_or_collect_labels(options, base, net.output_stride)
-    adapter = Adapter(net, labels, config, options.folder, options.key(base))
+    labels, summary = load_or_collect_labels(options, base, metadata)
+    adapter = Adapter(net, metadata, labels, config, options.folder, options.key(base))
     complete = adapter.run(options.progress)
     summary |= {"steps": adapter.step, "seconds": adapter.train_seconds, "first_loss": adapter.first_loss,
                 "complete": complete, "work_dir": str(options.folder)}
@@ -364,6 +406,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=AdaptConfig.steps, help="fine-tuning steps (default %(default)s)")
     p.add_argument("--batch-size", type=int, default=AdaptConfig.batch_size)
     p.add_argument("--lr", type=float, default=AdaptConfig.lr, help="learning rate (default %(default)s)")
+    p.add_argument("--trainable", choices=TRAINABLE, default=AdaptConfig.trainable,
+                   help="layers that learn: the flow and depth heads, or all (default %(default)s)")
     p.add_argument("--threads", type=int, default=AdaptConfig.threads, help="torch threads (default %(default)s)")
     p.add_argument("--start", type=float, default=0.0, help="skip this many seconds from the bag's start")
     p.add_argument("--duration", type=float, default=None, help="use only this many seconds")
@@ -380,7 +424,8 @@ def main(argv: list[str] | None = None) -> int:
         labels=LabelSettings(args.max_angular_stddev), work_dir=args.work_dir, start=args.start,
         duration=args.duration, progress=not args.no_progress,
     )
-    config = AdaptConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, threads=args.threads)
+    config = AdaptConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, trainable=args.trainable,
+                         threads=args.threads)
     try:
         summary = adapt(options, config)
     except (AdaptError, ReplayError, BagError, ModelError, ValueError, OSError) as exc:

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..model import ModelMetadata
 from ..pipeline import MODE_TWO_NEIGHBOURS, Estimate, Frame
 from ..solver import flow_from_motion
 
@@ -41,7 +42,7 @@ class PseudoLabel:
     """One frame's training sample; grids are the network's output grid (stride s of the input)."""
 
     frame_index: int
-    image: np.ndarray  # (3,H,W) float16, the network input (normalised RGB)
+    image: np.ndarray  # (H,W,3) uint8 RGB, the network input before normalisation
     flow: np.ndarray  # (2,h,w) float32, blur flow over the exposure in px of the network input
     depth: np.ndarray  # (h,w) float32 m, the network's depth
     motion: np.ndarray  # (6,) float32, motion over the exposure (t m, theta rad), optical frame
@@ -52,7 +53,7 @@ class PseudoLabel:
 class PseudoLabeller:
     """ReplayObserver collecting a PseudoLabel per confident estimate (see the module docstring)."""
 
-    stride: int  # the model's output_stride
+    metadata: ModelMetadata  # the model's: output stride, normalisation
     settings: LabelSettings = field(default_factory=LabelSettings)
     labels: list[PseudoLabel] = field(default_factory=list)
     estimates: int = 0
@@ -84,12 +85,19 @@ class PseudoLabeller:
         k = frame.intrinsics
         self.labels.append(PseudoLabel(
             frame_index=frame.index,
-            image=frame.tensor[0].astype(np.float16),
-            flow=(flow * self.stride).astype(np.float32),
+            image=self._rgb(frame.tensor),
+            flow=(flow * self.metadata.output_stride).astype(np.float32),
             depth=motion.depth.astype(np.float32),
             motion=np.concatenate([translation, rotation]).astype(np.float32),
             intrinsics=np.array([k.fx, k.fy, k.cx, k.cy], dtype=np.float32),
         ))
+
+    def _rgb(self, tensor: np.ndarray) -> np.ndarray:
+        """The (H,W,3) uint8 RGB image a (1,3,H,W) network input was normalised from."""
+        mean = np.asarray(self.metadata.mean, np.float32).reshape(3, 1, 1)
+        std = np.asarray(self.metadata.std, np.float32).reshape(3, 1, 1)
+        rgb = (tensor[0] * std + mean) * 255.0
+        return np.clip(np.rint(rgb), 0, 255).astype(np.uint8).transpose(1, 2, 0)
 
     def _rejection(self, estimate: Estimate, frame: Frame | None) -> str:
         """Why an estimate does not label its frame ('' when it does)."""
