@@ -20,7 +20,6 @@ import argparse
 import csv
 import dataclasses
 import json
-import math
 import os
 import signal
 import sys
@@ -132,8 +131,8 @@ def collect_labels(options: AdaptOptions, base: Path, metadata: ModelMetadata) -
         start=options.start, duration=options.duration, progress=options.progress,
     ), observer=labeller)
     if result.status != "complete":
-        raise AdaptError(f"the replay of {options.bag} stopped ({result.status}: {result.error or 'interrupted'}); "
-                         "no labels were kept")
+        why = result.error if result.status == "failed" else "interrupted"
+        raise AdaptError(f"the replay of {options.bag} stopped ({why}); no labels were kept: rerun the command")
     summary = {"frames": result.metrics["frames_in"], "estimates": labeller.estimates,
                "labelled": len(labeller.labels), "rejected": labeller.rejected}
     if not labeller.labels:
@@ -204,13 +203,15 @@ class Adapter:
         torch.manual_seed(config.seed)
         if config.trainable not in TRAINABLE:
             raise AdaptError(f"trainable {config.trainable!r}: use one of {', '.join(TRAINABLE)}")
-        params = net.parameters() if config.trainable == "all" else [
-            p for head in (net.flow_head, net.depth_head) for p in head.parameters()]
-        self.opt = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
+        for p in net.parameters():
+            p.requires_grad_(config.trainable == "all")
+        for p in (*net.flow_head.parameters(), *net.depth_head.parameters()):
+            p.requires_grad_(True)
+        self.params = [p for p in net.parameters() if p.requires_grad]
+        self.opt = torch.optim.AdamW(self.params, lr=config.lr, weight_decay=config.weight_decay)
         self.step = 0
         self.seconds_before = 0.0
         self.started = time.time()
-        self.first_loss = math.nan
         self._stop = False
         self.stride = net.output_stride
         _, height, width, _ = labels["image"].shape
@@ -238,11 +239,10 @@ class Adapter:
         self.net.load_state_dict(state["model"])
         self.opt.load_state_dict(state["optimizer"])
         self.step, self.seconds_before = int(state["step"]), float(state["train_seconds"])
-        self.first_loss = float(state["first_loss"])
 
     def save(self) -> None:
         state = {"model": self.net.state_dict(), "optimizer": self.opt.state_dict(), "step": self.step,
-                 "train_seconds": self.train_seconds, "first_loss": self.first_loss, "key": self.key,
+                 "train_seconds": self.train_seconds, "key": self.key,
                  "config": dataclasses.asdict(self.cfg)}
         tmp = self.checkpoint_path.with_suffix(".tmp")
         torch.save(state, tmp)
@@ -308,12 +308,10 @@ class Adapter:
                 parts = self.losses(self.batch(rng))
                 self.opt.zero_grad(set_to_none=True)
                 parts["loss"].backward()
-                torch.nn.utils.clip_grad_norm_(self.net.parameters(), 5.0)
+                torch.nn.utils.clip_grad_norm_(self.params, 5.0)
                 self.opt.step()
                 self.step += 1
                 row = {k: float(v.detach()) for k, v in parts.items()}
-                if math.isnan(self.first_loss):
-                    self.first_loss = row["loss"]
                 bar.update(1)
                 bar.set_postfix(loss=f"{row['loss']:.3f}", epe=f"{row['epe']:.2f}")
                 if self.step % cfg.log_every == 0 or self.step == cfg.steps:
@@ -374,7 +372,7 @@ def adapt(options: AdaptOptions, config: AdaptConfig | None = None) -> dict:
     labels, summary = load_or_collect_labels(options, base, metadata)
     adapter = Adapter(net, metadata, labels, config, options.folder, options.key(base))
     complete = adapter.run(options.progress)
-    summary |= {"steps": adapter.step, "seconds": adapter.train_seconds, "first_loss": adapter.first_loss,
+    summary |= {"steps": adapter.step, "seconds": adapter.train_seconds,
                 "complete": complete, "work_dir": str(options.folder)}
     if complete:
         export_onnx(adapter.net, options.output, adapted_metadata(metadata, base, options, adapter, summary))
