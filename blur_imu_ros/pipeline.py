@@ -192,7 +192,7 @@ class Frame:
     track_gray: np.ndarray  # (H,W) uint8 gray copy at network input resolution, for the registration
     depth: np.ndarray | None = None  # (H,W) measured depth at network input resolution (m, NaN = none)
     motion: FrameMotion | None = None
-    registration: Registration | None = None  # from the previous frame of the stream into this one
+    registration: Registration | None = None  # from the previous frame of the stream into this one (on demand)
     registration_s: float = 0.0  # s spent registering it to the previous frame
     readout_time: float = 0.0  # s, rolling-shutter readout of the raw image (0: global shutter)
     row_offsets: np.ndarray | None = None  # (H,) s, mid-exposure of each network-input row minus mid_stamp
@@ -408,14 +408,6 @@ class VisualImu:
                 self.stats.resets += 1
                 self.stats.last_reset_reason = reason
                 out += self.finish()
-        if self._buffer and self.config.estimator != "blur" and self.config.disambiguation != "none":
-            t0 = time.perf_counter()
-            frame.registration = register(self._buffer[-1].track_gray, frame.track_gray, None,
-                                          self._predicted_homography(self._buffer[-1], frame))
-            frame.registration_s = time.perf_counter() - t0
-            if not frame.registration.ok:
-                self.stats.registration_failures += 1
-                self.stats.last_registration_failure = frame.registration.reason
         self._buffer.append(frame)
         if self.config.disambiguation == "three_frame":
             if len(self._buffer) >= 2:
@@ -533,9 +525,9 @@ class VisualImu:
         """The solve over the registrations to the neighbours (and the blur for ``fused``); None without any."""
         t0 = time.perf_counter()
         sides = []
-        if previous is not None and frame.registration is not None and frame.registration.ok:
+        if previous is not None and self._registration(previous, frame).ok:
             sides.append((frame.registration.reversed(), previous))
-        if following is not None and following.registration is not None and following.registration.ok:
+        if following is not None and self._registration(frame, following).ok:
             sides.append((following.registration, following))
         if not sides:
             return None
@@ -548,6 +540,19 @@ class VisualImu:
             self.stats.last_registration_failure = str(err)
             return None
         return self._fused_estimate(frame, motion, fit, len(sides), time.perf_counter() - t0)
+
+    def _registration(self, before: Frame, after: Frame) -> Registration:
+        """The registration of ``before`` into ``after`` (its next frame), computed once when a frame next to it
+        is resolved (frames the drop policy skipped cost nothing until then) and kept on ``after``."""
+        if after.registration is None:
+            t0 = time.perf_counter()
+            after.registration = register(before.track_gray, after.track_gray, None,
+                                          self._predicted_homography(before, after))  # fmt: skip
+            after.registration_s = time.perf_counter() - t0
+            if not after.registration.ok:
+                self.stats.registration_failures += 1
+                self.stats.last_registration_failure = after.registration.reason
+        return after.registration
 
     def _correspondences(self, frame: Frame, motion: FrameMotion, reg: Registration, other: Frame) -> Correspondences:
         """Frame's tracked pixels (network input px), their depth and the time to the other frame's view of them."""
