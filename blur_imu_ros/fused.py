@@ -69,8 +69,8 @@ class FusedConfig:
         frame, so its N pixels carry less than N independent measurements would. 0 leaves a family out.
     covariance_scale: factor on the fit's covariance: the tracks' errors are not independent (a smeared
         corner errs along the blur on both sides of the window). Calibrated with blur-imu-validate on the
-        development split (12 x 20 frames, shipped network): the mean squared error / reported variance over
-        the six axes is 1 with this factor (RMS per axis 0.96-1.97 at 6.8).
+        development split (12 x 20 frames, shipped network): with 17.8 the RMS of error / reported stddev is
+        0.53-1.06 per axis (1 = honest; 13.9 would centre its mean).
 """
 
     robust_scale: float = 2.4
