@@ -17,7 +17,6 @@ Resumable: the labels and a checkpoint live in a work folder (default: OUTPUT wi
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import json
 import os
@@ -33,6 +32,7 @@ import torch
 from ..bagio import BagError
 from ..model import ModelError, ModelMetadata, default_model_path
 from ..replay import ReplayError, ReplayOptions, default_params_path, node_settings, replay
+from .csv_log import append_row
 from .data import photometric_jitter
 from .export import export_onnx, git_commit
 from .losses import blur_losses
@@ -328,13 +328,7 @@ class Adapter:
         return self.step >= cfg.steps
 
     def _log(self, row: dict) -> None:
-        path = self.folder / LOG_FILE
-        new = not path.exists()
-        with path.open("a", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=list(row))
-            if new:
-                writer.writeheader()
-            writer.writerow(row)
+        append_row(self.folder / LOG_FILE, row)
 
 
 def adapted_metadata(base: ModelMetadata, base_path: Path, options: AdaptOptions, adapter: Adapter,

@@ -9,7 +9,6 @@ flow oriented by the ground-truth motion as the paper's h_p reorientation does.
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import math
 import os
@@ -24,6 +23,7 @@ import torch
 import yaml
 
 from ..synth.textures import TextureConfig
+from .csv_log import append_row
 from .data import SamplePool, linear_blur_batch
 from .linear_blur import LinearBlurSource
 from .losses import blur_losses, pool_to_grid, sign_invariant_epe
@@ -188,13 +188,7 @@ class Trainer:
         return self.elapsed_before + time.time() - self.started
 
     def _log(self, name: str, row: dict) -> None:
-        path = self.out / name
-        new = not path.exists()
-        with path.open("a", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=list(row))
-            if new:
-                writer.writeheader()
-            writer.writerow(row)
+        append_row(self.out / name, row)
 
     def train_step(self) -> dict[str, float]:
         cfg = self.cfg
