@@ -91,12 +91,14 @@ SHIPPED_BOUNDS: dict[str, Bounds] = {
     "rgbd": Bounds(omega_ratio_max=1.0, sign_accuracy_min=0.8, linear_ratio_max=1.4),
 }
 # The default estimator (fused: the registrations to the neighbouring frames with the network's depth, plus
-# the blur) on the same bags with the shipped network, measured 2026-12-18: rotation family omega ratio
-# 0.035 (through the lens 0.035, rolling shutter with its readout_time 0.058), rgbd (mixed motion) 0.089
-# with v ratio 0.50, translation omega ratio 2.70 (0.11-0.22 rad/s RMS where the truth is near zero: the
-# network's depth mis-scales the translation's flow, the rotation absorbs it) with v ratio 0.87; sign
-# accuracy 1.0 everywhere. Bounds = measured x 1.5 + 0.02 (ratios), 0.9 (sign). The rolling-shutter bag's
-# v (0.10-0.26 m/s where the truth is 0.01) is not bounded: the translation model absorbs a misfit there.
+# the blur) on the same bags with the shipped network, measured 2026-12-18 (commit e74ecc3): rotation family
+# omega ratio 0.036-0.037 (through the lens 0.037, rolling shutter with its readout_time 0.064), rgbd
+# (mixed motion) 0.100 with v ratio 0.64, translation omega ratio 1.98 (0.1-0.2 rad/s RMS where the truth
+# is near zero: the network's depth mis-scales the translation's flow, the rotation absorbs it) with v
+# ratio 0.68; sign accuracy 1.0 everywhere. Bounds were set at the first measurement (rotation 0.035,
+# rolling shutter 0.058, rgbd 0.089 / v 0.50, translation 2.70 / v 0.87) x 1.5 + 0.02 (ratios), 0.9
+# (sign). v is not bounded on the rotating bags (the truth is 0.01 m/s: a few cm/s of spurious
+# translation, up to 0.29 m/s with the rolling shutter, make ratios of 2-22).
 _FUSED_ROTATION = Bounds(omega_ratio_max=0.075, sign_accuracy_min=0.9)
 FUSED_BOUNDS: dict[str, Bounds] = {
     "rotation": _FUSED_ROTATION,
