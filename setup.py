@@ -1,4 +1,4 @@
-"""ament_python package that is also pip-installable (see DESIGN.md, Layout)."""
+"""ament_python package that is also pip-installable (see docs/design.md, Layout)."""
 
 from glob import glob
 

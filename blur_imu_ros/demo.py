@@ -1,4 +1,5 @@
-"""``make demo``: the node itself, fed the bundled sample bag over DDS on this machine (DESIGN.md "The two commands").
+"""``make demo``: the node itself, fed the bundled sample bag over DDS on this machine (docs/design.md, "The two
+commands").
 
 Starts the installed node executable (``<prefix>/lib/blur_imu_ros/node``, what ``ros2 run blur_imu_ros node``
 runs), plays the bag's camera topics into it at their recorded rate with a small rclpy player, listens to

@@ -183,7 +183,7 @@ class Evaluation:
     linear: Comparison | None
 
     def metrics(self) -> dict[str, Any]:
-        """The metrics.json keys of DESIGN.md (None where there is no ground truth)."""
+        """The metrics.json keys of docs/design.md (None where there is no ground truth)."""
         ang = self.angular.metrics if self.angular else None
         lin = self.linear.metrics if self.linear else None
 

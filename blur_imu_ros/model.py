@@ -1,4 +1,4 @@
-"""ONNX model runner: loads a flow + depth network and checks it meets DESIGN.md's "Model I/O contract"."""
+"""ONNX model runner: loads a flow + depth network and checks it meets docs/design.md's "Model I/O contract"."""
 
 from __future__ import annotations
 
@@ -28,15 +28,15 @@ METADATA_KEYS = (
     "depth_units",
     "flow_sign",
 )
-"""metadata_props keys every model must carry (DESIGN.md); other keys are provenance."""
+"""metadata_props keys every model must carry (docs/design.md); other keys are provenance."""
 FLOW_SIGNS = ("consistent", "per_pixel")
 FLOW_UNITS = ("pixels", "px")
 DEPTH_UNITS = ("metres", "meters", "m")
 INPUT_NAME = "image"
 FLOW_NAME = "flow"
 DEPTH_NAME = "depth"
-_CONTRACT_HINT = "see DESIGN.md, 'Model I/O contract'"
-_FILE_HINT = "set model_path to an ONNX file meeting DESIGN.md's contract or reinstall the package"
+_CONTRACT_HINT = "see docs/design.md, 'Model I/O contract'"
+_FILE_HINT = "set model_path to an ONNX file meeting docs/design.md's contract or reinstall the package"
 _PROVIDER_ALIASES = {
     "cpu": "CPUExecutionProvider",
     "cuda": "CUDAExecutionProvider",

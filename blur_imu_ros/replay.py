@@ -1,4 +1,4 @@
-"""``blur-imu-replay``: run the node's pipeline over a recorded bag, offline (DESIGN.md, "Offline replay").
+"""``blur-imu-replay``: run the node's pipeline over a recorded bag, offline (docs/design.md, "Offline replay").
 
 Reads the images (header.stamp, not the recording time), camera_info and optional ground truth of a
 ROS 2 (sqlite3, mcap, bare .db3/.mcap) or ROS 1 bag; pushes every frame through the same

@@ -1,6 +1,6 @@
 """Camera motion over one exposure from a flow field and a depth map (paper Sec. 4.2, Eq. 5-8).
 
-Convention (RULES/DESIGN): x = [t_x, t_y, t_z, th_x, th_y, th_z] is the camera's motion from
+Convention (docs/design.md): x = [t_x, t_y, t_z, th_x, th_y, th_z] is the camera's motion from
 shutter open to shutter close, in the camera optical frame at shutter open (x right, y down,
 z forward); a static point X (shutter-open camera coordinates) is seen at X1 = R^T (X - t) at
 shutter close, R = exp([th]x). Flow is in pixels, depth in metres, t in metres, th in radians.
@@ -74,7 +74,7 @@ class MotionFit:
 
 
 def _motion_field_terms(x, y, inv_depth, fx: float, fy: float) -> tuple[tuple, ...]:
-    """The motion-field equations (RULES.md): per motion component j = t_x .. th_z, the flow
+    """The motion-field equations (docs/design.md): per motion component j = t_x .. th_z, the flow
     (du_j, dv_j) in px of a unit motion at normalised coordinates x, y and inverse depth (1/m).
     Inputs broadcast against each other; a zero term is the scalar 0.0."""
     xy = x * y
@@ -100,7 +100,7 @@ def motion_field_design(x: np.ndarray, y: np.ndarray, inv_depth: np.ndarray, fx:
 def motion_field_matrix(u, v, inv_depth, intrinsics: Intrinsics) -> np.ndarray:
     """(N,2,6) matrix A with flow_i = A_i x (px) at pixels (u_i, v_i) with inverse depth 1/Z_i (1/m).
 
-    Inputs of any (equal) shape are flattened; fx != fy is allowed (RULES.md equations).
+    Inputs of any (equal) shape are flattened; fx != fy is allowed (docs/design.md equations).
     """
     u, v, inv_depth = (np.asarray(a, dtype=np.float64).ravel() for a in (u, v, inv_depth))
     if not u.size == v.size == inv_depth.size:

@@ -1,10 +1,10 @@
-# Parameters of blur_imu_node (DESIGN.md "Node"), ROS 2 parameter-file format:
+# Parameters of blur_imu_node (docs/design.md "Node"), ROS 2 parameter-file format:
 #   ros2 run blur_imu_ros node --ros-args --params-file config/params.yaml
 # Every parameter with its default. Doubles must be written with a decimal point (500.0, not 500).
 blur_imu_node:
   ros__parameters:
     # --- Model (read-only: loaded once at start-up)
-    # ONNX flow+depth model meeting DESIGN.md's contract; empty: the shipped model
+    # ONNX flow+depth model meeting docs/design.md's contract; empty: the shipped model
     model_path: ""
     # onnxruntime execution providers in order of preference (CPU is always the last fallback)
     providers: ["CPUExecutionProvider"]

@@ -31,7 +31,7 @@ DEPTH = 2.0  # m
 
 
 def rigid_flow(depth: np.ndarray, k: Intrinsics, translation: np.ndarray, rotation: np.ndarray) -> np.ndarray:
-    """Exact flow (2,h,w) px of static points at ``depth`` (m) when the camera moves by (t, th) (RULES.md)."""
+    """Exact flow (2,h,w) px of static points at ``depth`` (m) when the camera moves by (t, th) (docs/design.md)."""
     import cv2
 
     h, w = depth.shape

@@ -1,4 +1,5 @@
-"""Small ONNX graphs for tests, built with the onnx helper API (meeting or deliberately breaking DESIGN.md's contract).
+"""Small ONNX graphs for tests, built with the onnx helper API (meeting or deliberately breaking the model contract
+of docs/design.md).
 
 `pooling_model`: flow = FLOW_GAIN * AveragePool_s(image[:, 0:2]), depth = exp(AveragePool_s(image[:, 2:3])),
 so tests can predict the outputs with `expected_outputs`. `constant_model`: returns a given flow and depth

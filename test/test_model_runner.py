@@ -1,4 +1,4 @@
-"""ModelRunner on small ONNX graphs that meet or break DESIGN.md's "Model I/O contract"."""
+"""ModelRunner on small ONNX graphs that meet or break docs/design.md's "Model I/O contract"."""
 
 from __future__ import annotations
 

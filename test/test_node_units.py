@@ -361,14 +361,14 @@ def test_every_estimator_setting_is_a_parameter_and_defaults_match_the_pipeline(
     assert set(CONFIG_FIELDS) == {f.name for f in fields(PipelineConfig)}
     assert settings_from(defaults()).config == PipelineConfig()
     assert all(spec.description for spec in PARAMETERS)
-    design = (ROOT.parent / "shared/DESIGN.md") if (ROOT.parent / "shared/DESIGN.md").is_file() else None
+    documents = "".join(p.read_text() for p in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))])
     names = {s.name for s in PARAMETERS}
     for name in ("model_path", "providers", "num_threads", "exposure_time", "exposure_stamp", "fx", "fy", "cx", "cy",
                  "disambiguation", "max_frame_gap", "border_crop", "sample_stride", "robust_loss", "frame_id",
-                 "output_frame_rotation", "image_transport", "qos_reliability", "publish_debug"):
+                 "output_frame_rotation", "image_transport", "qos_reliability", "publish_debug", "estimator",
+                 "readout_time"):
         assert name in names, name
-        if design is not None:
-            assert f"`{name}`" in design.read_text() or name in ("fx", "fy", "cx", "cy")
+        assert f"`{name}`" in documents or name in ("fx", "fy", "cx", "cy"), f"{name} is not documented"
 
 
 @pytest.mark.parametrize(

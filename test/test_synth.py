@@ -21,7 +21,7 @@ def _srgb8(linear: np.ndarray, gain: float) -> np.ndarray:
 
 
 def _linearised_flow(sample, translation, rotation):
-    """RULES.md motion-field equations at depth `sample.depth`."""
+    """docs/design.md motion-field equations at depth `sample.depth`."""
     k = sample.intrinsics
     h, w = sample.depth.shape
     v, u = np.mgrid[0:h, 0:w].astype(np.float64)

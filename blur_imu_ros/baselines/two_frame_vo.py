@@ -22,7 +22,7 @@ Velocities at frame i come from centred finite differences of the relative poses
 seen from frame i, over their stamps; a one-sided difference where a neighbour or its pair is missing.
 A frame whose pairs both failed gets no estimate (NaN): failures are counted, not hidden.
 
-Conventions (RULES.md): camera motion from a to b in a's optical frame (REP 103), a static point X in a's
+Conventions (docs/design.md): camera motion from a to b in a's optical frame (REP 103), a static point X in a's
 coordinates is seen at X_b = R^T (X - t); rotations are rotation vectors (rad), translations in metres.
 """
 
@@ -246,7 +246,7 @@ def pair_motion(image_a: np.ndarray, image_b: np.ndarray, intrinsics: Intrinsics
     if g_rot <= g_ess:
         if n_rot < cfg.min_tracks:
             return _failed(n, f"rotation model explains {n_rot} tracks < min_tracks {cfg.min_tracks}", **info)
-        # R maps a's coordinates to b's: the camera rotated by R^T (RULES.md convention X_b = R_c^T X_a)
+        # R maps a's coordinates to b's: the camera rotated by R^T (docs/design.md convention X_b = R_c^T X_a)
         rotation = cv2.Rodrigues(r_rot.T)[0].ravel()
         return PairMotion(rotation, np.zeros(3), ROTATION, n, n_rot, **info)
     _, r_pts, t_pts, _ = essential

@@ -1,4 +1,4 @@
-"""The rclpy node ``blur_imu_node``: camera images in, REP 145 IMU / twist estimates out (DESIGN.md "Node").
+"""The rclpy node ``blur_imu_node``: camera images in, REP 145 IMU / twist estimates out (docs/design.md "Node").
 
 Threads: the executor thread runs the subscriptions (decode, checks and :meth:`VisualImu.prepare`, all
 cheap), the parameter callback and the diagnostics timer; one worker thread (:mod:`.worker`) runs the

@@ -1,4 +1,4 @@
-"""The node's parameters (DESIGN.md "Node"): one table with defaults, descriptions, ranges and mutability.
+"""The node's parameters (docs/design.md "Node"): one table with defaults, descriptions, ranges and mutability.
 
 The table is the single source: the node declares from it, ``config/params.yaml`` lists exactly these
 defaults (a test checks), and run-time changes are validated by rebuilding :class:`NodeSettings` from it.
@@ -43,7 +43,7 @@ def _cfg(name: str) -> Any:
 
 PARAMETERS: tuple[ParamSpec, ...] = (
     # model (read-only: loaded once at start-up)
-    ParamSpec("model_path", "", "ONNX flow+depth model meeting DESIGN.md's contract; empty: the shipped model",
+    ParamSpec("model_path", "", "ONNX flow+depth model meeting docs/design.md's contract; empty: the shipped model",
               read_only=True),
     ParamSpec("providers", ["CPUExecutionProvider"],
               "onnxruntime execution providers in order of preference (CPU is always the last fallback)",

@@ -1,4 +1,4 @@
-"""``blur-imu-export``: a BlurNet checkpoint -> ONNX under DESIGN.md's model contract.
+"""``blur-imu-export``: a BlurNet checkpoint -> ONNX under docs/design.md's model contract.
 
 The export is checked against torch (max abs difference) and loaded by the project's own
 ModelRunner, so a file this writes is one the node accepts.
@@ -99,7 +99,9 @@ def training_history(state: dict) -> tuple[int, float, list[str]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description="Export a BlurNet training checkpoint to ONNX (DESIGN.md contract).")
+    parser = argparse.ArgumentParser(
+        description="Export a BlurNet training checkpoint to ONNX (the model contract of docs/design.md)."
+    )
     parser.add_argument("--checkpoint", required=True, help="training checkpoint (runs/train/last.pt)")
     parser.add_argument("--output", required=True, help="ONNX file to write")
     parser.add_argument("--training-data", default="blur_imu_ros.synth procedural rooms", help="provenance note")

@@ -7,7 +7,7 @@ from the probability-weighted doubled-angle vector, length as the geometric mean
 length distribution (exp of the expected log-length) times the orientation's concentration
 (the length of the mean doubled-angle vector, 1 for a sure orientation, 0 for a uniform one),
 so the ``flow`` output is a vector field in pixels whose per-pixel sign is arbitrary
-(``flow_sign: per_pixel`` in DESIGN.md). Both choices keep uncertain cells short: the
+(``flow_sign: per_pixel`` in docs/design.md). Both choices keep uncertain cells short: the
 arithmetic mean over log-spaced bins is pulled to the long end by any spread, and a cell that
 cannot see its blur (a flat face) then claimed a long blur in a random direction. The depth
 head regresses log-depth (metres).

@@ -1,4 +1,4 @@
-"""``blur-imu-export-official``: the paper's official checkpoint -> ONNX under DESIGN.md's model contract.
+"""``blur-imu-export-official``: the paper's official checkpoint -> ONNX under docs/design.md's model contract.
 
 The official implementation (github jerredchen/image-as-an-imu, MIT, Python package ``iaai``) is an
 optional package the user installs; this module only imports it, builds its network and loads the weights.
@@ -226,7 +226,7 @@ def official_metadata(
     checkpoint_sha256: str,
     training_data: str,
 ) -> ModelMetadata:
-    """DESIGN.md metadata for the converted official network, with provenance (checkpoint, bases seed)."""
+    """docs/design.md metadata for the converted official network, with provenance (checkpoint, bases seed)."""
     return ModelMetadata(
         input_height=height,
         input_width=width,
