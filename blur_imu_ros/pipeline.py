@@ -209,11 +209,10 @@ class Estimate:
     linear_velocity: np.ndarray  # (3,) m/s
     covariance: np.ndarray  # (6,6) ROS order: linear x y z, angular x y z; (m/s)^2, (rad/s)^2
     direction: DirectionCheck
-    residual_rms: float  # px of the network's output grid
+    residual_rms: float  # px: the blur fit's residual (output grid), or the tracks' sigma (input; fused, frames)
     inference_s: float
     solve_s: float
     mode: str = MODE_BLUR  # what it was solved from (MODES)
-    fused_s: float = 0.0  # s spent in the registration-based solve (0 for the blur alone)
 
     @property
     def ambiguous(self) -> bool:
@@ -523,7 +522,6 @@ class VisualImu:
         self, frame: Frame, motion: FrameMotion, previous: Frame | None, following: Frame | None
     ) -> Estimate | None:
         """The solve over the registrations to the neighbours (and the blur for ``fused``); None without any."""
-        t0 = time.perf_counter()
         sides = []
         if previous is not None and self._registration(previous, frame).ok:
             sides.append((frame.registration.reversed(), previous))
@@ -539,7 +537,7 @@ class VisualImu:
             self.stats.registration_failures += 1
             self.stats.last_registration_failure = str(err)
             return None
-        return self._fused_estimate(frame, motion, fit, len(sides), time.perf_counter() - t0)
+        return self._fused_estimate(frame, motion, fit, len(sides))
 
     def _registration(self, before: Frame, after: Frame) -> Registration:
         """The registration of ``before`` into ``after`` (its next frame), computed once when a frame next to it
@@ -583,7 +581,7 @@ class VisualImu:
                            depth[keep], motion.grid_intrinsics, motion.exposure_time, per_pixel)  # fmt: skip
 
     def _fused_estimate(
-        self, frame: Frame, motion: FrameMotion, fit: FusedFit, neighbours: int, seconds: float
+        self, frame: Frame, motion: FrameMotion, fit: FusedFit, neighbours: int
     ) -> Estimate:
         return Estimate(
             stamp=frame.mid_stamp,
@@ -597,7 +595,6 @@ class VisualImu:
             inference_s=motion.inference_s,
             solve_s=motion.solve_s,
             mode=MODE_TWO_NEIGHBOURS if neighbours == 2 else MODE_ONE_NEIGHBOUR,
-            fused_s=seconds,
         )
 
 
