@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class Intrinsics:
@@ -27,6 +29,10 @@ class Intrinsics:
             raise ValueError(f"intrinsics {', '.join(bad)} not finite ({values}); {remedy}")
         if self.fx <= 0 or self.fy <= 0:
             raise ValueError(f"focal length fx={self.fx}, fy={self.fy} must be > 0 (an uncalibrated camera?); {remedy}")
+
+    def matrix(self) -> np.ndarray:
+        """The 3x3 camera matrix K (px)."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
     def crop(self, x0: float, y0: float) -> Intrinsics:
         """Intrinsics of the sub-image whose top-left pixel is (x0, y0) of this image."""

@@ -423,7 +423,7 @@ class VisualImu:
         if self._resolver.last_velocity is None:
             return None
         k = before.intrinsics
-        kmat = np.array([[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]])
+        kmat = k.matrix()
         rot = cv2.Rodrigues(self._resolver.last_velocity[3:] * (after.mid_stamp - before.mid_stamp))[0]
         return kmat @ rot.T @ np.linalg.inv(kmat)
 

@@ -74,19 +74,15 @@ def parse_distortion(model: str, d: Sequence[float]) -> Distortion | None:
     return Distortion(model, coeffs[:n])
 
 
-def _matrix(k: Intrinsics) -> np.ndarray:
-    return np.array([[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]])
-
-
 def distort_points(points: np.ndarray, intrinsics: Intrinsics, distortion: Distortion) -> np.ndarray:
     """Project normalised pinhole coordinates (N,2) (x/z, y/z) through the lens: pixels (N,2) of the raw image."""
     pts = np.ascontiguousarray(points, np.float64).reshape(-1, 1, 2)
     d = np.array(distortion.coefficients)
     if distortion.model == "equidistant":
-        out = cv2.fisheye.distortPoints(pts, _matrix(intrinsics), d)
+        out = cv2.fisheye.distortPoints(pts, intrinsics.matrix(), d)
     else:
         obj = np.concatenate([pts, np.ones((len(pts), 1, 1))], axis=2)
-        out, _ = cv2.projectPoints(obj, np.zeros(3), np.zeros(3), _matrix(intrinsics), d)
+        out, _ = cv2.projectPoints(obj, np.zeros(3), np.zeros(3), intrinsics.matrix(), d)
     return out.reshape(-1, 2)
 
 
@@ -95,10 +91,10 @@ def undistort_points(pixels: np.ndarray, intrinsics: Intrinsics, distortion: Dis
     pts = np.ascontiguousarray(pixels, np.float64).reshape(-1, 1, 2)
     d = np.array(distortion.coefficients)
     if distortion.model == "equidistant":
-        out = cv2.fisheye.undistortPoints(pts, _matrix(intrinsics), d)
+        out = cv2.fisheye.undistortPoints(pts, intrinsics.matrix(), d)
     else:
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
-        out = cv2.undistortPoints(pts, _matrix(intrinsics), d, R=None, P=None, criteria=criteria)
+        out = cv2.undistortPoints(pts, intrinsics.matrix(), d, R=None, P=None, criteria=criteria)
     return out.reshape(-1, 2)
 
 
@@ -156,7 +152,7 @@ class UndistortMap:
         raw size: a smaller one resamples as it undistorts, for an image that is downscaled next anyway)."""
         out_w, out_h = size or (width, height)
         new = pinhole_intrinsics(intrinsics, distortion, width, height).scale(out_w / width, out_h / height)
-        k, d, k_new = _matrix(intrinsics), np.array(distortion.coefficients), _matrix(new)
+        k, d, k_new = intrinsics.matrix(), np.array(distortion.coefficients), new.matrix()
         if distortion.model == "equidistant":
             map1, map2 = cv2.fisheye.initUndistortRectifyMap(k, d, np.eye(3), k_new, (out_w, out_h), cv2.CV_16SC2)
         else:

@@ -137,11 +137,6 @@ def to_gray(image: np.ndarray) -> np.ndarray:
     return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
 
 
-def camera_matrix(k: Intrinsics) -> np.ndarray:
-    """3x3 K of the intrinsics."""
-    return np.array([[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]])
-
-
 def track(gray_a: np.ndarray, gray_b: np.ndarray, config: VoConfig) -> tuple[np.ndarray, np.ndarray]:
     """Corners of a and where they are in b, (N,2) float32 px each, forward-backward checked."""
     return track_corners(gray_a, gray_b, config.tracker)
@@ -190,7 +185,7 @@ def fit_rotation(p_a: np.ndarray, p_b: np.ndarray, k: Intrinsics, config: VoConf
 
 def fit_essential(p_a: np.ndarray, p_b: np.ndarray, k: Intrinsics, config: VoConfig):
     """General motion: (E (3,3), R (3,3), t (3,) unit, inlier mask) with X_b = R X_a + t, or None on failure."""
-    kmat = camera_matrix(k)
+    kmat = k.matrix()
     e, mask = cv2.findEssentialMat(p_a, p_b, kmat, ESTIMATORS[config.estimator], config.ransac_confidence,
                                    config.ransac_threshold)
     if e is None or mask is None or e.shape[0] < 3 or not mask.any():
@@ -204,7 +199,7 @@ def fit_essential(p_a: np.ndarray, p_b: np.ndarray, k: Intrinsics, config: VoCon
 
 def sampson_distance(e: np.ndarray, p_a: np.ndarray, p_b: np.ndarray, k: Intrinsics) -> np.ndarray:
     """First-order geometric distance (px) of each correspondence from the epipolar constraint of E."""
-    kinv = np.linalg.inv(camera_matrix(k))
+    kinv = np.linalg.inv(k.matrix())
     f = kinv.T @ e @ kinv
     x_a = np.column_stack([p_a, np.ones(len(p_a))])
     x_b = np.column_stack([p_b, np.ones(len(p_b))])
