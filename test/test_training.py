@@ -182,3 +182,23 @@ def test_a_missing_start_checkpoint_is_a_clear_error(tmp_path, capsys) -> None:
     (tmp_path / "cfg.yaml").write_text(f"out_dir: {tmp_path / 'out'}\ninit_from: {tmp_path / 'gone.pt'}\n")
     assert train_main(["--config", str(tmp_path / "cfg.yaml")]) == 2
     assert "no such checkpoint" in capsys.readouterr().err
+
+
+def test_warm_start_from_an_exported_model_keeps_its_outputs_and_counts_its_steps(trained, capsys) -> None:
+    """A run started from an ONNX model begins as that model (BatchNorm frozen, as folded into it)."""
+    trainer, _, _, root = trained
+    assert export_main_cli(["--checkpoint", str(trainer.checkpoint_path), "--output", str(root / "base.onnx")]) == 0
+    follow = Trainer(dataclasses.replace(trainer.cfg, out_dir=str(root / "from_onnx"), init_from=str(root / "base.onnx")))
+    x = np.random.default_rng(1).standard_normal((1, 3, 224, 320)).astype(np.float32)  # the export size
+    flow, _ = ModelRunner(root / "base.onnx", num_threads=1).run(x)
+    follow.net.eval()
+    with torch.no_grad():
+        assert float(np.abs(follow.net(torch.from_numpy(x))[0][0].numpy() - flow).max()) < 1e-3
+    norm = next(m for m in follow.net.modules() if isinstance(m, torch.nn.BatchNorm2d))
+    before = norm.running_var.clone()
+    for _ in range(2):
+        assert np.isfinite(follow.train_step()["loss"])
+    assert torch.equal(norm.running_var, before), "folded BatchNorm statistics must stay frozen"
+    follow.save()
+    assert export_main_cli(["--checkpoint", str(follow.checkpoint_path), "--output", str(root / "next.onnx")]) == 0
+    assert ModelRunner(root / "next.onnx", num_threads=1).metadata.provenance["training_steps"] == "82"

@@ -79,7 +79,8 @@ def load_checkpoint(path: str | Path) -> tuple[BlurNet, dict]:
 
 def training_history(state: dict) -> tuple[int, float, list[str]]:
     """Steps and seconds of a checkpoint's training including the runs it was warm-started from
-    (``init_from``, followed back through their checkpoints), and the chain of those files.
+    (``init_from``, followed back through their checkpoints to an exported model's own count), and the
+    chain of those files.
 
     A start file that no longer exists ends the chain with a warning: its steps are then not counted.
     """
@@ -91,6 +92,11 @@ def training_history(state: dict) -> tuple[int, float, list[str]]:
                   file=sys.stderr)
             break
         chain.append(source)
+        if Path(source).suffix.lower() == ".onnx":  # an exported model: its provenance counts its training
+            provenance = ModelRunner(source, num_threads=1).metadata.provenance
+            steps += int(provenance.get("training_steps", 0))
+            seconds += float(provenance.get("training_seconds", 0.0))
+            break
         earlier = torch.load(source, map_location="cpu", weights_only=False)
         steps += int(earlier["step"])
         seconds += float(earlier.get("train_seconds", 0.0))

@@ -67,6 +67,9 @@ class TrainConfig:
     # Checkpoint whose weights start a new run (out_dir without last.pt): tensors of equal shape are
     # copied, convolutions that gained input channels keep the old ones and start the new ones at 0,
     # so the widened network begins with the old one's outputs. Optimiser and step start afresh.
+    # An ONNX model written by blur-imu-export (e.g. models/blur_imu_unet.onnx) works too: its
+    # BatchNorm statistics are folded into the convolutions, so they stay frozen for the whole run
+    # (the network starts exactly as the model) and `net` must match the model's architecture.
     init_from: str = ""
     net: NetConfig = field(default_factory=NetConfig)
 
@@ -102,12 +105,23 @@ def pose_loss(motion_pred: torch.Tensor, motion_gt: torch.Tensor, focal: torch.T
     return err.mean()
 
 
+def starts_from_onnx(cfg: TrainConfig) -> bool:
+    """Whether the run starts from an exported ONNX model (frozen BatchNorm statistics)."""
+    return Path(cfg.init_from).suffix.lower() == ".onnx"
+
+
 def warm_start(net: torch.nn.Module, checkpoint: str | Path) -> list[str]:
-    """Load a checkpoint's weights into ``net`` (see TrainConfig.init_from); returns the widened tensors."""
+    """Load a checkpoint's or ONNX model's weights into ``net`` (see TrainConfig.init_from); returns the
+    widened tensors."""
     if not Path(checkpoint).is_file():
         raise FileNotFoundError(f"init_from {checkpoint}: no such checkpoint; point init_from at a blur-imu-train "
-                                "last.pt, or remove it to train from scratch")
-    state = torch.load(checkpoint, map_location="cpu", weights_only=False)["model"]
+                                "last.pt or a blur-imu-export ONNX model, or remove it to train from scratch")
+    if Path(checkpoint).suffix.lower() == ".onnx":
+        from .onnx_weights import blurnet_from_onnx
+
+        state = blurnet_from_onnx(checkpoint)[0].state_dict()
+    else:
+        state = torch.load(checkpoint, map_location="cpu", weights_only=False)["model"]
     own = net.state_dict()
     widened = []
     for name, old in state.items():
@@ -193,6 +207,10 @@ class Trainer:
     def train_step(self) -> dict[str, float]:
         cfg = self.cfg
         self.net.train()
+        if starts_from_onnx(cfg):
+            for module in self.net.modules():
+                if isinstance(module, torch.nn.BatchNorm2d):
+                    module.eval()
         for group in self.opt.param_groups:
             group["lr"] = learning_rate(cfg, self.step)
         n_boot = round(cfg.batch_size * cfg.bootstrap_fraction) if self.bootstrap else 0
