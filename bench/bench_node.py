@@ -32,8 +32,9 @@ K = [500.0, 0.0, 319.5, 0.0, 500.0, 239.5, 0.0, 0.0, 1.0]
 
 def ros_env(log_dir: str) -> dict[str, str]:
     env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_LOG_DIR=log_dir,
-               PYTHONUNBUFFERED="1")
+    env.update(
+        ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_LOG_DIR=log_dir, PYTHONUNBUFFERED="1"
+    )
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     return env
 
@@ -44,8 +45,11 @@ def textures(n: int) -> list[bytes]:
     import cv2
 
     rng = np.random.default_rng(0)
-    big = cv2.resize(rng.integers(0, 256, (HEIGHT // 8, (WIDTH + 8 * n) // 8, 3), dtype=np.uint8),
-                     (WIDTH + 8 * n, HEIGHT), interpolation=cv2.INTER_CUBIC)
+    big = cv2.resize(
+        rng.integers(0, 256, (HEIGHT // 8, (WIDTH + 8 * n) // 8, 3), dtype=np.uint8),
+        (WIDTH + 8 * n, HEIGHT),
+        interpolation=cv2.INTER_CUBIC,
+    )
     return [np.ascontiguousarray(big[:, 8 * i : 8 * i + WIDTH]).tobytes() for i in range(n)]
 
 
@@ -57,8 +61,11 @@ def publish(rate: float, frames: int, reliability: str, delay: float) -> None:
 
     rclpy.init()
     node = rclpy.create_node("bench_camera")
-    qos = qos_profile_sensor_data if reliability == "best_effort" else QoSProfile(
-        depth=5, reliability=ReliabilityPolicy.RELIABLE)
+    qos = (
+        qos_profile_sensor_data
+        if reliability == "best_effort"
+        else QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
+    )
     image_pub = node.create_publisher(Image, "image", qos)
     info_pub = node.create_publisher(CameraInfo, "camera_info", qos)
     data = textures(8)
@@ -100,8 +107,9 @@ class Lines:
 
     def __init__(self, proc: subprocess.Popen) -> None:
         self.lines: list[str] = []
-        self.thread = threading.Thread(target=lambda: self.lines.extend(line.rstrip() for line in proc.stdout),
-                                       daemon=True)
+        self.thread = threading.Thread(
+            target=lambda: self.lines.extend(line.rstrip() for line in proc.stdout), daemon=True
+        )
         self.thread.start()
 
     def wait_for(self, text: str, timeout: float) -> bool:
@@ -121,10 +129,24 @@ def run_rate(args: argparse.Namespace, rate: float, log_dir: str) -> dict[str, f
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     env = ros_env(log_dir)
-    node_cmd = [sys.executable, "-m", "blur_imu_ros.ros.node", "--ros-args", "-p", f"model_path:={args.model}",
-                "-p", f"disambiguation:={args.disambiguation}", "-p", f"estimator:={args.estimator}",
-                "-p", f"num_threads:={args.num_threads}",
-                "-p", f"inference_workers:={args.workers}", "-p", f"qos_reliability:={args.qos}"]
+    node_cmd = [
+        sys.executable,
+        "-m",
+        "blur_imu_ros.ros.node",
+        "--ros-args",
+        "-p",
+        f"model_path:={args.model}",
+        "-p",
+        f"disambiguation:={args.disambiguation}",
+        "-p",
+        f"estimator:={args.estimator}",
+        "-p",
+        f"num_threads:={args.num_threads}",
+        "-p",
+        f"inference_workers:={args.workers}",
+        "-p",
+        f"qos_reliability:={args.qos}",
+    ]
     node = subprocess.Popen(node_cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     node_out = Lines(node)
     if not node_out.wait_for("ready:", 120):
@@ -144,15 +166,23 @@ def run_rate(args: argparse.Namespace, rate: float, log_dir: str) -> dict[str, f
 
     listener.create_subscription(TwistWithCovarianceStamped, "twist_with_covariance", on_twist, qos)
     listener.create_subscription(
-        DiagnosticArray, "/diagnostics",
-        lambda m: diagnostics.extend({kv.key: kv.value for kv in s.values} for s in m.status), qos)
+        DiagnosticArray,
+        "/diagnostics",
+        lambda m: diagnostics.extend({kv.key: kv.value for kv in s.values} for s in m.status),
+        qos,
+    )
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(listener)
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
 
-    pub = subprocess.Popen([sys.executable, __file__, "--publisher", str(rate), str(args.frames), args.qos], env=env,
-                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    pub = subprocess.Popen(
+        [sys.executable, __file__, "--publisher", str(rate), str(args.frames), args.qos],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     pub_out = Lines(pub)
     pub_out.wait_for("start", 60)
     cpu0, t0 = proc_cpu_seconds(node.pid), time.monotonic()
@@ -193,8 +223,9 @@ def run_rate(args: argparse.Namespace, rate: float, log_dir: str) -> dict[str, f
         "rss_100_mib": rss.get(100, float("nan")),
         "rss_end_mib": rss_end,
         "rss_series": rss,
-        "inference_ms": float(np.nanmedian([float(d.get("inference time (ms)", "nan")) for d in diagnostics]
-                                           or [np.nan])),
+        "inference_ms": float(
+            np.nanmedian([float(d.get("inference time (ms)", "nan")) for d in diagnostics] or [np.nan])
+        ),
     }
 
 
@@ -210,14 +241,30 @@ def main() -> None:
     from blur_imu_ros.ros.parameters import defaults
 
     node_defaults = defaults()
-    parser.add_argument("--estimator", default=node_defaults["estimator"], choices=["fused", "blur", "frames"],
-                        help="the node's estimator (default: the node's)")
-    parser.add_argument("--num-threads", type=int, default=node_defaults["num_threads"],
-                        help="onnxruntime threads per inference thread of the node (default: the node's)")
-    parser.add_argument("--workers", type=int, default=node_defaults["inference_workers"],
-                        help="inference threads of the node (its inference_workers; default: the node's)")
-    parser.add_argument("--qos", default="reliable", choices=["reliable", "best_effort"],
-                        help="image QoS of publisher and node (best effort loses large images in transport)")
+    parser.add_argument(
+        "--estimator",
+        default=node_defaults["estimator"],
+        choices=["fused", "blur", "frames"],
+        help="the node's estimator (default: the node's)",
+    )
+    parser.add_argument(
+        "--num-threads",
+        type=int,
+        default=node_defaults["num_threads"],
+        help="onnxruntime threads per inference thread of the node (default: the node's)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=node_defaults["inference_workers"],
+        help="inference threads of the node (its inference_workers; default: the node's)",
+    )
+    parser.add_argument(
+        "--qos",
+        default="reliable",
+        choices=["reliable", "best_effort"],
+        help="image QoS of publisher and node (best effort loses large images in transport)",
+    )
     args = parser.parse_args()
     if not args.model:
         from blur_imu_ros.model import default_model_path
@@ -225,20 +272,25 @@ def main() -> None:
         args.model = str(default_model_path())
     if not Path(args.model).is_file():
         raise SystemExit(f"model {args.model} not found; pass --model")
-    print(f"model {args.model}, {WIDTH}x{HEIGHT} rgb8, {args.frames} frames per rate, {args.disambiguation}, "
-          f"estimator {args.estimator}, "
-          f"num_threads {args.num_threads} x {args.workers} workers, {args.qos} QoS, {os.cpu_count()} CPUs, "
-          f"load {os.getloadavg()[0]:.1f}")
+    print(
+        f"model {args.model}, {WIDTH}x{HEIGHT} rgb8, {args.frames} frames per rate, {args.disambiguation}, "
+        f"estimator {args.estimator}, "
+        f"num_threads {args.num_threads} x {args.workers} workers, {args.qos} QoS, {os.cpu_count()} CPUs, "
+        f"load {os.getloadavg()[0]:.1f}"
+    )
     with tempfile.TemporaryDirectory(prefix="bench_node_log_") as log_dir:
         for rate in args.rates:
             r = run_rate(args, rate, log_dir)
             growth = 100 * (r["rss_end_mib"] / r["rss_100_mib"] - 1)
-            print(f"input {r['rate']:5.0f} Hz: output {r['output_hz']:5.1f} Hz sustained, {r['estimates']} estimates "
-                  f"of {r['sent']} sent ({r['received_by_node']:.0f} received, {r['dropped']:.0f} dropped), latency "
-                  f"p50 {r['p50_ms']:.1f} ms p99 {r['p99_ms']:.1f} ms (first/last quarter p50 "
-                  f"{r['first_quarter_p50_ms']:.1f}/{r['last_quarter_p50_ms']:.1f} ms), inference "
-                  f"{r['inference_ms']:.1f} ms, CPU {r['cpu_cores']:.2f} cores, RSS {r['rss_100_mib']:.1f} MiB "
-                  f"after 100 frames -> {r['rss_end_mib']:.1f} MiB after {r['sent']} ({growth:+.1f} %)", flush=True)
+            print(
+                f"input {r['rate']:5.0f} Hz: output {r['output_hz']:5.1f} Hz sustained, {r['estimates']} estimates "
+                f"of {r['sent']} sent ({r['received_by_node']:.0f} received, {r['dropped']:.0f} dropped), latency "
+                f"p50 {r['p50_ms']:.1f} ms p99 {r['p99_ms']:.1f} ms (first/last quarter p50 "
+                f"{r['first_quarter_p50_ms']:.1f}/{r['last_quarter_p50_ms']:.1f} ms), inference "
+                f"{r['inference_ms']:.1f} ms, CPU {r['cpu_cores']:.2f} cores, RSS {r['rss_100_mib']:.1f} MiB "
+                f"after 100 frames -> {r['rss_end_mib']:.1f} MiB after {r['sent']} ({growth:+.1f} %)",
+                flush=True,
+            )
             if len(r["rss_series"]) > 1:
                 series = ", ".join(f"{k}: {v:.1f}" for k, v in r["rss_series"].items())
                 print(f"  RSS (MiB) by frames sent: {series}, {r['sent']}: {r['rss_end_mib']:.1f}", flush=True)

@@ -35,15 +35,23 @@ def write_vga_bag(path: Path, frames: int, fps: float = 30.0) -> None:
     texture = np.kron(texture, np.ones((8, 8, 1), np.uint8))  # 8 px blobs, so the frames are not pure noise
     for k in range(frames):
         ns = 1_700_000_000_000_000_000 + round(k / fps * 1e9)
-        header = t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
-                                          frame_id="camera_optical_frame")
+        header = t["std_msgs/msg/Header"](
+            stamp=t["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9), frame_id="camera_optical_frame"
+        )
         fields = encode_image(np.ascontiguousarray(texture[:h, 3 * k : 3 * k + w]), "rgb8")
         fields["data"] = np.frombuffer(fields["data"], np.uint8)
         bag.write("/camera/image_raw", t["sensor_msgs/msg/Image"](header=header, **fields), ns)
         info = t["sensor_msgs/msg/CameraInfo"](
-            header=header, height=h, width=w, distortion_model="plumb_bob", d=np.zeros(5),
-            k=np.array([500.0, 0, 319.5, 0, 500.0, 239.5, 0, 0, 1]), r=np.eye(3).reshape(9), p=np.zeros(12),
-            binning_x=0, binning_y=0,
+            header=header,
+            height=h,
+            width=w,
+            distortion_model="plumb_bob",
+            d=np.zeros(5),
+            k=np.array([500.0, 0, 319.5, 0, 500.0, 239.5, 0, 0, 1]),
+            r=np.eye(3).reshape(9),
+            p=np.zeros(12),
+            binning_x=0,
+            binning_y=0,
             roi=t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
         )
         bag.write("/camera/camera_info", info, ns)
@@ -52,8 +60,18 @@ def write_vga_bag(path: Path, frames: int, fps: float = 30.0) -> None:
 
 def bench(bag: Path, image_topic: str, model: Path, tmp: Path, threads: int) -> dict:
     out = tmp / f"out_{bag.name}"
-    result = replay(ReplayOptions(input=bag, image_topic=image_topic, output=out, csv=tmp / f"{bag.name}.csv",
-                                  model=model, num_threads=threads, progress=False, overwrite=True))
+    result = replay(
+        ReplayOptions(
+            input=bag,
+            image_topic=image_topic,
+            output=out,
+            csv=tmp / f"{bag.name}.csv",
+            model=model,
+            num_threads=threads,
+            progress=False,
+            overwrite=True,
+        )
+    )
     return result.metrics
 
 
@@ -78,12 +96,16 @@ def main() -> int:
         write_vga_bag(vga, args.frames)
         rows.append(("synthetic 640x480", "640x480", bench(vga, "/camera/image_raw", model, tmp, args.threads)))
     print(f"model: {model}  (onnxruntime threads: {args.threads})")
-    print(f"{'bag':<22} {'size':>8} {'frames':>6} {'frames/s':>9} {'decode ms':>9} {'pipeline ms':>11} "
-          f"{'network ms':>10} {'solve ms':>8}")
+    print(
+        f"{'bag':<22} {'size':>8} {'frames':>6} {'frames/s':>9} {'decode ms':>9} {'pipeline ms':>11} "
+        f"{'network ms':>10} {'solve ms':>8}"
+    )
     for name, size, m in rows:
         t = m["timing"]
-        print(f"{name:<22} {size:>8} {m['frames_in']:>6} {m['fps']:>9.1f} {t['decode_ms_mean']:>9.2f} "
-              f"{t['pipeline_ms_mean']:>11.2f} {t['inference_ms_mean']:>10.2f} {t['solve_ms_mean']:>8.2f}")
+        print(
+            f"{name:<22} {size:>8} {m['frames_in']:>6} {m['fps']:>9.1f} {t['decode_ms_mean']:>9.2f} "
+            f"{t['pipeline_ms_mean']:>11.2f} {t['inference_ms_mean']:>10.2f} {t['solve_ms_mean']:>8.2f}"
+        )
     return 0
 
 

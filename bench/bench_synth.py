@@ -67,22 +67,28 @@ def main() -> None:
     texture_atlas()  # built once before forking workers (~1-2 s, not counted)
     print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     cpu, sub = cpu_per_sample(args.samples // 2, seed=1)
-    print(f"render 224x320: {cpu * 1e3:.0f} ms CPU per sample ({1 / cpu:.1f} samples/s per core), "
-          f"{sub:.1f} sub-frames per sample on average")
+    print(
+        f"render 224x320: {cpu * 1e3:.0f} ms CPU per sample ({1 / cpu:.1f} samples/s per core), "
+        f"{sub:.1f} sub-frames per sample on average"
+    )
     for workers in (1, 2):
         rate, cpu, mb = throughput(args.samples, workers, seed=2)
-        print(f"shards 224x320, {workers} worker(s): {rate:.1f} samples/s wall clock, {cpu * 1e3:.0f} ms CPU per "
-              f"sample (= {workers / cpu:.1f} samples/s on {workers} free core(s)), {mb:.0f} MB per 1000 samples")
+        print(
+            f"shards 224x320, {workers} worker(s): {rate:.1f} samples/s wall clock, {cpu * 1e3:.0f} ms CPU per "
+            f"sample (= {workers / cpu:.1f} samples/s on {workers} free core(s)), {mb:.0f} MB per 1000 samples"
+        )
     if args.skip_oracle:
         return
     print("oracle (GT flow + GT depth -> solve_motion_field), per-axis RMSE:")
     for name in BAGS:
         seq, info = rerender(DATA / name)
         rmse_w, rmse_v = oracle(seq).rmse()
-        print(f"  {name:22s} angular [{', '.join(f'{x:.2e}' for x in rmse_w)}] rad/s   "
-              f"linear [{', '.join(f'{x:.2e}' for x in rmse_v)}] m/s   ({info['num_frames']} frames, "
-              f"|w| {np.mean(np.linalg.norm([f.sample.angular_velocity for f in seq.frames], axis=1)):.2f} rad/s, "
-              f"|v| {np.mean(np.linalg.norm([f.sample.linear_velocity for f in seq.frames], axis=1)):.3f} m/s)")
+        print(
+            f"  {name:22s} angular [{', '.join(f'{x:.2e}' for x in rmse_w)}] rad/s   "
+            f"linear [{', '.join(f'{x:.2e}' for x in rmse_v)}] m/s   ({info['num_frames']} frames, "
+            f"|w| {np.mean(np.linalg.norm([f.sample.angular_velocity for f in seq.frames], axis=1)):.2f} rad/s, "
+            f"|v| {np.mean(np.linalg.norm([f.sample.linear_velocity for f in seq.frames], axis=1)):.3f} m/s)"
+        )
 
 
 if __name__ == "__main__":

@@ -82,19 +82,25 @@ def main() -> None:
             TextureConfig(photo_dirs=(args.texture_dir,)),
         "photo bank, train split, photos only": TextureConfig(photo_dirs=(args.texture_dir,), procedural_share=0.0),
     }  # fmt: skip
-    print(f"{args.samples} training samples {base.width}x{base.height}; frames with median blur >= {MIN_BLUR_PX} px, "
-          "figures over face interiors: medians over frames, and the per-frame ratio to procedural only")
-    print("| textures | frames | G_sharp (1/px)^2 | G_sharp / procedural | G_blur (1/px)^2 | removed by blur "
-          "| coherence |")
+    print(
+        f"{args.samples} training samples {base.width}x{base.height}; frames with median blur >= {MIN_BLUR_PX} px, "
+        "figures over face interiors: medians over frames, and the per-frame ratio to procedural only"
+    )
+    print(
+        "| textures | frames | G_sharp (1/px)^2 | G_sharp / procedural | G_blur (1/px)^2 | removed by blur "
+        "| coherence |"
+    )
     print("|---|---|---|---|---|---|---|")
     reference = None
     for name, textures in configs.items():
         r = measure(dataclasses.replace(base, textures=textures), seeds)
         reference = r if reference is None else reference  # the same frames: textures change no geometry
         ratio = np.median(r["G_sharp"] / reference["G_sharp"])
-        print(f"| {name} | {len(r['seed'])} | {np.median(r['G_sharp']):.2e} | {ratio:.2f} | "
-              f"{np.median(r['G_blur']):.2e} | {np.median(r['removed']):.2f} | {np.median(r['coherence']):.2f} |",
-              flush=True)
+        print(
+            f"| {name} | {len(r['seed'])} | {np.median(r['G_sharp']):.2e} | {ratio:.2f} | "
+            f"{np.median(r['G_blur']):.2e} | {np.median(r['removed']):.2f} | {np.median(r['coherence']):.2f} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -102,14 +102,19 @@ class InputBag:
         self.path = Path(path).expanduser()
         self.kind = bag_kind(self.path)
         if not self.path.exists():
-            raise BagError(f"input bag {self.path} does not exist; give a rosbag2 directory, a .db3/.mcap file or a "
-                           "ROS 1 .bag file")
+            raise BagError(
+                f"input bag {self.path} does not exist; give a rosbag2 directory, a .db3/.mcap file or a "
+                "ROS 1 .bag file"
+            )
         if self.path.is_dir() and not any(e.suffix in (".db3", ".mcap", ".yaml") for e in self.path.iterdir()):
-            raise BagError(f"input {self.path} is a directory with no bag in it (no metadata.yaml, .db3 or .mcap "
-                           "file); give the rosbag2 directory that ros2 bag record wrote")
+            raise BagError(
+                f"input {self.path} is a directory with no bag in it (no metadata.yaml, .db3 or .mcap "
+                "file); give the rosbag2 directory that ros2 bag record wrote"
+            )
         if self.kind == "unknown":
-            raise BagError(f"input {self.path} is not a bag: give a rosbag2 directory, a .db3/.mcap file or a "
-                           "ROS 1 .bag file")
+            raise BagError(
+                f"input {self.path} is not a bag: give a rosbag2 directory, a .db3/.mcap file or a ROS 1 .bag file"
+            )
         self.damage: Salvage | None = None
         self._tmp: TemporaryDirectory | None = None
         try:
@@ -129,8 +134,9 @@ class InputBag:
             if self.damage.reason is None:
                 LOG.warning("%s; the messages are intact: reading the storage file directly", problem)
             else:
-                LOG.warning("%s; replaying the %d readable messages before the damage", problem,
-                            self.reader.message_count)
+                LOG.warning(
+                    "%s; replaying the %d readable messages before the damage", problem, self.reader.message_count
+                )
 
     @staticmethod
     def _open_reader(path: Path) -> AnyReader:
@@ -212,9 +218,11 @@ class InputBag:
     def sequence_info(self) -> dict[str, Any]:
         """The recording's sequence.yaml: inside a bag directory, else beside a bag file (<stem>.yaml or
         sequence.yaml in the same folder); {} when there is none."""
-        candidates = [self.path / SEQUENCE_FILE] if self.path.is_dir() else [
-            self.path.with_name(f"{self.path.stem}.{SEQUENCE_FILE}"), self.path.parent / SEQUENCE_FILE
-        ]
+        candidates = (
+            [self.path / SEQUENCE_FILE]
+            if self.path.is_dir()
+            else [self.path.with_name(f"{self.path.stem}.{SEQUENCE_FILE}"), self.path.parent / SEQUENCE_FILE]
+        )
         if self.path.is_dir():
             candidates.append(self.path.parent / f"{self.path.name}.{SEQUENCE_FILE}")
         for candidate in candidates:
@@ -474,8 +482,10 @@ def check_output_path(path: Path, inputs: Sequence[Path], *, overwrite: bool, wh
         raise BagError(f"{what} {path} exists; pass --overwrite to replace it or choose another path")
     if is_bag:
         if not path.is_dir() or not _looks_like_bag_dir(path):
-            raise BagError(f"{what} {path} exists and is not a ROS 2 bag directory; it was not removed: "
-                           "remove it yourself or choose another path")
+            raise BagError(
+                f"{what} {path} exists and is not a ROS 2 bag directory; it was not removed: "
+                "remove it yourself or choose another path"
+            )
         shutil.rmtree(path)
     elif path.is_dir():
         raise BagError(f"{what} {path} is a directory; give a file path")
@@ -514,8 +524,10 @@ def _describe(exc: BaseException) -> str:
 
 
 def _damage_hint(path: Path) -> str:
-    return ("the bag is truncated or corrupt (a recording that was not closed cleanly?); "
-            f"re-record it, or repair it (ros2 bag reindex {path.parent if path.is_file() else path})")
+    return (
+        "the bag is truncated or corrupt (a recording that was not closed cleanly?); "
+        f"re-record it, or repair it (ros2 bag reindex {path.parent if path.is_file() else path})"
+    )
 
 
 __all__ = [

@@ -216,8 +216,10 @@ def _png_header(data: bytes) -> CompressedHeader:
         length = int.from_bytes(data[pos : pos + 4], "big")
         end = pos + 12 + length
         if end > len(data):
-            raise ImageDecodeError(f"png chunk {data[pos + 4 : pos + 8]!r} at byte {pos} runs past the end of the "
-                                   f"{len(data)} bytes (truncated)")
+            raise ImageDecodeError(
+                f"png chunk {data[pos + 4 : pos + 8]!r} at byte {pos} runs past the end of the "
+                f"{len(data)} bytes (truncated)"
+            )
         if zlib.crc32(view[pos + 4 : end - 4]) != int.from_bytes(data[end - 4 : end], "big"):
             raise ImageDecodeError(f"png chunk {data[pos + 4 : pos + 8]!r} at byte {pos} fails its CRC (corrupt data)")
         if data[pos + 4 : pos + 8] == b"IEND":
@@ -241,8 +243,9 @@ def _jpeg_header(data: bytes) -> CompressedHeader:
             continue
         length = int.from_bytes(data[pos + 2 : pos + 4], "big")
         if length < 2 or pos + 2 + length > len(data):
-            raise ImageDecodeError(f"jpeg segment 0xFF{marker:02X} at byte {pos} runs past the end of the "
-                                   f"{len(data)} bytes (truncated)")
+            raise ImageDecodeError(
+                f"jpeg segment 0xFF{marker:02X} at byte {pos} runs past the end of the {len(data)} bytes (truncated)"
+            )
         if marker in _JPEG_SOF and size is None:
             if length < 8:
                 raise ImageDecodeError(f"jpeg start-of-frame segment at byte {pos} is too short (corrupt data)")
@@ -254,8 +257,9 @@ def _jpeg_header(data: bytes) -> CompressedHeader:
                 raise ImageDecodeError(f"jpeg stream of {len(data)} bytes has no end-of-image marker (truncated)")
             width, height = size
             if width == 0 or height == 0:
-                raise ImageDecodeError(f"jpeg header gives a {width}x{height} image (a height set later by a DNL "
-                                       "marker is not supported)")
+                raise ImageDecodeError(
+                    f"jpeg header gives a {width}x{height} image (a height set later by a DNL marker is not supported)"
+                )
             return CompressedHeader("jpeg", width, height)
         pos += 2 + length
     raise ImageDecodeError(f"jpeg stream of {len(data)} bytes ends before its first scan (truncated)")

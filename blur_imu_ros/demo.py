@@ -70,8 +70,11 @@ class Received:
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         with self.lock:
             order = np.argsort(self.stamps, kind="stable")
-            return (np.asarray(self.stamps, float)[order], np.asarray(self.angular, float).reshape(-1, 3)[order],
-                    np.asarray(self.linear, float).reshape(-1, 3)[order])
+            return (
+                np.asarray(self.stamps, float)[order],
+                np.asarray(self.angular, float).reshape(-1, 3)[order],
+                np.asarray(self.linear, float).reshape(-1, 3)[order],
+            )
 
 
 @dataclass
@@ -127,8 +130,16 @@ def node_command(rec: Recording, params: Path | None) -> list[str]:
     cmd += ["--ros-args"]
     if params is not None:
         cmd += ["--params-file", str(params)]
-    cmd += ["-p", f"exposure_time:={rec.exposure_time!r}", "-p", "qos_reliability:=reliable",
-            "-p", f"image_transport:={'compressed' if compressed else 'raw'}", "-r", image_remap]
+    cmd += [
+        "-p",
+        f"exposure_time:={rec.exposure_time!r}",
+        "-p",
+        "qos_reliability:=reliable",
+        "-p",
+        f"image_transport:={'compressed' if compressed else 'raw'}",
+        "-r",
+        image_remap,
+    ]
     if rec.info_topic:
         cmd += ["-r", f"camera_info:={rec.info_topic}"]
     return cmd
@@ -163,7 +174,9 @@ class Player:
             self.publishers[rec.info_topic] = self.node.create_publisher(CameraInfo, rec.info_topic, qos)
         self.received = Received()
         self.output_sub = self.node.create_subscription(
-            TwistWithCovarianceStamped, "/twist_with_covariance", self.received.add,
+            TwistWithCovarianceStamped,
+            "/twist_with_covariance",
+            self.received.add,
             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
         )
         self.image_pub = self.publishers[rec.image_topic]
@@ -202,8 +215,11 @@ def play(rec: Recording, player: Player, node: subprocess.Popen, rate: float) ->
                 out = player.received.count()
                 latest = player.received.latest()
                 state = f"\u03c9 {_vec(latest[0])} rad/s  v {_vec(latest[1])} m/s" if latest else "no estimate yet"
-                print(f"[{now - start:5.1f} s] in {frames - last_frames:3d} frames/s  out {out - last_out:3d} "
-                      f"estimates/s  {state}", flush=True)
+                print(
+                    f"[{now - start:5.1f} s] in {frames - last_frames:3d} frames/s  out {out - last_out:3d} "
+                    f"estimates/s  {state}",
+                    flush=True,
+                )
                 last_frames, last_out, next_print = frames, out, next_print + 1.0
             if now >= due:
                 break
@@ -221,8 +237,11 @@ def run_demo(bag: Path, report: Path, rate: float = 1.0, params: Path | None = N
     report.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("ROS_LOG_DIR", str(report / "ros_log"))
     rec = load_recording(bag)
-    print(f"{PROG}: {bag}: {rec.frames} frames on {rec.image_topic}, exposure {rec.exposure_time * 1e3:.1f} ms; "
-          f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}", flush=True)
+    print(
+        f"{PROG}: {bag}: {rec.frames} frames on {rec.image_topic}, exposure {rec.exposure_time * 1e3:.1f} ms; "
+        f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}",
+        flush=True,
+    )
     params = params or installed_params()
     estimator = node_settings(params).config.estimator
     cmd = node_command(rec, params)
@@ -271,8 +290,10 @@ def run_demo(bag: Path, report: Path, rate: float = 1.0, params: Path | None = N
         **(evaluation or Evaluation(None, None)).metrics(),
     }
     written = write_report(report, metrics, stamps, angular, linear, evaluation)
-    print(f"\n{PROG}: {frames} frames played in {seconds:.1f} s, {stamps.size} estimates received "
-          f"({stamps.size / seconds:.1f} /s); estimator {estimator}; error against the bag's ground truth:\n")
+    print(
+        f"\n{PROG}: {frames} frames played in {seconds:.1f} s, {stamps.size} estimates received "
+        f"({stamps.size / seconds:.1f} /s); estimator {estimator}; error against the bag's ground truth:\n"
+    )
     print(error_table(metrics))
     print(f"\nreport: {report.resolve()} ({', '.join(p.name for p in written)})")
     return 0

@@ -50,8 +50,12 @@ def flow_picture(small: np.ndarray, flow: np.ndarray) -> np.ndarray:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="blur-imu-flow", description=__doc__.split("\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    p = argparse.ArgumentParser(
+        prog="blur-imu-flow",
+        description=__doc__.split("\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=__doc__,
+    )
     p.add_argument("image", type=Path, help="a photo (any format OpenCV reads)")
     p.add_argument("--fx", type=float, required=True, help="focal length x in pixels of IMAGE")
     p.add_argument("--fy", type=float, default=None, help="focal length y (px; default fx)")
@@ -71,8 +75,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
     height, width = rgb.shape[:2]
-    intrinsics = Intrinsics(args.fx, args.fy or args.fx, (width - 1) / 2 if args.cx is None else args.cx,
-                            (height - 1) / 2 if args.cy is None else args.cy)
+    intrinsics = Intrinsics(
+        args.fx,
+        args.fy or args.fx,
+        (width - 1) / 2 if args.cx is None else args.cx,
+        (height - 1) / 2 if args.cy is None else args.cy,
+    )
     try:
         intrinsics.validate()
         tap = OutputTap(ModelRunner(args.model or default_model_path(), ("CPUExecutionProvider",), 0))
@@ -91,12 +99,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     length = np.hypot(flow[0], flow[1])
     fit, tau = motion.fit, args.exposure_time
     w, v = fit.rotation / tau, fit.translation / tau
-    print(f"{args.image}: {width}x{height}, network input {vimu.input_shape[1]}x{vimu.input_shape[0]} "
-          f"(centre crop {crop_w}x{crop_h}), fx {intrinsics.fx:g} px, exposure {tau * 1e3:g} ms")
-    print(f"flow across the exposure: median {np.nanmedian(length):.2f} px, max {np.nanmax(length):.2f} px of the "
-          f"network input ({np.nanmedian(length) * to_photo:.1f} / {np.nanmax(length) * to_photo:.1f} px of the photo)")
-    print(f"angular velocity (rad/s, camera optical frame x right y down z forward; sign unknown from one frame): "
-          f"+-[{w[0]:+.3f}, {w[1]:+.3f}, {w[2]:+.3f}], |w| = {np.linalg.norm(w):.3f}")
+    print(
+        f"{args.image}: {width}x{height}, network input {vimu.input_shape[1]}x{vimu.input_shape[0]} "
+        f"(centre crop {crop_w}x{crop_h}), fx {intrinsics.fx:g} px, exposure {tau * 1e3:g} ms"
+    )
+    print(
+        f"flow across the exposure: median {np.nanmedian(length):.2f} px, max {np.nanmax(length):.2f} px of the "
+        f"network input ({np.nanmedian(length) * to_photo:.1f} / {np.nanmax(length) * to_photo:.1f} px of the photo)"
+    )
+    print(
+        f"angular velocity (rad/s, camera optical frame x right y down z forward; sign unknown from one frame): "
+        f"+-[{w[0]:+.3f}, {w[1]:+.3f}, {w[2]:+.3f}], |w| = {np.linalg.norm(w):.3f}"
+    )
     print(f"linear velocity (m/s, scale from the network's depth): +-[{v[0]:+.3f}, {v[1]:+.3f}, {v[2]:+.3f}]")
     print(f"solver residual {fit.residual_rms:.3f} px of the output grid; wrote {out}")
     return 0

@@ -71,7 +71,7 @@ class FusedConfig:
         corner errs along the blur on both sides of the window). Calibrated with blur-imu-validate on the
         development split (12 x 20 frames, shipped network): with 17.8 the RMS of error / reported stddev is
         0.53-1.06 per axis (1 = honest; 13.9 would centre its mean).
-"""
+    """
 
     robust_scale: float = 2.4
     min_track_sigma: float = 0.2

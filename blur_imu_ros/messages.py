@@ -49,17 +49,23 @@ def rclpy_types() -> MessageTypes:
     from sensor_msgs.msg import Imu
     from std_msgs.msg import Header
 
-    return MessageTypes(Time, Header, Vector3, Quaternion, Twist, TwistStamped, TwistWithCovariance,
-                        TwistWithCovarianceStamped, Imu)
+    return MessageTypes(
+        Time, Header, Vector3, Quaternion, Twist, TwistStamped, TwistWithCovariance, TwistWithCovarianceStamped, Imu
+    )
 
 
 def rosbags_types(typestore: Any) -> MessageTypes:
     """The message classes of a rosbags typestore (e.g. get_typestore(Stores.ROS2_JAZZY))."""
     t = typestore.types
     return MessageTypes(
-        t["builtin_interfaces/msg/Time"], t["std_msgs/msg/Header"], t["geometry_msgs/msg/Vector3"],
-        t["geometry_msgs/msg/Quaternion"], t["geometry_msgs/msg/Twist"], t["geometry_msgs/msg/TwistStamped"],
-        t["geometry_msgs/msg/TwistWithCovariance"], t["geometry_msgs/msg/TwistWithCovarianceStamped"],
+        t["builtin_interfaces/msg/Time"],
+        t["std_msgs/msg/Header"],
+        t["geometry_msgs/msg/Vector3"],
+        t["geometry_msgs/msg/Quaternion"],
+        t["geometry_msgs/msg/Twist"],
+        t["geometry_msgs/msg/TwistStamped"],
+        t["geometry_msgs/msg/TwistWithCovariance"],
+        t["geometry_msgs/msg/TwistWithCovarianceStamped"],
         t["sensor_msgs/msg/Imu"],
     )
 
@@ -80,11 +86,13 @@ def rotation_from_parameter(values: list[float] | tuple[float, ...]) -> np.ndarr
         if not math.isfinite(n) or n < 1e-9:
             raise ValueError(f"output_frame_rotation quaternion {list(v)} has no length; give x y z w of a rotation")
         x, y, z, w = v / n
-        return np.array([
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ])
+        return np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+            ]
+        )
     if v.size == 9:
         r = v.reshape(3, 3)
         if not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:

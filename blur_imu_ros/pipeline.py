@@ -117,8 +117,10 @@ class PipelineConfig:
             (0 <= self.ambiguity_threshold < 1, "ambiguity_threshold must be in [0, 1)"),
             (self.covariance_scale > 0, "covariance_scale must be > 0"),
             (self.min_angular_stddev > 0 and self.min_linear_stddev > 0, "minimum standard deviations must be > 0"),
-            (math.isfinite(self.readout_time) and 0 <= self.readout_time < 1.0,
-             "readout_time must be in [0, 1) s (0 = global shutter)"),
+            (
+                math.isfinite(self.readout_time) and 0 <= self.readout_time < 1.0,
+                "readout_time must be in [0, 1) s (0 = global shutter)",
+            ),
         ]
         for ok, message in checks:
             if not ok:
@@ -285,8 +287,14 @@ class VisualImu:
         check_sampling(meta.output_height, meta.output_width, config.border_crop, config.sample_stride)
 
     # ------------------------------------------------------------------ stages
-    def prepare(self, rgb: np.ndarray, stamp: float, intrinsics: Intrinsics,
-                distortion: Distortion | None = None, depth: np.ndarray | None = None) -> Frame:
+    def prepare(
+        self,
+        rgb: np.ndarray,
+        stamp: float,
+        intrinsics: Intrinsics,
+        distortion: Distortion | None = None,
+        depth: np.ndarray | None = None,
+    ) -> Frame:
         """Validate and preprocess one image (cheap; every frame). Raises ValueError on bad input.
 
         intrinsics and distortion are the raw image's (camera_info K and D); a distorted image is first
@@ -320,8 +328,9 @@ class VisualImu:
             track_gray=cv2.cvtColor(small, cv2.COLOR_RGB2GRAY),
             depth=None if depth is None else self._input_depth(depth),
             readout_time=self.config.readout_time,
-            row_offsets=network_row_offsets(self.config.readout_time, rgb.shape[0], pinhole.shape[:2],
-                                            self.input_shape, lens),
+            row_offsets=network_row_offsets(
+                self.config.readout_time, rgb.shape[0], pinhole.shape[:2], self.input_shape, lens
+            ),
         )
         self._next_index += 1
         return frame
@@ -580,9 +589,7 @@ class VisualImu:
         return BlurSamples(u.ravel()[keep].astype(np.float64), v.ravel()[keep].astype(np.float64), flow[:, keep],
                            depth[keep], motion.grid_intrinsics, motion.exposure_time, per_pixel)  # fmt: skip
 
-    def _fused_estimate(
-        self, frame: Frame, motion: FrameMotion, fit: FusedFit, neighbours: int
-    ) -> Estimate:
+    def _fused_estimate(self, frame: Frame, motion: FrameMotion, fit: FusedFit, neighbours: int) -> Estimate:
         return Estimate(
             stamp=frame.mid_stamp,
             image_stamp=frame.stamp,

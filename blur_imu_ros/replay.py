@@ -65,10 +65,25 @@ OUTPUT_TOPICS = {
 }
 DEFAULT_CAMERA_INFO_TOPIC = "/camera/camera_info"
 CSV_COLUMNS = (
-    "stamp", "image_stamp", "frame_index",
-    "angular_x", "angular_y", "angular_z", "linear_x", "linear_y", "linear_z",
-    "var_linear_x", "var_linear_y", "var_linear_z", "var_angular_x", "var_angular_y", "var_angular_z",
-    "ambiguous", "direction_margin", "residual_rms", "mode",
+    "stamp",
+    "image_stamp",
+    "frame_index",
+    "angular_x",
+    "angular_y",
+    "angular_z",
+    "linear_x",
+    "linear_y",
+    "linear_z",
+    "var_linear_x",
+    "var_linear_y",
+    "var_linear_z",
+    "var_angular_x",
+    "var_angular_y",
+    "var_angular_z",
+    "ambiguous",
+    "direction_margin",
+    "residual_rms",
+    "mode",
 )
 """CSV header: stamps in s (mid-exposure, and the image's), velocities in rad/s and m/s in the output frame,
 covariance diagonal in (m/s)^2 and (rad/s)^2, direction margin (> 0 favours the reported sign), solver
@@ -198,7 +213,10 @@ class EstimateRow:
         var = np.diag(self.covariance)
         values = [self.stamp, self.image_stamp, self.frame_index, *self.angular, *self.linear, *var]
         return [repr(float(v)) if not isinstance(v, int) else str(v) for v in values] + [
-            str(int(self.ambiguous)), repr(float(self.margin)), repr(float(self.residual_rms)), self.mode,
+            str(int(self.ambiguous)),
+            repr(float(self.margin)),
+            repr(float(self.residual_rms)),
+            self.mode,
         ]
 
 
@@ -251,7 +269,6 @@ def _sigint_stops(flag: _Interrupt):
             signal.signal(signal.SIGINT, previous)
 
 
-
 # ---------------------------------------------------------------- the replay
 @dataclass
 class _Timing:
@@ -293,8 +310,9 @@ def _check_outputs(opt: ReplayOptions) -> None:
         raise ReplayError(f"--report {folder} already holds {', '.join(existing)}; pass --overwrite to replace them")
 
 
-def replay(options: ReplayOptions, model: FlowDepthModel | None = None,
-           observer: ReplayObserver | None = None) -> ReplayResult:
+def replay(
+    options: ReplayOptions, model: FlowDepthModel | None = None, observer: ReplayObserver | None = None
+) -> ReplayResult:
     """Run the replay described by ``options``; ``model`` replaces the ONNX model (tests, benchmarks);
     ``observer`` is shown every frame and estimate.
 
@@ -345,12 +363,20 @@ def replay(options: ReplayOptions, model: FlowDepthModel | None = None,
         model_path = opt.model or (Path(settings.model_path) if settings.model_path else None)
         # Frames run one after another here: give the one network run the threads of all the node's workers.
         threads = opt.num_threads if opt.num_threads is not None else settings.num_threads * settings.inference_workers
-        vimu = VisualImu(config=config, model_path=model_path, providers=settings.providers, num_threads=threads,
-                         model=model)
+        vimu = VisualImu(
+            config=config, model_path=model_path, providers=settings.providers, num_threads=threads, model=model
+        )
 
         topics = _Topics(opt.image_topic, info_topic, opt.gt_imu_topic, opt.gt_twist_topic, opt.depth_topic)
-        run = _Run(opt, bag, vimu, settings, topics,
-                   compressed=image_conns[0].msgtype.endswith("CompressedImage"), observer=observer)
+        run = _Run(
+            opt,
+            bag,
+            vimu,
+            settings,
+            topics,
+            compressed=image_conns[0].msgtype.endswith("CompressedImage"),
+            observer=observer,
+        )
         if info_conns:  # camera_info recorded before --start (e.g. latched once) still counts
             first = bag.first_message(info_conns)
             if first is not None:
@@ -391,8 +417,17 @@ def replay(options: ReplayOptions, model: FlowDepthModel | None = None,
 class _Run:
     """One pass over the bag: the node's input checks, the pipeline, the writers, ground truth, counters."""
 
-    def __init__(self, opt: ReplayOptions, bag: InputBag, vimu: VisualImu, settings: NodeSettings,
-                 topics: _Topics, *, compressed: bool, observer: ReplayObserver | None = None) -> None:
+    def __init__(
+        self,
+        opt: ReplayOptions,
+        bag: InputBag,
+        vimu: VisualImu,
+        settings: NodeSettings,
+        topics: _Topics,
+        *,
+        compressed: bool,
+        observer: ReplayObserver | None = None,
+    ) -> None:
         self.opt, self.bag, self.vimu, self.settings, self.topics = opt, bag, vimu, settings, topics
         self.observer = observer
         limit = settings.max_image_pixels  # compressed: checked from the header, before decoding
@@ -420,9 +455,14 @@ class _Run:
     def open_outputs(self, tau: float, selected: Sequence[Any]) -> None:
         opt = self.opt
         if opt.output is not None:
-            self.out_bag = OutputBag(opt.output, opt.storage, custom_data={
-                EXPOSURE_TIME_KEY: repr(tau), "blur_imu_ros.replay_input": str(opt.input),
-            })
+            self.out_bag = OutputBag(
+                opt.output,
+                opt.storage,
+                custom_data={
+                    EXPOSURE_TIME_KEY: repr(tau),
+                    "blur_imu_ros.replay_input": str(opt.input),
+                },
+            )
             for topic, msgtype in OUTPUT_TOPICS.values():
                 self.out_bag.add_topic(topic, msgtype)
             if opt.copy_input:
@@ -445,12 +485,19 @@ class _Run:
                 self.out_bag.close()
 
     # ------------------------------------------------------------ input
-    def loop(self, connections: Sequence[Any], start_ns: int, stop_ns: int | None, total: int,
-             interrupt: _Interrupt) -> None:
+    def loop(
+        self, connections: Sequence[Any], start_ns: int, stop_ns: int | None, total: int, interrupt: _Interrupt
+    ) -> None:
         from tqdm import tqdm
 
-        bar = tqdm(total=total or None, unit="frame", desc=PROG, disable=None if self.opt.progress else True,
-                   dynamic_ncols=True, leave=False)
+        bar = tqdm(
+            total=total or None,
+            unit="frame",
+            desc=PROG,
+            disable=None if self.opt.progress else True,
+            dynamic_ncols=True,
+            leave=False,
+        )
         t0 = time.perf_counter()
         try:
             for message in self.bag.messages(connections, start_ns, stop_ns):
@@ -483,9 +530,15 @@ class _Run:
     def camera_info(self, msg: Any) -> None:
         k = msg.k if hasattr(msg, "k") else msg.K  # ROS 2 / ROS 1 field name
         d, p = (msg.d, msg.p) if hasattr(msg, "d") else (msg.D, msg.P)
-        notice = self.intrinsics.update([float(v) for v in np.asarray(k).reshape(-1)], msg.width, msg.height,
-                                        self.settings.fallback, msg.distortion_model, np.asarray(d).reshape(-1),
-                                        np.asarray(p).reshape(-1))
+        notice = self.intrinsics.update(
+            [float(v) for v in np.asarray(k).reshape(-1)],
+            msg.width,
+            msg.height,
+            self.settings.fallback,
+            msg.distortion_model,
+            np.asarray(d).reshape(-1),
+            np.asarray(p).reshape(-1),
+        )
         if notice:
             LOG.warning("%s: %s", PROG, notice)
 
@@ -571,9 +624,20 @@ class _Run:
                 self.observer.estimate(est)
             frame_id = self.frame_ids.pop(est.frame_index, self.settings.frame_id)
             vec = output_vectors(est, rotation)
-            row = EstimateRow(est.stamp, est.image_stamp, est.frame_index, vec.angular, vec.linear, vec.covariance,
-                              est.ambiguous, float(est.direction.margin), float(est.residual_rms),
-                              est.inference_s, est.solve_s, est.mode)
+            row = EstimateRow(
+                est.stamp,
+                est.image_stamp,
+                est.frame_index,
+                vec.angular,
+                vec.linear,
+                vec.covariance,
+                est.ambiguous,
+                float(est.direction.margin),
+                float(est.residual_rms),
+                est.inference_s,
+                est.solve_s,
+                est.mode,
+            )
             self.rows.append(row)
             self.timing.inference += est.inference_s
             self.timing.solve += est.solve_s
@@ -637,45 +701,93 @@ def build_parser() -> argparse.ArgumentParser:
         description="Replay a recorded bag through the blur_imu_ros pipeline (the node's, offline) and write its "
         "IMU/twist outputs, a CSV and an accuracy report against ground truth.",
     )
-    p.add_argument("input", type=Path, metavar="INPUT_BAG",
-                   help="rosbag2 directory, bare .db3/.mcap file or ROS 1 .bag (opened read-only)")
+    p.add_argument(
+        "input",
+        type=Path,
+        metavar="INPUT_BAG",
+        help="rosbag2 directory, bare .db3/.mcap file or ROS 1 .bag (opened read-only)",
+    )
     p.add_argument("--image-topic", required=True, help="sensor_msgs/Image or CompressedImage topic")
-    p.add_argument("--camera-info-topic", default=None,
-                   help=f"sensor_msgs/CameraInfo topic (default {DEFAULT_CAMERA_INFO_TOPIC} if present, else fx fy "
-                   "cx cy of --params)")
-    p.add_argument("--exposure-time", type=float, default=None,
-                   help="shutter time in s (default: the one recorded in the bag's metadata; required otherwise)")
-    p.add_argument("--params", type=Path, default=None,
-                   help=f"ROS 2 parameter file; the {NODE_NAME} ros__parameters are used (default: the installed "
-                   "config/params.yaml)")
-    p.add_argument("--output", type=Path, default=None,
-                   help="new ROS 2 bag with /imu/data_raw, /twist, /twist_with_covariance (not ending in .bag)")
+    p.add_argument(
+        "--camera-info-topic",
+        default=None,
+        help=f"sensor_msgs/CameraInfo topic (default {DEFAULT_CAMERA_INFO_TOPIC} if present, else fx fy "
+        "cx cy of --params)",
+    )
+    p.add_argument(
+        "--exposure-time",
+        type=float,
+        default=None,
+        help="shutter time in s (default: the one recorded in the bag's metadata; required otherwise)",
+    )
+    p.add_argument(
+        "--params",
+        type=Path,
+        default=None,
+        help=f"ROS 2 parameter file; the {NODE_NAME} ros__parameters are used (default: the installed "
+        "config/params.yaml)",
+    )
+    p.add_argument(
+        "--output",
+        type=Path,
+        default=None,
+        help="new ROS 2 bag with /imu/data_raw, /twist, /twist_with_covariance (not ending in .bag)",
+    )
     p.add_argument("--storage", choices=STORAGES, default="sqlite3", help="storage of the output bag")
     p.add_argument("--copy-input", action="store_true", help="also copy all input topics into the output bag")
     p.add_argument("--csv", type=Path, default=None, help="CSV file, one row per estimate")
-    p.add_argument("--report", type=Path, default=None,
-                   help="folder for metrics.json, timeseries.png, error_cdf.png, summary.md")
+    p.add_argument(
+        "--report", type=Path, default=None, help="folder for metrics.json, timeseries.png, error_cdf.png, summary.md"
+    )
     p.add_argument("--gt-imu-topic", default=None, help="ground-truth sensor_msgs/Imu (angular velocity)")
-    p.add_argument("--gt-twist-topic", default=None,
-                   help="ground-truth TwistStamped or TwistWithCovarianceStamped (linear and angular velocity)")
-    p.add_argument("--gt-rotation", type=float, nargs="+", default=[], metavar="V",
-                   help="rotation R from the ground truth's frame to the estimates' frame (the camera optical frame, "
-                   "or the output frame of output_frame_rotation): v = R v_gt; quaternion x y z w, or 9 values of a "
-                   "row-major matrix")
-    p.add_argument("--gt-time-offset", type=float, default=0.0,
-                   help="seconds added to ground-truth stamps to put them on the camera's clock")
-    p.add_argument("--gt-max-gap", type=float, default=0.2,
-                   help="longest gap (s) between ground-truth samples to interpolate across")
+    p.add_argument(
+        "--gt-twist-topic",
+        default=None,
+        help="ground-truth TwistStamped or TwistWithCovarianceStamped (linear and angular velocity)",
+    )
+    p.add_argument(
+        "--gt-rotation",
+        type=float,
+        nargs="+",
+        default=[],
+        metavar="V",
+        help="rotation R from the ground truth's frame to the estimates' frame (the camera optical frame, "
+        "or the output frame of output_frame_rotation): v = R v_gt; quaternion x y z w, or 9 values of a "
+        "row-major matrix",
+    )
+    p.add_argument(
+        "--gt-time-offset",
+        type=float,
+        default=0.0,
+        help="seconds added to ground-truth stamps to put them on the camera's clock",
+    )
+    p.add_argument(
+        "--gt-max-gap",
+        type=float,
+        default=0.2,
+        help="longest gap (s) between ground-truth samples to interpolate across",
+    )
     p.add_argument("--start", type=float, default=0.0, help="skip this many seconds from the bag's start")
     p.add_argument("--duration", type=float, default=None, help="replay only this many seconds")
     p.add_argument("--model", type=Path, default=None, help="ONNX model (default: params model_path, else shipped)")
-    p.add_argument("--num-threads", type=int, default=None,
-                   help="onnxruntime threads (default: the params' num_threads x inference_workers)")
-    p.add_argument("--estimator", choices=ESTIMATORS, default=None,
-                   help="fused, blur or frames (default: the params file's estimator)")
-    p.add_argument("--depth-topic", default=None,
-                   help="measured depth sensor_msgs/Image (16UC1 mm or 32FC1 m) registered to the image, paired by "
-                   "stamp; replaces the network's depth")
+    p.add_argument(
+        "--num-threads",
+        type=int,
+        default=None,
+        help="onnxruntime threads (default: the params' num_threads x inference_workers)",
+    )
+    p.add_argument(
+        "--estimator",
+        choices=ESTIMATORS,
+        default=None,
+        help="fused, blur or frames (default: the params file's estimator)",
+    )
+    p.add_argument(
+        "--depth-topic",
+        default=None,
+        help="measured depth sensor_msgs/Image (16UC1 mm or 32FC1 m) registered to the image, paired by "
+        "stamp; replaces the network's depth",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--debug", action="store_true", help="show tracebacks of errors")
@@ -684,12 +796,28 @@ def build_parser() -> argparse.ArgumentParser:
 
 def options_from_args(args: argparse.Namespace) -> ReplayOptions:
     return ReplayOptions(
-        input=args.input, image_topic=args.image_topic, camera_info_topic=args.camera_info_topic,
-        exposure_time=args.exposure_time, params=args.params, output=args.output, storage=args.storage,
-        csv=args.csv, report=args.report, gt_imu_topic=args.gt_imu_topic, gt_twist_topic=args.gt_twist_topic,
-        gt_rotation=list(args.gt_rotation), gt_time_offset=args.gt_time_offset, gt_max_gap=args.gt_max_gap,
-        copy_input=args.copy_input, start=args.start, duration=args.duration, overwrite=args.overwrite,
-        model=args.model, num_threads=args.num_threads, progress=not args.no_progress, estimator=args.estimator,
+        input=args.input,
+        image_topic=args.image_topic,
+        camera_info_topic=args.camera_info_topic,
+        exposure_time=args.exposure_time,
+        params=args.params,
+        output=args.output,
+        storage=args.storage,
+        csv=args.csv,
+        report=args.report,
+        gt_imu_topic=args.gt_imu_topic,
+        gt_twist_topic=args.gt_twist_topic,
+        gt_rotation=list(args.gt_rotation),
+        gt_time_offset=args.gt_time_offset,
+        gt_max_gap=args.gt_max_gap,
+        copy_input=args.copy_input,
+        start=args.start,
+        duration=args.duration,
+        overwrite=args.overwrite,
+        model=args.model,
+        num_threads=args.num_threads,
+        progress=not args.no_progress,
+        estimator=args.estimator,
         depth_topic=args.depth_topic,
     )
 
@@ -707,23 +835,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # a bug: still one line, the traceback on request
         if args.debug:
             raise
-        print(f"{PROG}: internal error: {type(exc).__name__}: {' '.join(str(exc).split())} (rerun with --debug for "
-              "the traceback and please report it)", file=sys.stderr)
+        print(
+            f"{PROG}: internal error: {type(exc).__name__}: {' '.join(str(exc).split())} (rerun with --debug for "
+            "the traceback and please report it)",
+            file=sys.stderr,
+        )
         return EXIT_FAILED
     except KeyboardInterrupt:
-        print(f"{PROG}: interrupted; an output bag or CSV already started was closed, no report written",
-              file=sys.stderr)
+        print(
+            f"{PROG}: interrupted; an output bag or CSV already started was closed, no report written", file=sys.stderr
+        )
         return EXIT_INTERRUPTED
     m = result.metrics
-    print(f"{m['frames_in']} frames -> {m['estimates_out']} estimates at {m['fps']:.1f} frames/s "
-          f"({m['ambiguous']} ambiguous, {m['frames_rejected']} rejected)")
+    print(
+        f"{m['frames_in']} frames -> {m['estimates_out']} estimates at {m['fps']:.1f} frames/s "
+        f"({m['ambiguous']} ambiguous, {m['frames_rejected']} rejected)"
+    )
     if result.evaluation is not None:
         print(error_table(m))
     for path in result.written:
         print(f"wrote {path}")
     if result.status == "interrupted":
-        print(f"{PROG}: interrupted after {m['frames_in']} frames; the outputs hold the part processed",
-              file=sys.stderr)
+        print(
+            f"{PROG}: interrupted after {m['frames_in']} frames; the outputs hold the part processed", file=sys.stderr
+        )
     elif result.status == "failed":
         print(f"{PROG}: error: {result.error}; outputs hold the {m['frames_in']} frames before it", file=sys.stderr)
     return result.exit_code

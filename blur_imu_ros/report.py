@@ -78,8 +78,15 @@ def plot_timeseries(
                 ax.plot(comp.stamps - t0, comp.truth[:, a], color="black", lw=1.2, label="ground truth")
             ax.plot(stamps - t0, est[:, a], color="tab:blue", lw=0.9, marker=".", ms=3, label="estimate")
             if amb.any():
-                ax.plot(stamps[amb] - t0, est[amb, a], ls="none", marker="x", ms=5, color="tab:red",
-                        label="direction ambiguous")
+                ax.plot(
+                    stamps[amb] - t0,
+                    est[amb, a],
+                    ls="none",
+                    marker="x",
+                    ms=5,
+                    color="tab:red",
+                    label="direction ambiguous",
+                )
             _fit_ylim(ax, est[:, a], comp.truth[comp.covered, a] if comp is not None else np.zeros(0))
             ax.set_title(f"{symbol}_{axis}")
             ax.set_ylabel(unit)
@@ -107,8 +114,14 @@ def _fit_ylim(ax: Any, estimate: np.ndarray, truth: np.ndarray) -> None:
     ax.set_ylim(lo - pad, hi + pad)
     low, high = estimate < lo - pad, estimate > hi + pad
     if low.any() or high.any():
-        ax.annotate(f"{int(low.sum() + high.sum())} outside", xy=(0.99, 0.02), xycoords="axes fraction",
-                    ha="right", fontsize=7, color="tab:red")
+        ax.annotate(
+            f"{int(low.sum() + high.sum())} outside",
+            xy=(0.99, 0.02),
+            xycoords="axes fraction",
+            ha="right",
+            fontsize=7,
+            color="tab:red",
+        )
 
 
 def _cdf(ax: Any, comp: Comparison | None, unit: str, what: str) -> None:
@@ -184,8 +197,13 @@ def summary_markdown(metrics: dict[str, Any]) -> str:
         ("model", metrics.get("model")),
     ]
     lines += [f"- {k}: {v}" for k, v in facts if v is not None]
-    lines += ["", error_table(metrics), "",
-              f"Plots: [{TIMESERIES_FILE}]({TIMESERIES_FILE}), [{CDF_FILE}]({CDF_FILE})", ""]
+    lines += [
+        "",
+        error_table(metrics),
+        "",
+        f"Plots: [{TIMESERIES_FILE}]({TIMESERIES_FILE}), [{CDF_FILE}]({CDF_FILE})",
+        "",
+    ]
     return "\n".join(lines)
 
 

@@ -24,9 +24,14 @@ def raw_row_offsets(readout_time: float, raw_rows: np.ndarray, raw_height: int) 
     return readout_time * (np.asarray(raw_rows, np.float64) / raw_height - 0.5)
 
 
-def network_row_offsets(readout_time: float, raw_height: int, pinhole_shape: tuple[int, int],
-                        input_shape: tuple[int, int], undistort: UndistortMap | None = None,
-                        column: float | None = None) -> np.ndarray:
+def network_row_offsets(
+    readout_time: float,
+    raw_height: int,
+    pinhole_shape: tuple[int, int],
+    input_shape: tuple[int, int],
+    undistort: UndistortMap | None = None,
+    column: float | None = None,
+) -> np.ndarray:
     """(H,) mid-exposure time (s) of each row of the network input minus the frame's (the middle row's).
 
     raw_height: rows of the camera image; pinhole_shape: (height, width) of the image that is cropped and

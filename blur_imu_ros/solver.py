@@ -190,8 +190,10 @@ def check_sampling(h: int, w: int, border_crop: float, sample_stride: int) -> No
         return
     usable = [f / 1000 for f in range(500) if _grid_points(h, w, f / 1000, sample_stride) >= MIN_POINTS]
     remedy = f"lower border_crop to at most {usable[-1]}" if usable else "lower sample_stride"
-    raise ValueError(f"border_crop={border_crop} with sample_stride={sample_stride} leaves {n} of the {h}x{w} flow "
-                     f"grid points to the solve (need >= {MIN_POINTS}); {remedy}")
+    raise ValueError(
+        f"border_crop={border_crop} with sample_stride={sample_stride} leaves {n} of the {h}x{w} flow "
+        f"grid points to the solve (need >= {MIN_POINTS}); {remedy}"
+    )
 
 
 def _grid_points(h: int, w: int, border_crop: float, sample_stride: int) -> int:
@@ -552,6 +554,11 @@ def solve_motion_field(
 
 
 __all__ = [
-    "MotionFit", "TooFewPointsError", "check_sampling", "flow_from_motion", "motion_field_matrix", "sample_window",
+    "MotionFit",
+    "TooFewPointsError",
+    "check_sampling",
+    "flow_from_motion",
+    "motion_field_matrix",
+    "sample_window",
     "solve_motion_field",
 ]

@@ -67,8 +67,10 @@ def parse_distortion(model: str, d: Sequence[float]) -> Distortion | None:
     if model == "plumb_bob" and len(coeffs) == 4:
         coeffs = (*coeffs, 0.0)
     if len(coeffs) < n or any(coeffs[n:]):
-        raise ValueError(f"camera_info distortion_model {model} needs {n} coefficients in D, got {len(coeffs)}: "
-                         f"{list(coeffs)}; check the calibration file")
+        raise ValueError(
+            f"camera_info distortion_model {model} needs {n} coefficients in D, got {len(coeffs)}: "
+            f"{list(coeffs)}; check the calibration file"
+        )
     if not all(math.isfinite(c) for c in coeffs):
         raise ValueError(f"camera_info D {list(coeffs)} is not finite; check the calibration file")
     return Distortion(model, coeffs[:n])
@@ -116,8 +118,12 @@ def pinhole_intrinsics(intrinsics: Intrinsics, distortion: Distortion, width: in
         k = Intrinsics(intrinsics.fx * scale, intrinsics.fy * scale, intrinsics.cx, intrinsics.cy)
         norm = np.stack([(border[:, 0] - k.cx) / k.fx, (border[:, 1] - k.cy) / k.fy], 1)
         src = distort_points(norm, intrinsics, distortion)
-        return bool(np.all(np.isfinite(src)) and np.all(src >= -0.5)
-                    and np.all(src[:, 0] <= width - 0.5) and np.all(src[:, 1] <= height - 0.5))
+        return bool(
+            np.all(np.isfinite(src))
+            and np.all(src >= -0.5)
+            and np.all(src[:, 0] <= width - 0.5)
+            and np.all(src[:, 1] <= height - 0.5)
+        )
 
     if inside(1.0):
         return intrinsics
@@ -125,8 +131,10 @@ def pinhole_intrinsics(intrinsics: Intrinsics, distortion: Distortion, width: in
     while not inside(hi):
         lo, hi = hi, hi * 2
         if hi > 64:
-            raise ValueError(f"the undistorted image of {distortion.describe()} has no valid region even at 64x "
-                             "the focal length; check the calibration")
+            raise ValueError(
+                f"the undistorted image of {distortion.describe()} has no valid region even at 64x "
+                "the focal length; check the calibration"
+            )
     for _ in range(30):
         mid = 0.5 * (lo + hi)
         lo, hi = (lo, mid) if inside(mid) else (mid, hi)
@@ -146,8 +154,14 @@ class UndistortMap:
     size: tuple[int, int]  # (width, height) of the pinhole image
 
     @classmethod
-    def build(cls, intrinsics: Intrinsics, distortion: Distortion, width: int, height: int,
-              size: tuple[int, int] | None = None) -> UndistortMap:
+    def build(
+        cls,
+        intrinsics: Intrinsics,
+        distortion: Distortion,
+        width: int,
+        height: int,
+        size: tuple[int, int] | None = None,
+    ) -> UndistortMap:
         """The map of a width x height raw image to its pinhole image of `size` (width, height; default the
         raw size: a smaller one resamples as it undistorts, for an image that is downscaled next anyway)."""
         out_w, out_h = size or (width, height)
@@ -185,8 +199,9 @@ class Undistorter:
     def __init__(self) -> None:
         self._map: UndistortMap | None = None
 
-    def map_for(self, intrinsics: Intrinsics, distortion: Distortion, width: int, height: int,
-                scale: float = 1.0) -> UndistortMap:
+    def map_for(
+        self, intrinsics: Intrinsics, distortion: Distortion, width: int, height: int, scale: float = 1.0
+    ) -> UndistortMap:
         """The cached map of this camera (built on the first call and after a change)."""
         size = (max(8, round(width * scale)), max(8, round(height * scale)))
         m = self._map
@@ -194,8 +209,9 @@ class Undistorter:
             self._map = m = UndistortMap.build(intrinsics, distortion, width, height, size)
         return m
 
-    def __call__(self, image: np.ndarray, intrinsics: Intrinsics, distortion: Distortion | None,
-                 scale: float = 1.0) -> tuple[np.ndarray, Intrinsics, UndistortMap | None]:
+    def __call__(
+        self, image: np.ndarray, intrinsics: Intrinsics, distortion: Distortion | None, scale: float = 1.0
+    ) -> tuple[np.ndarray, Intrinsics, UndistortMap | None]:
         """(pinhole image, its intrinsics, the map used or None): the input itself without distortion.
 
         scale (<= 1): the pinhole image's size relative to the raw image's (see :func:`output_scale`).
@@ -207,6 +223,14 @@ class Undistorter:
 
 
 __all__ = [
-    "COEFFICIENTS", "SUPPORTED_MODELS", "Distortion", "UndistortMap", "Undistorter", "distort_points",
-    "output_scale", "parse_distortion", "pinhole_intrinsics", "undistort_points",
+    "COEFFICIENTS",
+    "SUPPORTED_MODELS",
+    "Distortion",
+    "UndistortMap",
+    "Undistorter",
+    "distort_points",
+    "output_scale",
+    "parse_distortion",
+    "pinhole_intrinsics",
+    "undistort_points",
 ]

@@ -35,13 +35,26 @@ def compressed_msg(data: bytes, stamp_ns: int, fmt: str = "") -> types.SimpleNam
     return types.SimpleNamespace(header=header(stamp_ns), format=fmt, data=data)
 
 
-def info_msg(k: list[float] | None = None, width: int = 128, height: int = 96, distortion_model: str = "plumb_bob",
-             d: list[float] | None = None, p: list[float] | None = None) -> types.SimpleNamespace:
+def info_msg(
+    k: list[float] | None = None,
+    width: int = 128,
+    height: int = 96,
+    distortion_model: str = "plumb_bob",
+    d: list[float] | None = None,
+    p: list[float] | None = None,
+) -> types.SimpleNamespace:
     i = INTRINSICS
     k = k if k is not None else [i.fx, 0.0, i.cx, 0.0, i.fy, i.cy, 0.0, 0.0, 1.0]
     p = p if p is not None else [*k[:3], 0.0, *k[3:6], 0.0, *k[6:], 0.0]
-    return types.SimpleNamespace(header=header(0), k=k, width=width, height=height,
-                                 distortion_model=distortion_model, d=[0.0] * 5 if d is None else d, p=p)
+    return types.SimpleNamespace(
+        header=header(0),
+        k=k,
+        width=width,
+        height=height,
+        distortion_model=distortion_model,
+        d=[0.0] * 5 if d is None else d,
+        p=p,
+    )
 
 
 @dataclass

@@ -62,8 +62,13 @@ class KnownMotionModel:
 
     def __init__(self, delay: float = 0.0) -> None:
         h, w = INPUT_SIZE[0] // STRIDE, INPUT_SIZE[1] // STRIDE
-        self.metadata = ModelMetadata(input_height=INPUT_SIZE[0], input_width=INPUT_SIZE[1],
-                                      mean=(0.5, 0.5, 0.5), std=(0.25, 0.25, 0.25), output_stride=STRIDE)
+        self.metadata = ModelMetadata(
+            input_height=INPUT_SIZE[0],
+            input_width=INPUT_SIZE[1],
+            mean=(0.5, 0.5, 0.5),
+            std=(0.25, 0.25, 0.25),
+            output_stride=STRIDE,
+        )
         self.depth = np.full((h, w), DEPTH, np.float32)
         grid_flow = rigid_flow(self.depth, grid_intrinsics(), VELOCITY * TAU, OMEGA * TAU)
         self.flow = (STRIDE * grid_flow).astype(np.float32)
@@ -106,8 +111,13 @@ def texture(seed: int, size: tuple[int, int] = IMAGE_SIZE) -> np.ndarray:
 def ros_env(domain: int, log_dir: str) -> dict[str, str]:
     """Environment for a node subprocess on this machine only, in a test domain."""
     env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_LOG_DIR=log_dir,
-               RCUTILS_LOGGING_BUFFERED_STREAM="0", PYTHONUNBUFFERED="1")
+    env.update(
+        ROS_DOMAIN_ID=str(domain),
+        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+        ROS_LOG_DIR=log_dir,
+        RCUTILS_LOGGING_BUFFERED_STREAM="0",
+        PYTHONUNBUFFERED="1",
+    )
     return env
 
 
@@ -133,9 +143,14 @@ def image_msg(rgb: np.ndarray, stamp: float, frame_id: str = "camera_optical_fra
     return msg
 
 
-def camera_info_msg(intrinsics: Intrinsics = INTRINSICS, size: tuple[int, int] = IMAGE_SIZE,
-                    k: list[float] | None = None, frame_id: str = "camera_optical_frame",
-                    distortion_model: str = "plumb_bob", d: list[float] | None = None):
+def camera_info_msg(
+    intrinsics: Intrinsics = INTRINSICS,
+    size: tuple[int, int] = IMAGE_SIZE,
+    k: list[float] | None = None,
+    frame_id: str = "camera_optical_frame",
+    distortion_model: str = "plumb_bob",
+    d: list[float] | None = None,
+):
     from sensor_msgs.msg import CameraInfo
 
     i = intrinsics

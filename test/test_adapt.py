@@ -50,8 +50,9 @@ def test_augmented_labels_are_the_motion_field_of_the_augmented_view(mirror, tur
     flow = flow_from_motion(depth.astype(float), Intrinsics(*map(float, k)), motion[:3], motion[3:]).astype(np.float32)
     image = rng.integers(0, 255, (24, 40, 3), dtype=np.uint8)
     out = augment(image, flow, depth, motion, k, mirror=mirror, turn=turn)
-    expected = flow_from_motion(out["depth"].astype(float), Intrinsics(*map(float, out["intrinsics"])),
-                                out["motion"][:3], out["motion"][3:])
+    expected = flow_from_motion(
+        out["depth"].astype(float), Intrinsics(*map(float, out["intrinsics"])), out["motion"][:3], out["motion"][3:]
+    )
     np.testing.assert_allclose(out["flow"], expected, atol=1e-5)
     assert not np.array_equal(out["image"], image)
     assert not np.allclose(out["flow"], flow)
@@ -62,8 +63,21 @@ def _options(tmp_path: Path, **kw) -> AdaptOptions:
 
 
 def test_adaptation_lowers_its_loss_and_exports_a_contract_model(tmp_path):
-    assert main([str(BAG), "--image-topic", TOPIC, "--output", str(tmp_path / "adapted.onnx"), "--steps", "40",
-                 "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                str(BAG),
+                "--image-topic",
+                TOPIC,
+                "--output",
+                str(tmp_path / "adapted.onnx"),
+                "--steps",
+                "40",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     runner = ModelRunner(tmp_path / "adapted.onnx", num_threads=1)  # the contract check
     prov = runner.metadata.provenance
     assert prov["adaptation_steps"] == "40"

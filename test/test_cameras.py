@@ -173,8 +173,11 @@ def test_rolling_shutter_row_weights_integrate_each_rows_exposure() -> None:
 
 
 # ---------------------------------------------------------------------------------- recordings
-TYPES = {"/camera/camera_info": "sensor_msgs/msg/CameraInfo", "/ground_truth/twist": "geometry_msgs/msg/TwistStamped",
-         "/camera/image_raw/compressed": "sensor_msgs/msg/CompressedImage"}
+TYPES = {
+    "/camera/camera_info": "sensor_msgs/msg/CameraInfo",
+    "/ground_truth/twist": "geometry_msgs/msg/TwistStamped",
+    "/camera/image_raw/compressed": "sensor_msgs/msg/CompressedImage",
+}
 
 
 def _messages(bag: Path, topic: str) -> list:
@@ -205,13 +208,19 @@ def test_recordings_render_again_from_their_sequence_yaml(bag: Path) -> None:
         _, jpeg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 90])
         again = cv2.cvtColor(cv2.imdecode(jpeg, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB).astype(float)
         assert np.abs(again - decode_compressed(image)).mean() < 0.5  # as recorded (JPEG q 90)
-        np.testing.assert_allclose(frame.sample.angular_velocity, [twist.twist.angular.x, twist.twist.angular.y,
-                                                                    twist.twist.angular.z], rtol=1e-9)
+        np.testing.assert_allclose(
+            frame.sample.angular_velocity,
+            [twist.twist.angular.x, twist.twist.angular.y, twist.twist.angular.z],
+            rtol=1e-9,
+        )
         assert frame.mid_exposure_ns == twist.header.stamp.sec * 10**9 + twist.header.stamp.nanosec
 
 
-@pytest.mark.parametrize(("bag", "text"), [(DISTORTED, "a plumb_bob (-0.15, 0.02, 0, 0, 0) lens"),
-                                            (ROLLING, "a rolling shutter")], ids=["distorted", "rolling_shutter"])
+@pytest.mark.parametrize(
+    ("bag", "text"),
+    [(DISTORTED, "a plumb_bob (-0.15, 0.02, 0, 0, 0) lens"), (ROLLING, "a rolling shutter")],
+    ids=["distorted", "rolling_shutter"],
+)
 def test_benchmark_skips_real_camera_recordings_saying_why(bag: Path, text: str) -> None:
     with pytest.raises(BagError, match=re.escape(f"pinhole, global-shutter camera, and this one has {text}")):
         load_bag(bag)
@@ -220,13 +229,17 @@ def test_benchmark_skips_real_camera_recordings_saying_why(bag: Path, text: str)
 def _frames(bag: Path) -> tuple[list[np.ndarray], np.ndarray, IntrinsicsSource, np.ndarray, np.ndarray]:
     source = IntrinsicsSource()
     info = _messages(bag, "/camera/camera_info")[0]
-    source.update(list(info.k), info.width, info.height, NO_FALLBACK, info.distortion_model, list(info.d),
-                  list(info.p))
+    source.update(list(info.k), info.width, info.height, NO_FALLBACK, info.distortion_model, list(info.d), list(info.p))
     images = _messages(bag, "/camera/image_raw/compressed")
     gt = _messages(bag, "/ground_truth/twist")
     gt_w = np.array([[m.twist.angular.x, m.twist.angular.y, m.twist.angular.z] for m in gt])
-    return ([decode_compressed(m) for m in images], np.array([stamp_seconds(m) for m in images]), source,
-            np.array([stamp_seconds(m) for m in gt]), gt_w)
+    return (
+        [decode_compressed(m) for m in images],
+        np.array([stamp_seconds(m) for m in images]),
+        source,
+        np.array([stamp_seconds(m) for m in gt]),
+        gt_w,
+    )
 
 
 def _vo_rmse(bag: Path, undistort: bool, readout_time: float = 0.0) -> np.ndarray:
@@ -267,9 +280,17 @@ def _params(tmp: Path, **values: object) -> Path:
 
 
 def _replay(bag: Path, tmp: Path, model, **params: object) -> dict:
-    result = replay(ReplayOptions(
-        input=bag, image_topic="/camera/image_raw/compressed", params=_params(tmp, **params), progress=False,
-        gt_imu_topic="/ground_truth/imu", gt_twist_topic="/ground_truth/twist"), model=model)
+    result = replay(
+        ReplayOptions(
+            input=bag,
+            image_topic="/camera/image_raw/compressed",
+            params=_params(tmp, **params),
+            progress=False,
+            gt_imu_topic="/ground_truth/imu",
+            gt_twist_topic="/ground_truth/twist",
+        ),
+        model=model,
+    )
     assert result.status == "complete", result.error
     assert result.metrics["estimates_out"] == 12
     return result.metrics

@@ -256,8 +256,11 @@ def test_an_oversized_header_is_rejected_before_decoding(ext, monkeypatch):
     data = _encoded(ext)
     data = _with_jpeg_size(data, 20000, 20000) if ext == ".jpg" else _with_png_size(data, 20000, 20000)
     monkeypatch.setattr(decoding.cv2, "imdecode", lambda *a: pytest.fail("decoded before the size check"))
-    with pytest.raises(ImageTooLargeError, match=r"20000x20000 = 400000000 pixels \(from its header\) exceeds "
-                                                 r"max_image_pixels=16777216") as err:
+    with pytest.raises(
+        ImageTooLargeError,
+        match=r"20000x20000 = 400000000 pixels \(from its header\) exceeds "
+        r"max_image_pixels=16777216",
+    ) as err:
         decode_compressed(types.SimpleNamespace(format="", data=data), max_pixels=4096 * 4096)
     assert err.value.header.width == 20000
 
@@ -283,13 +286,16 @@ def test_truncated_or_damaged_streams_fail_before_the_decoder_prints_anything(ex
     assert "libpng" not in printed.err + printed.out and "grfmt" not in printed.err + printed.out
 
 
-@pytest.mark.parametrize(("data", "message"), [
-    (b"\x89PNG\r\n\x1a\n\x00\x00\x00\x0dIHDR", "ends before its IHDR"),
-    (b"\xff\xd8\xff\xda\x00\x08" + bytes(6) + b"\xff\xd9", "scan starts before any start-of-frame"),
-    (b"\xff\xd8\xff\xe0\xff\xff", "runs past the end"),
-    (b"\xff\xd8\x00\x00\x00\x00", "no marker at byte 2"),
-    (b"GIF89a\x01\x00", "neither a jpeg nor a png signature"),
-])
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        (b"\x89PNG\r\n\x1a\n\x00\x00\x00\x0dIHDR", "ends before its IHDR"),
+        (b"\xff\xd8\xff\xda\x00\x08" + bytes(6) + b"\xff\xd9", "scan starts before any start-of-frame"),
+        (b"\xff\xd8\xff\xe0\xff\xff", "runs past the end"),
+        (b"\xff\xd8\x00\x00\x00\x00", "no marker at byte 2"),
+        (b"GIF89a\x01\x00", "neither a jpeg nor a png signature"),
+    ],
+)
 def test_malformed_headers_name_the_problem(data, message):
     with pytest.raises(ImageDecodeError, match=message):
         read_compressed_header(data)

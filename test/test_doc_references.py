@@ -13,8 +13,15 @@ REFERENCE = re.compile(r"(?<![\w/.-])((?:docs|models|textures)/[\w./-]+\.(?:md|p
 def referenced_documents() -> dict[str, list[str]]:
     """Document paths named in the package, the tests, the config and the documents, with where."""
     found: dict[str, list[str]] = {}
-    sources = [*ROOT.glob("blur_imu_ros/**/*.py"), *ROOT.glob("test/*.py"), *ROOT.glob("bench/*.py"),
-               *ROOT.glob("config/*.yaml"), *ROOT.glob("docs/*.md"), ROOT / "README.md", ROOT / "setup.py"]
+    sources = [
+        *ROOT.glob("blur_imu_ros/**/*.py"),
+        *ROOT.glob("test/*.py"),
+        *ROOT.glob("bench/*.py"),
+        *ROOT.glob("config/*.yaml"),
+        *ROOT.glob("docs/*.md"),
+        ROOT / "README.md",
+        ROOT / "setup.py",
+    ]
     for path in sources:
         for name in REFERENCE.findall(path.read_text(encoding="utf-8")):
             found.setdefault(name, []).append(str(path.relative_to(ROOT)))
@@ -24,6 +31,9 @@ def referenced_documents() -> dict[str, list[str]]:
 def test_every_referenced_document_exists_in_the_repository() -> None:
     found = referenced_documents()
     assert "docs/design.md" in found  # the design document is referenced (model errors point there)
-    missing = {name: where for name, where in found.items()
-               if not any((folder / name).is_file() for folder in (ROOT, ROOT / "docs", ROOT / "models"))}
+    missing = {
+        name: where
+        for name, where in found.items()
+        if not any((folder / name).is_file() for folder in (ROOT, ROOT / "docs", ROOT / "models"))
+    }
     assert not missing, f"documents referenced but not in the repository: {missing}"

@@ -62,10 +62,16 @@ def test_ratio_over_a_zero_ground_truth_axis_is_null_in_json() -> None:
 
 
 def test_sign_accuracy_counts_the_dominant_component_and_skips_near_rest() -> None:
-    gt = np.array([
-        [1.0, 0.2, 0.0], [0.0, -2.0, 0.5], [0.1, 0.0, -3.0], [1.0, 0.0, 0.0], [-1.0, 0.5, 0.0],
-        [0.01, 0.0, 0.0],  # below the threshold: not counted
-    ])
+    gt = np.array(
+        [
+            [1.0, 0.2, 0.0],
+            [0.0, -2.0, 0.5],
+            [0.1, 0.0, -3.0],
+            [1.0, 0.0, 0.0],
+            [-1.0, 0.5, 0.0],
+            [0.01, 0.0, 0.0],  # below the threshold: not counted
+        ]
+    )
     est = gt.copy()
     est[1] = [0.0, 2.0, 0.5]  # dominant (y) flipped -> wrong
     est[3] = [1.0, 0.9, -0.9]  # dominant right, others wrong -> right

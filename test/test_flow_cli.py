@@ -41,7 +41,7 @@ def test_flow_tool_prints_the_single_frame_estimate_and_writes_the_picture(tmp_p
     np.testing.assert_allclose(np.abs(w), np.abs(OMEGA), atol=0.02)
     picture = cv2.imread(str(tmp_path / "photo.flow.png"))
     assert picture.shape == (INPUT[0], 2 * INPUT[1], 3)
-    hsv = cv2.cvtColor(picture[:, INPUT[1]:], cv2.COLOR_BGR2HSV)
+    hsv = cv2.cvtColor(picture[:, INPUT[1] :], cv2.COLOR_BGR2HSV)
     # bright = long vectors; OpenCV's 8-bit hue is half the angle: a horizontal vector has hue 0 (right) or 90 (left)
     hue = hsv[..., 0][hsv[..., 2] > 128].astype(float)
     off_horizontal = np.minimum(np.abs(hue - 90), np.minimum(hue, 180 - hue))

@@ -105,8 +105,15 @@ def _blur(v, w, tau, scale=1.0, per_pixel=True) -> BlurSamples:
     flow = flow_from_motion(depth, grid, np.asarray(v) * tau, np.asarray(w) * tau) * scale
     vv, uu = np.mgrid[0:56, 0:80]
     signs = np.where(np.random.default_rng(0).random(56 * 80) < 0.5, -1.0, 1.0)
-    return BlurSamples(uu.ravel().astype(float), vv.ravel().astype(float), flow.reshape(2, -1) * signs,
-                       depth.ravel(), grid, tau, per_pixel)
+    return BlurSamples(
+        uu.ravel().astype(float),
+        vv.ravel().astype(float),
+        flow.reshape(2, -1) * signs,
+        depth.ravel(),
+        grid,
+        tau,
+        per_pixel,
+    )
 
 
 def test_the_blur_term_joins_the_solve_and_a_short_read_blur_cannot_outweigh_the_tracks():

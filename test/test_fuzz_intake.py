@@ -42,8 +42,10 @@ T0_NS = 1_700_000_000 * 10**9
 
 # ------------------------------------------------------------------ strategies
 ENCODINGS = st.sampled_from([*SUPPORTED_ENCODINGS, "yuv420", "16UC1", "32FC1", "rgb16", "", "RGB8"])
-FLOATS = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=64),
-                   st.sampled_from([0.0, -0.0, -1.0, 1e-300, 1e300, 100.0, 63.5, 47.5]))
+FLOATS = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True, width=64),
+    st.sampled_from([0.0, -0.0, -1.0, 1e-300, 1e300, 100.0, 63.5, 47.5]),
+)
 
 
 @st.composite
@@ -54,8 +56,13 @@ def raw_images(draw):
     fields = {"encoding": encoding, "height": height, "width": width, "is_bigendian": draw(st.integers(0, 1))}
     if encoding in SUPPORTED_ENCODINGS and height >= 1 and width >= 2 and draw(st.booleans()):
         width -= width % 2
-        fields.update(encode_image(texture(draw(st.integers(0, 9)), (max(height, 8), max(width, 8))), encoding,
-                                   step_padding=draw(st.integers(0, 7))))
+        fields.update(
+            encode_image(
+                texture(draw(st.integers(0, 9)), (max(height, 8), max(width, 8))),
+                encoding,
+                step_padding=draw(st.integers(0, 7)),
+            )
+        )
         if draw(st.booleans()):  # the header lies about one field, or the buffer is cut or padded
             key = draw(st.sampled_from(["height", "width", "step"]))
             fields[key] = max(0, fields[key] + draw(st.integers(-3, 3)))
@@ -75,17 +82,31 @@ def _set_size(data: bytes, kind: str, width: int, height: int) -> bytes:
         return data[:12] + ihdr + zlib.crc32(ihdr).to_bytes(4, "big") + data[33:]
     sof = data.find(b"\xff\xc0")
     width, height = min(width, 65535), min(height, 65535)  # 16-bit fields in jpeg
-    return data if sof < 0 else data[: sof + 5] + height.to_bytes(2, "big") + width.to_bytes(2, "big") + data[sof + 9:]
+    return data if sof < 0 else data[: sof + 5] + height.to_bytes(2, "big") + width.to_bytes(2, "big") + data[sof + 9 :]
 
 
 @st.composite
 def compressed_payloads(draw):
     """(format, data): jpeg/png of a texture, then maybe truncated, corrupted, resized in the header or replaced."""
-    fmt = draw(st.sampled_from(["", "jpeg", "png", "rgb8; jpeg compressed bgr8", "bgr8; png compressed bgr8",
-                                "tiff", "16UC1; compressedDepth png", "JPEG", "; ;"]))
+    fmt = draw(
+        st.sampled_from(
+            [
+                "",
+                "jpeg",
+                "png",
+                "rgb8; jpeg compressed bgr8",
+                "bgr8; png compressed bgr8",
+                "tiff",
+                "16UC1; compressedDepth png",
+                "JPEG",
+                "; ;",
+            ]
+        )
+    )
     kind = draw(st.sampled_from(["jpeg", "png"]))
-    size = draw(st.one_of(st.tuples(st.integers(8, 48), st.integers(8, 64)),
-                          st.tuples(st.integers(1, 8), st.integers(1, 8))))
+    size = draw(
+        st.one_of(st.tuples(st.integers(8, 48), st.integers(8, 64)), st.tuples(st.integers(1, 8), st.integers(1, 8)))
+    )
     rgb = cv2.resize(texture(draw(st.integers(0, 9))), (size[1], size[0]), interpolation=cv2.INTER_AREA)
     ok, encoded = cv2.imencode(".jpg" if kind == "jpeg" else ".png", rgb)
     assert ok
@@ -185,8 +206,7 @@ class _FuzzModel(KnownMotionModel):
         return flow, depth
 
 
-MODEL_OUTPUTS = st.lists(st.sampled_from(["exact", "exact", "exact", "nan", "few", "zero_depth", "raise"]),
-                         max_size=12)
+MODEL_OUTPUTS = st.lists(st.sampled_from(["exact", "exact", "exact", "nan", "few", "zero_depth", "raise"]), max_size=12)
 
 
 def _apply(run: SyncRun, changes: dict) -> None:
@@ -209,8 +229,12 @@ def _check_estimates(run: SyncRun) -> None:
 
 # ------------------------------------------------------------------ properties
 @FUZZ
-@given(events=st.lists(EVENTS, min_size=1, max_size=14), outputs=MODEL_OUTPUTS,
-       fallback=st.sampled_from([True, True, False]), pixels=st.sampled_from([4096 * 4096, 4096 * 4096, 20000, 64]))
+@given(
+    events=st.lists(EVENTS, min_size=1, max_size=14),
+    outputs=MODEL_OUTPUTS,
+    fallback=st.sampled_from([True, True, False]),
+    pixels=st.sampled_from([4096 * 4096, 4096 * 4096, 20000, 64]),
+)
 def test_any_input_sequence_is_estimated_or_rejected_for_a_named_reason(events, outputs, fallback, pixels) -> None:
     params = {"max_image_pixels": pixels, **({"fx": 90.0, "fy": 90.0} if fallback else {})}
     run = SyncRun(model=_FuzzModel(outputs), params=params)
@@ -244,8 +268,10 @@ def _play(run: SyncRun, events: list) -> None:
 
 
 @FUZZ
-@given(start_s=st.sampled_from([0, 1, 2**31 - 2, 2**32 - 3, 1_700_000_000]),
-       steps=st.lists(STAMP_STEPS_NS, min_size=1, max_size=20))
+@given(
+    start_s=st.sampled_from([0, 1, 2**31 - 2, 2**32 - 3, 1_700_000_000]),
+    steps=st.lists(STAMP_STEPS_NS, min_size=1, max_size=20),
+)
 def test_any_stamp_sequence_gives_one_estimate_per_accepted_frame(start_s, steps) -> None:
     run = SyncRun(params={"fx": 100.0, "fy": 100.0})
     stamp = start_s * 10**9
@@ -266,7 +292,9 @@ def test_run_time_parameter_sets_are_validated_whole_and_frames_keep_flowing(cha
     for i, change in enumerate(changes):
         _apply(run, change)
         assert set(run.values) == set(SPECS)
-        run.send(run.intake.image, SimpleNamespace(header=header(T0_NS + i * 40_000_000),
-                                              **encode_image(texture(i % 10), "rgb8")))
+        run.send(
+            run.intake.image,
+            SimpleNamespace(header=header(T0_NS + i * 40_000_000), **encode_image(texture(i % 10), "rgb8")),
+        )
     run.finish()
     _check_estimates(run)

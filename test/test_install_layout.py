@@ -36,7 +36,10 @@ def test_package_xml_and_config_are_in_share(prefix: Path) -> None:
 
 def test_lib_launcher_runs_the_installed_module(prefix: Path) -> None:
     out = subprocess.run(
-        [str(prefix / "lib/blur_imu_ros/replay"), "--help"], capture_output=True, text=True, timeout=120,
+        [str(prefix / "lib/blur_imu_ros/replay"), "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
         env={"PATH": "/usr/bin:/bin", "AMENT_PREFIX_PATH": str(prefix)},
     )
     assert out.returncode == 0, out.stderr

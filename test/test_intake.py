@@ -40,8 +40,10 @@ def test_truncated_pngs_are_counted_as_decode_failed_without_libpng_lines(capfd)
     ok, png = cv2.imencode(".png", texture(3))
     assert ok
     for n in range(5):
-        assert run.send(run.intake.compressed, compressed_msg(png.tobytes()[: 200 + 100 * n], T0 + n * DT)) \
+        assert (
+            run.send(run.intake.compressed, compressed_msg(png.tobytes()[: 200 + 100 * n], T0 + n * DT))
             == inputs.DECODE
+        )
     printed = capfd.readouterr()
     assert "libpng" not in printed.out + printed.err and "grfmt_png" not in printed.out + printed.err
 
@@ -58,7 +60,7 @@ def test_frames_closer_than_the_exposure_are_processed_with_a_warning() -> None:
 def test_uncalibrated_camera_info_without_fx_fy_does_not_claim_to_use_them() -> None:
     run = SyncRun()
     run.send(run.intake.camera_info, info_msg(k=[0.0] * 9))
-    (key, text), = run.warnings
+    ((key, text),) = run.warnings
     assert key == "camera_info_uncalibrated" and "no output until" in text and "using the fx" not in text
     with pytest.raises(inputs.InputError, match=r"is uncalibrated .* and the fx, fy parameters are not set") as err:
         run.intake.image(raw_msg(texture(0), T0))

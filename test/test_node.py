@@ -59,10 +59,20 @@ class Rig:
         self.model = model or KnownMotionModel()
         # estimator "blur": the known-motion model's flow is the frames' whole motion (the test textures do
         # not move with it, so a registration would contradict it)
-        overrides = {"exposure_time": TAU, "qos_reliability": "reliable", "max_frame_gap": 0.3,
-                     "diagnostic_period": 0.1, "estimator": "blur", **params}
-        self.node = BlurImuNode(model=self.model, context=context, namespace=namespace,
-                                parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
+        overrides = {
+            "exposure_time": TAU,
+            "qos_reliability": "reliable",
+            "max_frame_gap": 0.3,
+            "diagnostic_period": 0.1,
+            "estimator": "blur",
+            **params,
+        }
+        self.node = BlurImuNode(
+            model=self.model,
+            context=context,
+            namespace=namespace,
+            parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()],
+        )
         self.tester = Probe(context, "tester", namespace)
         self.executor.add_node(self.node)
         self.executor.add_node(self.tester.node)
@@ -231,8 +241,12 @@ def test_frames_closer_together_than_the_exposure_are_estimated_with_one_throttl
 def test_a_border_crop_the_model_grid_cannot_take_stops_the_start(ros) -> None:
     context, _ = ros
     with pytest.raises(StartupError, match=r"invalid parameter: border_crop=0.499 .* lower border_crop to at most"):
-        BlurImuNode(model=KnownMotionModel(), context=context, namespace="/border_crop",
-                    parameter_overrides=[Parameter("border_crop", value=0.499)])
+        BlurImuNode(
+            model=KnownMotionModel(),
+            context=context,
+            namespace="/border_crop",
+            parameter_overrides=[Parameter("border_crop", value=0.499)],
+        )
 
 
 # -------------------------------------------------------------- bad inputs
@@ -270,8 +284,9 @@ def bad_rig(ros):
 
 
 @pytest.mark.parametrize(("case", "reason", "log_text"), BAD_INPUTS, ids=[c[0] for c in BAD_INPUTS])
-def test_bad_input_is_skipped_logged_counted_and_the_next_frame_estimated(bad_rig, capfd, case, reason,
-                                                                           log_text) -> None:
+def test_bad_input_is_skipped_logged_counted_and_the_next_frame_estimated(
+    bad_rig, capfd, case, reason, log_text
+) -> None:
     r = bad_rig
     before = dict(r.node.monitor.rejected)
     resets = r.node.monitor.stream_resets
@@ -361,7 +376,8 @@ def test_flood_at_four_times_the_throughput_drops_frames_and_keeps_latency_bound
     assert client.wait_for_services(10)
     received_at: list[tuple[int, int]] = []  # (frames sent when an estimate arrived, its frame number)
     r.tester.node.create_subscription(
-        Imu, "imu/data_raw", lambda m: received_at.append((r.sent, round((stamp_of(m) - TAU / 2 - T0) / DT))), 50)
+        Imu, "imu/data_raw", lambda m: received_at.append((r.sent, round((stamp_of(m) - TAU / 2 - T0) / DT))), 50
+    )
     frames = 150
     period = delay / 4
     start = time.monotonic()
@@ -409,8 +425,7 @@ def test_parameter_change_takes_effect_on_the_next_frame_and_bad_values_are_reje
     (result,) = set_params(exposure_time=2 * TAU)
     assert result.successful
     second = r.estimate_at(r.frame(1))  # stamped at image stamp + the new tau / 2
-    np.testing.assert_allclose(np.abs(vec(second.angular_velocity)), np.abs(vec(first.angular_velocity)) / 2,
-                               rtol=1e-9)
+    np.testing.assert_allclose(np.abs(vec(second.angular_velocity)), np.abs(vec(first.angular_velocity)) / 2, rtol=1e-9)
     for values, text in [
         ({"exposure_time": 5.0}, "exposure_time"),
         ({"exposure_time": 0.0}, "exposure_time"),

@@ -58,8 +58,9 @@ class NodeProcess:
     """The node in a subprocess; collects its console output."""
 
     def __init__(self, command: list[str], env: dict[str, str]) -> None:
-        self.proc = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                     cwd=ROOT)
+        self.proc = subprocess.Popen(
+            command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT
+        )
         self.lines: list[str] = []
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
@@ -118,12 +119,15 @@ class Player:
         self.got = Outputs()
         self.node.create_subscription(Imu, "/imu/data_raw", self.got.imu.append, QOS)
         self.node.create_subscription(TwistStamped, "/twist", self.got.twist.append, QOS)
-        self.node.create_subscription(TwistWithCovarianceStamped, "/twist_with_covariance", self.got.twist_cov.append,
-                                      QOS)
+        self.node.create_subscription(
+            TwistWithCovarianceStamped, "/twist_with_covariance", self.got.twist_cov.append, QOS
+        )
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self.got.diagnostics.append, QOS)
         image_class = CompressedImage if image_type.endswith("CompressedImage") else Image
-        self.pubs = {image_topic: self.node.create_publisher(image_class, image_topic, QOS),
-                     "/camera/camera_info": self.node.create_publisher(CameraInfo, "/camera/camera_info", QOS)}
+        self.pubs = {
+            image_topic: self.node.create_publisher(image_class, image_topic, QOS),
+            "/camera/camera_info": self.node.create_publisher(CameraInfo, "/camera/camera_info", QOS),
+        }
         self.executor.add_node(self.node)
 
     def close(self) -> None:
@@ -181,8 +185,9 @@ def offline(bag_path: Path, image_topic: str, model: Path, decode, **config) -> 
     """VisualImu.push / finish over the bag's frames (intrinsics from the latest camera_info)."""
     with InputBag(bag_path) as bag:
         conns = [c for c in bag.reader.connections if c.topic in (image_topic, "/camera/camera_info")]
-        cfg = PipelineConfig(exposure_time=bag.exposure_time(), exposure_stamp=bag.exposure_stamp() or "start",
-                             **config)
+        cfg = PipelineConfig(
+            exposure_time=bag.exposure_time(), exposure_stamp=bag.exposure_stamp() or "start", **config
+        )
         vimu = VisualImu(config=cfg, model_path=model, num_threads=2)
         out: list[Estimate] = []
         pending = []  # images before the first camera_info, as the node holds them
@@ -205,15 +210,27 @@ def vec(v) -> np.ndarray:
     return np.array([v.x, v.y, v.z])
 
 
-def run_bag(ros, tmp_path, log_dir, model_file, bag: Path, image_topic: str, image_type: str,
-            transport: str) -> tuple[Outputs, NodeProcess, int]:
+def run_bag(
+    ros, tmp_path, log_dir, model_file, bag: Path, image_topic: str, image_type: str, transport: str
+) -> tuple[Outputs, NodeProcess, int]:
     with InputBag(bag) as b:
         tau = b.exposure_time()
-    params = params_file(tmp_path, model_path=str(model_file), exposure_time=tau, qos_reliability="reliable",
-                         image_transport=transport, num_threads=2, diagnostic_period=0.2)
+    params = params_file(
+        tmp_path,
+        model_path=str(model_file),
+        exposure_time=tau,
+        qos_reliability="reliable",
+        image_transport=transport,
+        num_threads=2,
+        diagnostic_period=0.2,
+    )
     remap = "image" if transport == "raw" else "image/compressed"
-    node = NodeProcess(node_command("--params-file", str(params), "-r", f"{remap}:={image_topic}",
-                                    "-r", "camera_info:=/camera/camera_info"), source_env(log_dir))
+    node = NodeProcess(
+        node_command(
+            "--params-file", str(params), "-r", f"{remap}:={image_topic}", "-r", "camera_info:=/camera/camera_info"
+        ),
+        source_env(log_dir),
+    )
     player = Player(ros, bag, image_topic, image_type)
     try:
         node.wait_ready()
@@ -221,8 +238,11 @@ def run_bag(ros, tmp_path, log_dir, model_file, bag: Path, image_topic: str, ima
         player.handshake()
         images = player.play()
         # the last estimate comes after the stream idles for max_frame_gap
-        assert wait_until(lambda: len(player.got.twist_cov) >= images, 15), (len(player.got.twist_cov), images,
-                                                                             node.output)
+        assert wait_until(lambda: len(player.got.twist_cov) >= images, 15), (
+            len(player.got.twist_cov),
+            images,
+            node.output,
+        )
         assert wait_until(lambda: len(player.got.imu) == len(player.got.twist) == len(player.got.twist_cov), 5)
         time.sleep(0.3)  # nothing more may come
     except BaseException:
@@ -234,14 +254,15 @@ def run_bag(ros, tmp_path, log_dir, model_file, bag: Path, image_topic: str, ima
 
 
 def compare(got: Outputs, expected: list[Estimate], rtol: float, atol: float) -> None:
-    assert [(m.header.stamp.sec, m.header.stamp.nanosec) for m in got.twist_cov] == [stamp_parts(e.stamp)
-                                                                                      for e in expected]
+    assert [(m.header.stamp.sec, m.header.stamp.nanosec) for m in got.twist_cov] == [
+        stamp_parts(e.stamp) for e in expected
+    ]
     for imu, twist, cov, est in zip(got.imu, got.twist, got.twist_cov, expected, strict=True):
         np.testing.assert_allclose(vec(imu.angular_velocity), est.angular_velocity, rtol=rtol, atol=atol)
         np.testing.assert_allclose(vec(cov.twist.twist.linear), est.linear_velocity, rtol=rtol, atol=atol)
         np.testing.assert_allclose(vec(twist.twist.angular), est.angular_velocity, rtol=rtol, atol=atol)
         full = np.array(cov.twist.covariance).reshape(6, 6)
-        np.testing.assert_allclose(full, est.covariance, rtol=rtol, atol=atol ** 2)
+        np.testing.assert_allclose(full, est.covariance, rtol=rtol, atol=atol**2)
 
 
 def check_conventions(got: Outputs, tau: float, image_stamps: list[float]) -> None:
@@ -284,8 +305,9 @@ def test_recorded_bag_gives_the_offline_pipelines_estimates_one_per_frame(ros, t
 @pytest.mark.skipif(not (COMPRESSED_BAG.is_dir() and RAW_BAG.is_dir()), reason="test/data/rotation* not recorded")
 def test_compressed_bag_gives_the_same_estimates_within_jpeg_tolerance(ros, tmp_path, log_dir, model_file) -> None:
     topic = "/camera/image_raw/compressed"
-    got, node, images = run_bag(ros, tmp_path, log_dir, model_file, COMPRESSED_BAG, topic,
-                                "sensor_msgs/msg/CompressedImage", "compressed")
+    got, node, images = run_bag(
+        ros, tmp_path, log_dir, model_file, COMPRESSED_BAG, topic, "sensor_msgs/msg/CompressedImage", "compressed"
+    )
     rc = node.stop(signal.SIGTERM)
     assert rc == 0, node.output
     assert len(got.twist_cov) == images == 12
@@ -304,18 +326,31 @@ JPEG_TOLERANCE = 0.1  # of the largest angular rate (4 % measured with this grap
 def test_missing_or_invalid_model_ends_the_node_with_one_clear_line(tmp_path, log_dir) -> None:
     broken = tmp_path / "broken.onnx"
     broken.write_bytes(b"not an onnx file")
-    for path, text in [(tmp_path / "missing.onnx", "not found"), (broken, "could not load"),
-                       (tmp_path, "is a directory (it holds broken.onnx); set model_path to the .onnx file itself")]:
-        out = subprocess.run(node_command("-p", f"model_path:={path}"), env=source_env(log_dir), capture_output=True,
-                             text=True, timeout=60)
+    for path, text in [
+        (tmp_path / "missing.onnx", "not found"),
+        (broken, "could not load"),
+        (tmp_path, "is a directory (it holds broken.onnx); set model_path to the .onnx file itself"),
+    ]:
+        out = subprocess.run(
+            node_command("-p", f"model_path:={path}"),
+            env=source_env(log_dir),
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         lines = [line for line in (out.stdout + out.stderr).splitlines() if line.strip()]
         assert out.returncode != 0
         assert len(lines) == 1 and "cannot start" in lines[0] and text in lines[0] and str(path) in lines[0], lines
 
 
 def test_invalid_parameter_ends_the_node_naming_it(tmp_path, log_dir, model_file) -> None:
-    out = subprocess.run(node_command("-p", f"model_path:={model_file}", "-p", "disambiguation:=sometimes"),
-                         env=source_env(log_dir), capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        node_command("-p", f"model_path:={model_file}", "-p", "disambiguation:=sometimes"),
+        env=source_env(log_dir),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode != 0 and "disambiguation" in out.stderr and "Traceback" not in out.stderr
 
 
@@ -328,10 +363,13 @@ def _one_line_failure(args: list[str], log_dir: str) -> str:
 
 
 @pytest.mark.parametrize("where", ["params_file", "command_line"])
-@pytest.mark.parametrize(("name", "text"), [
-    ("output_frame_rotation", "output_frame_rotation=[]: give [0.0, 0.0, 0.0, 1.0]"),
-    ("providers", "providers is empty; list at least CPUExecutionProvider"),
-])
+@pytest.mark.parametrize(
+    ("name", "text"),
+    [
+        ("output_frame_rotation", "output_frame_rotation=[]: give [0.0, 0.0, 0.0, 1.0]"),
+        ("providers", "providers is empty; list at least CPUExecutionProvider"),
+    ],
+)
 def test_an_empty_list_parameter_ends_the_node_with_one_line(tmp_path, log_dir, model_file, where, name, text) -> None:
     if where == "params_file":
         path = tmp_path / "params.yaml"
@@ -359,8 +397,9 @@ def test_a_parameter_the_node_does_not_have_is_warned_about(tmp_path, log_dir, m
     finally:
         rc = node.stop(signal.SIGINT)
     assert rc == 0, node.output
-    assert "borde_crop is not a parameter of blur_imu_node: its value is ignored; did you mean border_crop?" \
-        in node.output
+    assert (
+        "borde_crop is not a parameter of blur_imu_node: its value is ignored; did you mean border_crop?" in node.output
+    )
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
@@ -412,17 +451,28 @@ def _installed_launcher() -> Path:
     return Path(sys.prefix) / "lib/blur_imu_ros/node"
 
 
-@pytest.mark.skipif(not _installed_launcher().is_file(),
-                    reason="blur_imu_ros is not installed in this venv (run `make install`)")
+@pytest.mark.skipif(
+    not _installed_launcher().is_file(), reason="blur_imu_ros is not installed in this venv (run `make install`)"
+)
 def test_installed_launcher_starts_the_node_with_only_ament_prefix_path(ros, tmp_path, log_dir, model_file) -> None:
     from diagnostic_msgs.msg import DiagnosticArray
 
     # the shell environment of a fresh terminal: no PATH, PYTHONPATH or LD_LIBRARY_PATH, only the ament prefix
     # (plus the test's DDS isolation: this machine only, a test domain, a temporary log folder)
-    env = {"AMENT_PREFIX_PATH": sys.prefix, "ROS_DOMAIN_ID": str(DOMAIN), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-           "ROS_LOG_DIR": log_dir}
-    node = NodeProcess(["/bin/sh", "-c", f'exec "{_installed_launcher()}" --ros-args -p model_path:={model_file} '
-                                         "-r __node:=installed_node"], env)
+    env = {
+        "AMENT_PREFIX_PATH": sys.prefix,
+        "ROS_DOMAIN_ID": str(DOMAIN),
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+        "ROS_LOG_DIR": log_dir,
+    }
+    node = NodeProcess(
+        [
+            "/bin/sh",
+            "-c",
+            f'exec "{_installed_launcher()}" --ros-args -p model_path:={model_file} -r __node:=installed_node',
+        ],
+        env,
+    )
     context, executor = ros
     listener = rclpy.create_node("diagnostics_listener", context=context)
     statuses = []

@@ -122,8 +122,9 @@ class Rig:
         self.model = model or KnownMotionModel()
         # estimator "blur": the test textures do not move with the known motion
         config = {"estimator": "blur", **config}
-        self.vimu = RecordingImu(config=PipelineConfig(exposure_time=TAU, max_frame_gap=0.3, **config),
-                                 model=self.model)
+        self.vimu = RecordingImu(
+            config=PipelineConfig(exposure_time=TAU, max_frame_gap=0.3, **config), model=self.model
+        )
         self.sink = Sink()
         self.worker = InferenceWorker(self.vimu, self.sink, workers=workers)
         self.worker.start()
@@ -363,10 +364,29 @@ def test_every_estimator_setting_is_a_parameter_and_defaults_match_the_pipeline(
     assert all(spec.description for spec in PARAMETERS)
     documents = "".join(p.read_text() for p in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))])
     names = {s.name for s in PARAMETERS}
-    for name in ("model_path", "providers", "num_threads", "exposure_time", "exposure_stamp", "fx", "fy", "cx", "cy",
-                 "disambiguation", "max_frame_gap", "border_crop", "sample_stride", "robust_loss", "frame_id",
-                 "output_frame_rotation", "image_transport", "qos_reliability", "publish_debug", "estimator",
-                 "readout_time"):
+    for name in (
+        "model_path",
+        "providers",
+        "num_threads",
+        "exposure_time",
+        "exposure_stamp",
+        "fx",
+        "fy",
+        "cx",
+        "cy",
+        "disambiguation",
+        "max_frame_gap",
+        "border_crop",
+        "sample_stride",
+        "robust_loss",
+        "frame_id",
+        "output_frame_rotation",
+        "image_transport",
+        "qos_reliability",
+        "publish_debug",
+        "estimator",
+        "readout_time",
+    ):
         assert name in names, name
         assert f"`{name}`" in documents or name in ("fx", "fy", "cx", "cy"), f"{name} is not documented"
 
@@ -395,14 +415,17 @@ def test_settings_reject_bad_values_naming_the_parameter(name, value, message) -
 
 def test_velocity_priors_become_per_exposure_stddevs_and_zero_means_none() -> None:
     assert PipelineConfig(**NO_PRIOR).prior_stddev is None
-    cfg = PipelineConfig(exposure_time=0.02, linear_velocity_prior=0.5, angular_velocity_prior=0.0,
-                         covariance_scale=1.0)
+    cfg = PipelineConfig(
+        exposure_time=0.02, linear_velocity_prior=0.5, angular_velocity_prior=0.0, covariance_scale=1.0
+    )
     np.testing.assert_allclose(cfg.prior_stddev, [0.01, 0.01, 0.01, np.inf, np.inf, np.inf])
-    cfg = PipelineConfig(exposure_time=0.01, linear_velocity_prior=0.5, angular_velocity_prior=3.0,
-                         covariance_scale=1.0)
+    cfg = PipelineConfig(
+        exposure_time=0.01, linear_velocity_prior=0.5, angular_velocity_prior=3.0, covariance_scale=1.0
+    )
     np.testing.assert_allclose(cfg.prior_stddev, [0.005] * 3 + [0.03] * 3)
-    cfg = PipelineConfig(exposure_time=0.01, linear_velocity_prior=0.0, angular_velocity_prior=3.0,
-                         covariance_scale=4.0)  # data worth 1/4
+    cfg = PipelineConfig(
+        exposure_time=0.01, linear_velocity_prior=0.0, angular_velocity_prior=3.0, covariance_scale=4.0
+    )  # data worth 1/4
     np.testing.assert_allclose(cfg.prior_stddev, [np.inf] * 3 + [0.015] * 3)
 
 
@@ -448,9 +471,16 @@ def test_uncalibrated_camera_info_without_fx_fy_says_there_is_no_output_until_on
     assert "the fx, fy parameters are not set: no output until a calibrated camera_info arrives" in notice
 
 
-@pytest.mark.parametrize("k", [[math.nan, 0, 63.5, 0, 100, 47.5, 0, 0, 1], [100, 0, 63.5, 0, -5, 47.5, 0, 0, 1],
-                               [100, 0, 1e6, 0, 100, 47.5, 0, 0, 1], [1e-300, 0, 63.5, 0, 1e-300, 47.5, 0, 0, 1],
-                               [1e300, 0, 63.5, 0, 1e300, 47.5, 0, 0, 1]])
+@pytest.mark.parametrize(
+    "k",
+    [
+        [math.nan, 0, 63.5, 0, 100, 47.5, 0, 0, 1],
+        [100, 0, 63.5, 0, -5, 47.5, 0, 0, 1],
+        [100, 0, 1e6, 0, 100, 47.5, 0, 0, 1],
+        [1e-300, 0, 63.5, 0, 1e-300, 47.5, 0, 0, 1],
+        [1e300, 0, 63.5, 0, 1e300, 47.5, 0, 0, 1],
+    ],
+)
 @pytest.mark.parametrize("fallback", [UNSET, FallbackIntrinsics(80.0, 80.0, 60.0, 40.0)], ids=["no_fx", "fx_set"])
 def test_camera_info_with_unusable_intrinsics_is_rejected_with_the_camera_info_remedy(k, fallback) -> None:
     source = IntrinsicsSource("/cam/camera_info")
@@ -585,6 +615,7 @@ def test_launch_file_starts_the_node_with_params_file_and_remappings(monkeypatch
         def make(*args, **kwargs):
             created.setdefault(kind, []).append((args, kwargs))
             return (kind, args, kwargs)
+
         return make
 
     stubs = {
@@ -599,13 +630,19 @@ def test_launch_file_starts_the_node_with_params_file_and_remappings(monkeypatch
     namespace: dict = {}
     exec(compile(source, "visual_imu.launch.py", "exec"), namespace)
     namespace["generate_launch_description"]()
-    (_, node), = created["Node"]
+    ((_, node),) = created["Node"]
     assert node["package"] == "blur_imu_ros" and node["executable"] == "node" and node["name"] == NODE_NAME
     assert node["parameters"][0] == "$(params_file)"
     assert node["parameters"][1] == {"use_sim_time": "$(use_sim_time)"}
     remapped = dict(node["remappings"])
-    assert set(remapped) == {"image", "image/compressed", "camera_info", "imu/data_raw", "twist",
-                             "twist_with_covariance"}
+    assert set(remapped) == {
+        "image",
+        "image/compressed",
+        "camera_info",
+        "imu/data_raw",
+        "twist",
+        "twist_with_covariance",
+    }
     args = {a[0]: kw["default_value"] for a, kw in created["DeclareLaunchArgument"]}
     assert args["params_file"] == "/share/blur_imu_ros/config/params.yaml"
     assert args["image"] == "/camera/image_raw" and args["camera_info"] == "/camera/camera_info"

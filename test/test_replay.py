@@ -67,13 +67,26 @@ def write_bag(path: Path, *, exposure: str | None = "0.01", storage: str = "sqli
         stamp = T0 + k / RATE
         rgb = np.ascontiguousarray(texture[2 * k : 2 * k + H, 4 * k : 4 * k + W])
         fields = encode_image(rgb, "rgb8")
-        image = t["sensor_msgs/msg/Image"](header=_header(t, stamp), height=H, width=W, encoding="rgb8",
-                                           is_bigendian=0, step=fields["step"],
-                                           data=np.frombuffer(fields["data"], np.uint8))
+        image = t["sensor_msgs/msg/Image"](
+            header=_header(t, stamp),
+            height=H,
+            width=W,
+            encoding="rgb8",
+            is_bigendian=0,
+            step=fields["step"],
+            data=np.frombuffer(fields["data"], np.uint8),
+        )
         info = t["sensor_msgs/msg/CameraInfo"](
-            header=_header(t, stamp), height=H, width=W, distortion_model="plumb_bob", d=np.zeros(5),
-            k=np.array([120.0, 0, 79.5, 0, 120.0, 59.5, 0, 0, 1]), r=np.eye(3).reshape(9), p=np.zeros(12),
-            binning_x=0, binning_y=0,
+            header=_header(t, stamp),
+            height=H,
+            width=W,
+            distortion_model="plumb_bob",
+            d=np.zeros(5),
+            k=np.array([120.0, 0, 79.5, 0, 120.0, 59.5, 0, 0, 1]),
+            r=np.eye(3).reshape(9),
+            p=np.zeros(12),
+            binning_x=0,
+            binning_y=0,
             roi=t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
         )
         messages += [(stamp, "/camera/camera_info", info), (stamp, IMAGE, image)]
@@ -81,17 +94,21 @@ def write_bag(path: Path, *, exposure: str | None = "0.01", storage: str = "sqli
         stamp = T0 - 0.02 + k / 200
         w = [np.sin(3 * stamp), 0.5 * np.cos(2 * stamp), 0.2]
         imu = t["sensor_msgs/msg/Imu"](
-            header=_header(t, stamp, "imu"), orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
-            orientation_covariance=np.zeros(9), angular_velocity=vec(x=w[0], y=w[1], z=w[2]),
-            angular_velocity_covariance=np.zeros(9), linear_acceleration=vec(x=0.0, y=0.0, z=0.0),
+            header=_header(t, stamp, "imu"),
+            orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+            orientation_covariance=np.zeros(9),
+            angular_velocity=vec(x=w[0], y=w[1], z=w[2]),
+            angular_velocity_covariance=np.zeros(9),
+            linear_acceleration=vec(x=0.0, y=0.0, z=0.0),
             linear_acceleration_covariance=np.zeros(9),
         )
         messages.append((stamp, "/ground_truth/imu", imu))
         if k % 2 == 0:
             twist = t["geometry_msgs/msg/TwistStamped"](
                 header=_header(t, stamp, "imu"),
-                twist=t["geometry_msgs/msg/Twist"](linear=vec(x=0.3, y=-0.1 * stamp, z=0.05),
-                                                   angular=vec(x=w[0], y=w[1], z=w[2])),
+                twist=t["geometry_msgs/msg/Twist"](
+                    linear=vec(x=0.3, y=-0.1 * stamp, z=0.05), angular=vec(x=w[0], y=w[1], z=w[2])
+                ),
             )
             messages.append((stamp, "/ground_truth/twist", twist))
     for stamp, topic, msg in sorted(messages, key=lambda m: m[0]):
@@ -188,8 +205,21 @@ def test_replaying_twice_gives_identical_output(work: Path, bag: Path, model_pat
     outputs = []
     for k in range(2):
         out, table, rep = work / f"twice_{k}", work / f"twice_{k}.csv", work / f"twice_{k}_report"
-        assert run(bag, model_path, "--output", str(out), "--csv", str(table), "--report", str(rep),
-                   "--gt-imu-topic", "/ground_truth/imu") == 0
+        assert (
+            run(
+                bag,
+                model_path,
+                "--output",
+                str(out),
+                "--csv",
+                str(table),
+                "--report",
+                str(rep),
+                "--gt-imu-topic",
+                "/ground_truth/imu",
+            )
+            == 0
+        )
         metrics = json.loads((rep / "metrics.json").read_text())
         for volatile in ("timing", "fps"):
             metrics.pop(volatile)
@@ -230,11 +260,13 @@ def test_copy_input_adds_every_input_topic_unchanged(work: Path, bag: Path, mode
         assert [(ns, raw) for ns, _, raw in copied[topic]] == [(ns, raw) for ns, _, raw in msgs]
 
 
-def test_params_file_rotates_outputs_and_overrides_frame_id(work: Path, bag: Path, model_path: Path,
-                                                            reference: Path) -> None:
+def test_params_file_rotates_outputs_and_overrides_frame_id(
+    work: Path, bag: Path, model_path: Path, reference: Path
+) -> None:
     params = work / "params.yaml"
-    params.write_text("blur_imu_node:\n  ros__parameters:\n    output_frame_rotation: [0.0, 0.0, 1.0, 0.0]\n"
-                      "    frame_id: base_link\n")
+    params.write_text(
+        "blur_imu_node:\n  ros__parameters:\n    output_frame_rotation: [0.0, 0.0, 1.0, 0.0]\n    frame_id: base_link\n"
+    )
     out, table = work / "rotated", work / "rotated.csv"
     assert run(bag, model_path, "--params", str(params), "--output", str(out), "--csv", str(table)) == 0
     base, rotated = read_csv(reference), read_csv(table)
@@ -256,11 +288,30 @@ def test_start_and_duration_cut_the_bag(work: Path, bag: Path, model_path: Path)
 
 def test_report_has_the_design_keys_plots_and_accuracy(work: Path, bag: Path, model_path: Path) -> None:
     rep = work / "report"
-    assert run(bag, model_path, "--report", str(rep), "--gt-imu-topic", "/ground_truth/imu",
-               "--gt-twist-topic", "/ground_truth/twist") == 0
+    assert (
+        run(
+            bag,
+            model_path,
+            "--report",
+            str(rep),
+            "--gt-imu-topic",
+            "/ground_truth/imu",
+            "--gt-twist-topic",
+            "/ground_truth/twist",
+        )
+        == 0
+    )
     metrics = json.loads((rep / "metrics.json").read_text())
-    for key in ("frames_in", "estimates_out", "fps", "rmse_angular", "rmse_linear", "rmse_angular_zero_velocity",
-                "rmse_linear_zero_velocity", "sign_accuracy"):
+    for key in (
+        "frames_in",
+        "estimates_out",
+        "fps",
+        "rmse_angular",
+        "rmse_linear",
+        "rmse_angular_zero_velocity",
+        "rmse_linear_zero_velocity",
+        "sign_accuracy",
+    ):
         assert key in metrics
     assert metrics["frames_in"] == FRAMES and metrics["status"] == "complete"
     assert metrics["compared_angular"] == FRAMES and metrics["compared_linear"] == FRAMES
@@ -298,8 +349,9 @@ def test_overwrite_never_removes_a_folder_that_is_not_a_bag(work: Path, bag: Pat
     assert (folder / "notes.txt").read_text() == "keep me"
 
 
-def test_output_named_bag_and_output_inside_the_input_are_refused(work: Path, bag: Path, model_path: Path,
-                                                                 capsys) -> None:
+def test_output_named_bag_and_output_inside_the_input_are_refused(
+    work: Path, bag: Path, model_path: Path, capsys
+) -> None:
     assert run(bag, model_path, "--output", str(work / "out.bag")) == 1
     assert run(bag, model_path, "--output", str(bag / "inside")) == 1
     err = capsys.readouterr().err
@@ -309,8 +361,20 @@ def test_output_named_bag_and_output_inside_the_input_are_refused(work: Path, ba
 def test_the_input_bag_is_never_modified(work: Path, model_path: Path) -> None:
     source = write_bag(work / "untouched")
     before = tree_digest(source)
-    assert run(source, model_path, "--output", str(work / "untouched_out"), "--copy-input",
-               "--csv", str(work / "untouched.csv"), "--report", str(work / "untouched_report")) == 0
+    assert (
+        run(
+            source,
+            model_path,
+            "--output",
+            str(work / "untouched_out"),
+            "--copy-input",
+            "--csv",
+            str(work / "untouched.csv"),
+            "--report",
+            str(work / "untouched_report"),
+        )
+        == 0
+    )
     assert tree_digest(source) == before
 
 
@@ -399,16 +463,32 @@ COMPRESSED_BAG = Path(__file__).resolve().parent / "data" / "rotation_compressed
 
 
 @pytest.mark.skipif(not COMPRESSED_BAG.is_dir(), reason="test/data/rotation_compressed not recorded")
-def test_compressed_frames_over_max_image_pixels_are_rejected_from_their_header(work: Path, model_path: Path,
-                                                                                monkeypatch) -> None:
+def test_compressed_frames_over_max_image_pixels_are_rejected_from_their_header(
+    work: Path, model_path: Path, monkeypatch
+) -> None:
     from blur_imu_ros import decoding
 
     params = work / "small_limit.yaml"
     params.write_text("blur_imu_node:\n  ros__parameters:\n    max_image_pixels: 64\n")
     monkeypatch.setattr(decoding.cv2, "imdecode", lambda *a: pytest.fail("decoded before the size check"))
     report = work / "small_limit_report"
-    assert main([str(COMPRESSED_BAG), "--image-topic", "/camera/image_raw/compressed", "--model", str(model_path),
-                 "--params", str(params), "--report", str(report), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                str(COMPRESSED_BAG),
+                "--image-topic",
+                "/camera/image_raw/compressed",
+                "--model",
+                str(model_path),
+                "--params",
+                str(params),
+                "--report",
+                str(report),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     metrics = json.loads((report / "metrics.json").read_text())
     assert metrics["rejected_by_reason"] == {"too_large": 12} and metrics["estimates_out"] == 0  # 12 frames
 
@@ -432,8 +512,15 @@ def test_ctrl_c_leaves_a_readable_bag_csv_and_metrics_of_the_part_processed(
     work: Path, bag: Path, model_path: Path
 ) -> None:
     out, table, rep = work / "interrupted", work / "interrupted.csv", work / "interrupted_report"
-    options = ReplayOptions(input=bag, image_topic=IMAGE, output=out, csv=table, report=rep, progress=False,
-                            gt_imu_topic="/ground_truth/imu")
+    options = ReplayOptions(
+        input=bag,
+        image_topic=IMAGE,
+        output=out,
+        csv=table,
+        report=rep,
+        progress=False,
+        gt_imu_topic="/ground_truth/imu",
+    )
     before = signal.getsignal(signal.SIGINT)  # default_int_handler, or SIG_IGN when pytest runs in the background
     result = replay(options, model=_InterruptAfter(model_path, 6))
     assert result.status == "interrupted" and result.exit_code == 130

@@ -131,8 +131,13 @@ class GroundTruthOracle:
 
     def __init__(self, bag: Path) -> None:
         seq = sequence_of(bag)
-        self.metadata = ModelMetadata(input_height=ORACLE_INPUT[0], input_width=ORACLE_INPUT[1],
-                                      mean=(0.5, 0.5, 0.5), std=(0.25, 0.25, 0.25), output_stride=ORACLE_STRIDE)
+        self.metadata = ModelMetadata(
+            input_height=ORACLE_INPUT[0],
+            input_width=ORACLE_INPUT[1],
+            mean=(0.5, 0.5, 0.5),
+            std=(0.25, 0.25, 0.25),
+            output_stride=ORACLE_STRIDE,
+        )
         k = seq["intrinsics"]
         full = Intrinsics(k["fx"], k["fy"], k["cx"], k["cy"])
         _, at_input = crop_resize(np.zeros((seq["height"], seq["width"], 3), np.uint8), full, *ORACLE_INPUT)
@@ -146,8 +151,9 @@ class GroundTruthOracle:
             for m in reader.messages(conns):
                 msg = reader.deserialize(m)
                 t = msg.twist
-                motions.append((stamp_seconds(msg), [t.linear.x, t.linear.y, t.linear.z],
-                                [t.angular.x, t.angular.y, t.angular.z]))
+                motions.append(
+                    (stamp_seconds(msg), [t.linear.x, t.linear.y, t.linear.z], [t.angular.x, t.angular.y, t.angular.z])
+                )
         self.motions = [(np.array(v), np.array(w)) for _, v, w in sorted(motions, key=lambda m: m[0])]
         self.calls = 0
 
@@ -171,10 +177,19 @@ def replay_bag(bag: Path, model, tmp: Path, name: str, estimator: str | None = N
         data["blur_imu_node"]["ros__parameters"]["readout_time"] = seq["readout_time"]
         params = tmp / f"{name}_params.yaml"
         params.write_text(yaml.safe_dump(data))
-    result = replay(ReplayOptions(
-        input=bag, image_topic=topics["image"], csv=out, progress=False, params=params, estimator=estimator,
-        gt_imu_topic=topics["ground_truth_imu"], gt_twist_topic=topics["ground_truth_twist"],
-    ), model=model)
+    result = replay(
+        ReplayOptions(
+            input=bag,
+            image_topic=topics["image"],
+            csv=out,
+            progress=False,
+            params=params,
+            estimator=estimator,
+            gt_imu_topic=topics["ground_truth_imu"],
+            gt_twist_topic=topics["ground_truth_twist"],
+        ),
+        model=model,
+    )
     assert result.status == "complete", result.error
     return result.metrics, out
 
@@ -188,8 +203,10 @@ def check_bounds(metrics: dict, bounds: Bounds, bag: Path) -> None:
     frames, name = sequence_of(bag)["num_frames"], bag.name
     assert metrics["frames_in"] == metrics["estimates_out"] == metrics["compared_angular"] == frames
     omega, linear, sign = ratio(metrics, "angular"), ratio(metrics, "linear"), metrics["sign_accuracy_angular"]
-    print(f"{name}: omega ratio {omega:.3f}, v ratio {linear:.3f}, sign accuracy {sign}, ambiguous "
-          f"{metrics['ambiguous']}, omega RMSE {metrics['rmse_angular']}, v RMSE {metrics['rmse_linear']}")
+    print(
+        f"{name}: omega ratio {omega:.3f}, v ratio {linear:.3f}, sign accuracy {sign}, ambiguous "
+        f"{metrics['ambiguous']}, omega RMSE {metrics['rmse_angular']}, v RMSE {metrics['rmse_linear']}"
+    )
     if bounds.omega_ratio_max is not None:
         assert omega <= bounds.omega_ratio_max, f"{name}: omega RMSE ratio {omega:.3f} > {bounds.omega_ratio_max}"
     if bounds.linear_ratio_max is not None:
@@ -254,8 +271,9 @@ def variant_groups() -> list[list[Path]]:
     for bag in BAGS:
         seq = {k: v for k, v in sequence_of(bag).items() if k not in ("storage", "command")}
         groups.setdefault(yaml.safe_dump(seq, sort_keys=True), []).append(bag)
-    return [sorted(g, key=lambda b: (sequence_of(b)["storage"] != "sqlite3", b.name)) for g in groups.values()
-            if len(g) > 1]
+    return [
+        sorted(g, key=lambda b: (sequence_of(b)["storage"] != "sqlite3", b.name)) for g in groups.values() if len(g) > 1
+    ]
 
 
 @pytest.mark.skipif(not variant_groups(), reason="no recording in test/data is stored in several formats")

@@ -26,9 +26,22 @@ def test_demo_plays_a_bag_into_the_node_over_dds_and_reports_the_error(tmp_path:
     report = tmp_path / "report"
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     done = subprocess.run(
-        [sys.executable, "-m", "blur_imu_ros.demo", "--bag", str(BAG), "--report", str(report),
-         "--params", str(params_file)],
-        capture_output=True, text=True, timeout=180, env=env, cwd=tmp_path,
+        [
+            sys.executable,
+            "-m",
+            "blur_imu_ros.demo",
+            "--bag",
+            str(BAG),
+            "--report",
+            str(report),
+            "--params",
+            str(params_file),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        env=env,
+        cwd=tmp_path,
     )
     assert done.returncode == 0, done.stdout + done.stderr
     assert "12 frames on /camera/image_raw" in done.stdout

@@ -420,8 +420,11 @@ def test_check_sampling_agrees_with_the_solve_and_names_the_largest_usable_borde
     depth = np.full((12, 16), 2.0)
     k = Intrinsics(20.0, 20.0, 7.5, 5.5)
     flow = flow_from_motion(depth, k, [0.01, 0, 0], [0, 0, 0.01])
-    with pytest.raises(ValueError, match=r"border_crop=0.499 with sample_stride=1 leaves 0 of the 12x16 flow grid "
-                                         r"points .* lower border_crop to at most 0.406"):
+    with pytest.raises(
+        ValueError,
+        match=r"border_crop=0.499 with sample_stride=1 leaves 0 of the 12x16 flow grid "
+        r"points .* lower border_crop to at most 0.406",
+    ):
         check_sampling(12, 16, 0.499, 1)
     with pytest.raises(TooFewPointsError, match="only 0 usable"):
         solve_motion_field(flow, depth, k, border_crop=0.499)

@@ -63,8 +63,9 @@ def test_backward_flow_inverts_forward_flow_on_valid_pixels(seed):
 
 
 def test_gt_flow_matches_motion_field_equations_at_gt_velocities_for_small_motion():
-    cfg = dataclasses.replace(SMALL, max_angular_speed=2.0, max_linear_speed=0.5, exposure_range=(0.005, 0.015),
-                              static_fraction=0.0)
+    cfg = dataclasses.replace(
+        SMALL, max_angular_speed=2.0, max_linear_speed=0.5, exposure_range=(0.005, 0.015), static_fraction=0.0
+    )
     checked = 0
     for seed in range(14):
         s = render_training_sample(seed, cfg)

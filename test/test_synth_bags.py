@@ -111,8 +111,28 @@ def test_cli_sequence_with_camera_file_records_its_intrinsics(tmp_path):
     cam = tmp_path / "cam.yaml"
     cam.write_text("fx: 100\nfy: 101\ncx: 31.5\ncy: 23.5\nwidth: 64\nheight: 48\n")
     out = tmp_path / "seq_mcap"
-    assert synth_main(["sequence", "--out", str(out), "--frames", "2", "--fps", "20", "--seed", "1",
-                       "--camera", str(cam), "--storage", "mcap", "--exposure", "0.005"]) == 0
+    assert (
+        synth_main(
+            [
+                "sequence",
+                "--out",
+                str(out),
+                "--frames",
+                "2",
+                "--fps",
+                "20",
+                "--seed",
+                "1",
+                "--camera",
+                str(cam),
+                "--storage",
+                "mcap",
+                "--exposure",
+                "0.005",
+            ]
+        )
+        == 0
+    )
     info = yaml.safe_load((out / "sequence.yaml").read_text())
     assert info["intrinsics"] == {"fx": 100.0, "fy": 101.0, "cx": 31.5, "cy": 23.5}
     assert (info["width"], info["height"], info["fps"], info["exposure_time"]) == (64, 48, 20.0, 0.005)
@@ -122,8 +142,10 @@ def test_cli_sequence_with_camera_file_records_its_intrinsics(tmp_path):
 
 
 def test_cli_refuses_ros1_storage_without_bag_suffix_and_existing_output(tmp_path, capsys):
-    assert synth_main(["sequence", "--out", str(tmp_path / "x"), "--frames", "1", "--size", "32x24",
-                       "--storage", "ros1"]) == 2
+    assert (
+        synth_main(["sequence", "--out", str(tmp_path / "x"), "--frames", "1", "--size", "32x24", "--storage", "ros1"])
+        == 2
+    )
     assert "must end in .bag" in capsys.readouterr().err
     with pytest.raises(SystemExit, match="exists"):
         synth_main(["sequence", "--out", str(tmp_path), "--frames", "1"])

@@ -70,8 +70,7 @@ def test_seamless_tiles_continue_across_the_wrap():
 
 
 def test_atlas_from_photos_is_linear_and_mip_mapped_with_the_procedural_share(photos):
-    cfg = TextureConfig(procedural=4, photo_dirs=(str(photos),), split="all", procedural_share=0.25,
-                        tiles_per_photo=2)
+    cfg = TextureConfig(procedural=4, photo_dirs=(str(photos),), split="all", procedural_share=0.25, tiles_per_photo=2)
     atlas = texture_atlas(cfg)
     assert atlas.image.dtype == np.float32 and atlas.image.min() >= 0.0 and atlas.image.max() <= 1.0
     bank = bank_tiles([photos], "all", tiles_per_photo=2, size=TILE)
@@ -134,10 +133,35 @@ def test_synth_sequence_renders_with_the_photos_of_a_texture_dir(tmp_path, photo
         img = getattr(skimage.data, name)().copy()
         img[..., 1:] = 0  # photos with no green or blue: surfaces textured with them render red
         _write(red / f"{name}.png", img)
-    common = ["sequence", "--frames", "2", "--size", "64x48", "--seed", "5", "--preset", "rotation",
-              "--exposure", "0.012"]
-    assert synth_main([*common, "--out", str(tmp_path / "photo"), "--texture-dir", str(red),
-                       "--texture-split", "all", "--procedural-share", "0"]) == 0
+    common = [
+        "sequence",
+        "--frames",
+        "2",
+        "--size",
+        "64x48",
+        "--seed",
+        "5",
+        "--preset",
+        "rotation",
+        "--exposure",
+        "0.012",
+    ]
+    assert (
+        synth_main(
+            [
+                *common,
+                "--out",
+                str(tmp_path / "photo"),
+                "--texture-dir",
+                str(red),
+                "--texture-split",
+                "all",
+                "--procedural-share",
+                "0",
+            ]
+        )
+        == 0
+    )
     assert synth_main([*common, "--out", str(tmp_path / "procedural")]) == 0
     photo, procedural = _bag_images(tmp_path / "photo"), _bag_images(tmp_path / "procedural")
 
@@ -157,13 +181,43 @@ def test_missing_or_empty_texture_dir_tells_what_to_do(tmp_path, capsys):
     assert synth_main(["textures", "--texture-dir", str(tmp_path / "nowhere")]) == 2
     assert "make textures" in capsys.readouterr().err
     (tmp_path / "empty").mkdir()
-    assert synth_main(["sequence", "--out", str(tmp_path / "bag"), "--frames", "1", "--size", "32x24",
-                       "--texture-dir", str(tmp_path / "empty")]) == 2
+    assert (
+        synth_main(
+            [
+                "sequence",
+                "--out",
+                str(tmp_path / "bag"),
+                "--frames",
+                "1",
+                "--size",
+                "32x24",
+                "--texture-dir",
+                str(tmp_path / "empty"),
+            ]
+        )
+        == 2
+    )
     assert "holds no photos" in capsys.readouterr().err
     (tmp_path / "broken").mkdir()
     (tmp_path / "broken" / "note.jpg").write_text("not a photo")
-    assert synth_main(["sequence", "--out", str(tmp_path / "bag"), "--frames", "1", "--size", "32x24",
-                       "--texture-dir", str(tmp_path / "broken"), "--texture-split", "all"]) == 2
+    assert (
+        synth_main(
+            [
+                "sequence",
+                "--out",
+                str(tmp_path / "bag"),
+                "--frames",
+                "1",
+                "--size",
+                "32x24",
+                "--texture-dir",
+                str(tmp_path / "broken"),
+                "--texture-split",
+                "all",
+            ]
+        )
+        == 2
+    )
     assert "convert it to PNG or JPEG or remove it" in capsys.readouterr().err
 
 

@@ -26,9 +26,20 @@ def trained(tmp_path_factory):
     root = tmp_path_factory.mktemp("train")
     write_dataset(root / "data", count=12, seed=7, config=SynthConfig(height=H, width=W), workers=1, shard_size=12)
     cfg = TrainConfig(
-        train_dir=str(root / "data"), val_dir=str(root / "data"), out_dir=str(root / "out"), steps=80,
-        batch_size=4, crop=(H, W), lr=3e-3, warmup_steps=5, threads=1, pose_start_step=40, log_every=10,
-        val_every=1000, net=NetConfig(widths=(8, 12, 16, 24, 32, 32)), bootstrap_fraction=0.0,
+        train_dir=str(root / "data"),
+        val_dir=str(root / "data"),
+        out_dir=str(root / "out"),
+        steps=80,
+        batch_size=4,
+        crop=(H, W),
+        lr=3e-3,
+        warmup_steps=5,
+        threads=1,
+        pose_start_step=40,
+        log_every=10,
+        val_every=1000,
+        net=NetConfig(widths=(8, 12, 16, 24, 32, 32)),
+        bootstrap_fraction=0.0,
     )
     trainer = Trainer(cfg)
     losses = [trainer.train_step()["loss"] for _ in range(cfg.pose_start_step)]
@@ -114,8 +125,15 @@ def test_training_resumes_from_its_checkpoint(trained) -> None:
 
 def test_export_of_the_trained_model_passes_the_runner_contract(trained) -> None:
     trainer, _, _, root = trained
-    meta = ModelMetadata(H, W, IMAGENET_MEAN, IMAGENET_STD, trainer.net.output_stride, flow_sign="per_pixel",
-                         provenance={"training_steps": str(trainer.step)})
+    meta = ModelMetadata(
+        H,
+        W,
+        IMAGENET_MEAN,
+        IMAGENET_STD,
+        trainer.net.output_stride,
+        flow_sign="per_pixel",
+        provenance={"training_steps": str(trainer.step)},
+    )
     diff = export_onnx(trainer.net, root / "m.onnx", meta)
     assert diff <= 1e-4
     runner = ModelRunner(root / "m.onnx", num_threads=1)
@@ -128,8 +146,12 @@ def test_export_of_the_trained_model_passes_the_runner_contract(trained) -> None
 def test_warm_start_into_wide_structure_inputs_keeps_the_outputs_and_exports(trained) -> None:
     """A network with wide structure-tensor inputs started from a checkpoint gives the old outputs."""
     trainer, _, _, root = trained
-    wide_cfg = dataclasses.replace(trainer.cfg, out_dir=str(root / "wide"), init_from=str(trainer.checkpoint_path),
-                                   net=dataclasses.replace(trainer.cfg.net, context_windows=(3, 5)))
+    wide_cfg = dataclasses.replace(
+        trainer.cfg,
+        out_dir=str(root / "wide"),
+        init_from=str(trainer.checkpoint_path),
+        net=dataclasses.replace(trainer.cfg.net, context_windows=(3, 5)),
+    )
     wide = Trainer(wide_cfg)
     assert wide.step == 0
     x = torch.randn(2, 3, H, W, generator=torch.Generator().manual_seed(0))
@@ -144,8 +166,12 @@ def test_warm_start_into_wide_structure_inputs_keeps_the_outputs_and_exports(tra
 
 def test_warm_start_refuses_a_network_of_another_shape(trained) -> None:
     trainer, _, _, root = trained
-    other = dataclasses.replace(trainer.cfg, out_dir=str(root / "other"), init_from=str(trainer.checkpoint_path),
-                                net=dataclasses.replace(trainer.cfg.net, widths=(8, 12, 16, 24, 32, 48)))
+    other = dataclasses.replace(
+        trainer.cfg,
+        out_dir=str(root / "other"),
+        init_from=str(trainer.checkpoint_path),
+        net=dataclasses.replace(trainer.cfg.net, widths=(8, 12, 16, 24, 32, 48)),
+    )
     with pytest.raises(ValueError, match="only added input channels"):
         Trainer(other)
 
@@ -188,7 +214,9 @@ def test_warm_start_from_an_exported_model_keeps_its_outputs_and_counts_its_step
     """A run started from an ONNX model begins as that model (BatchNorm frozen, as folded into it)."""
     trainer, _, _, root = trained
     assert export_main_cli(["--checkpoint", str(trainer.checkpoint_path), "--output", str(root / "base.onnx")]) == 0
-    follow = Trainer(dataclasses.replace(trainer.cfg, out_dir=str(root / "from_onnx"), init_from=str(root / "base.onnx")))
+    follow = Trainer(
+        dataclasses.replace(trainer.cfg, out_dir=str(root / "from_onnx"), init_from=str(root / "base.onnx"))
+    )
     x = np.random.default_rng(1).standard_normal((1, 3, 224, 320)).astype(np.float32)  # the export size
     flow, _ = ModelRunner(root / "base.onnx", num_threads=1).run(x)
     follow.net.eval()

@@ -24,7 +24,8 @@ def test_torch_and_numpy_solvers_agree_on_random_noisy_systems() -> None:
         intr, depth, flow, _ = _random_system(rng)
         ref = solve_motion_field(flow, depth, intr, border_crop=0.0, motion_model="linear").vector
         got = solve_motion(
-            torch.from_numpy(flow)[None], torch.from_numpy(depth)[None],
+            torch.from_numpy(flow)[None],
+            torch.from_numpy(depth)[None],
             torch.tensor([[intr.fx, intr.fy, intr.cx, intr.cy]], dtype=torch.float64),
             torch.ones(1, *depth.shape, dtype=torch.float64),
         )[0].numpy()
@@ -37,9 +38,11 @@ def test_torch_solver_orients_per_pixel_signs_with_the_given_motion() -> None:
     clean = flow_from_motion(depth, intr, motion[:3], motion[3:])
     signs = rng.choice([-1.0, 1.0], depth.shape)
     got = solve_motion(
-        torch.from_numpy(clean * signs)[None], torch.from_numpy(depth)[None],
+        torch.from_numpy(clean * signs)[None],
+        torch.from_numpy(depth)[None],
         torch.tensor([[intr.fx, intr.fy, intr.cx, intr.cy]], dtype=torch.float64),
-        torch.ones(1, *depth.shape, dtype=torch.float64), orient_with=torch.from_numpy(-motion)[None],
+        torch.ones(1, *depth.shape, dtype=torch.float64),
+        orient_with=torch.from_numpy(-motion)[None],
     )[0].numpy()
     np.testing.assert_allclose(got, -motion, rtol=1e-6, atol=1e-9)
 
@@ -49,7 +52,11 @@ def test_torch_solver_passes_gradients_to_flow_and_depth() -> None:
     intr, depth, flow, motion = _random_system(rng)
     f = torch.from_numpy(flow)[None].requires_grad_()
     d = torch.from_numpy(depth)[None].requires_grad_()
-    x = solve_motion(f, d, torch.tensor([[intr.fx, intr.fy, intr.cx, intr.cy]], dtype=torch.float64),
-                     torch.ones(1, *depth.shape, dtype=torch.float64))
+    x = solve_motion(
+        f,
+        d,
+        torch.tensor([[intr.fx, intr.fy, intr.cx, intr.cy]], dtype=torch.float64),
+        torch.ones(1, *depth.shape, dtype=torch.float64),
+    )
     (x - torch.from_numpy(motion)).abs().sum().backward()
     assert float(f.grad.abs().sum()) > 0 and float(d.grad.abs().sum()) > 0

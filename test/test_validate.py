@@ -30,8 +30,27 @@ def test_settings_override_pipeline_defaults_with_the_field_types() -> None:
 
 def test_validate_writes_model_and_oracle_figures(tmp_path, capsys) -> None:
     out = tmp_path / "v.json"
-    assert main(["--model", str(default_model_path()), "--sequences", "2", "--frames", "3", "--threads", "1",
-                 "--split", "development", "--set", "linear_velocity_prior=0.5", "--json", str(out)]) == 0
+    assert (
+        main(
+            [
+                "--model",
+                str(default_model_path()),
+                "--sequences",
+                "2",
+                "--frames",
+                "3",
+                "--threads",
+                "1",
+                "--split",
+                "development",
+                "--set",
+                "linear_velocity_prior=0.5",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     result = json.loads(out.read_text())
     assert result["split"] == "development" and result["first_seed"] == SPLITS["development"]
     assert result["config"]["linear_velocity_prior"] == 0.5

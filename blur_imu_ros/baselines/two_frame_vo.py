@@ -92,9 +92,15 @@ class VoConfig:
     @property
     def tracker(self) -> TrackerConfig:
         """The shared corner tracker's settings (min_tracks is checked per model here, not by the tracker)."""
-        return TrackerConfig(max_corners=self.max_corners, corner_quality=self.corner_quality,
-                             corner_distance=self.corner_distance, corner_block=self.corner_block,
-                             lk_window=self.lk_window, lk_levels=self.lk_levels, max_fb_error=self.max_fb_error)
+        return TrackerConfig(
+            max_corners=self.max_corners,
+            corner_quality=self.corner_quality,
+            corner_distance=self.corner_distance,
+            corner_block=self.corner_block,
+            lk_window=self.lk_window,
+            lk_levels=self.lk_levels,
+            max_fb_error=self.max_fb_error,
+        )
 
 
 @dataclass(frozen=True)
@@ -167,8 +173,9 @@ def _rotation_residuals(p_a: np.ndarray, p_b: np.ndarray, r_points: np.ndarray, 
 
 def fit_rotation(p_a: np.ndarray, p_b: np.ndarray, k: Intrinsics, config: VoConfig) -> tuple[np.ndarray, np.ndarray]:
     """Rotation-only model: R (3,3) mapping a's coordinates to b's, and its inlier mask over the tracks."""
-    _, mask = cv2.findHomography(p_a, p_b, ESTIMATORS[config.estimator], config.ransac_threshold,
-                                 confidence=config.ransac_confidence)
+    _, mask = cv2.findHomography(
+        p_a, p_b, ESTIMATORS[config.estimator], config.ransac_threshold, confidence=config.ransac_confidence
+    )
     seed = np.ones(len(p_a), bool) if mask is None else mask.ravel().astype(bool)
     if seed.sum() < 3:
         seed = np.ones(len(p_a), bool)
@@ -186,8 +193,9 @@ def fit_rotation(p_a: np.ndarray, p_b: np.ndarray, k: Intrinsics, config: VoConf
 def fit_essential(p_a: np.ndarray, p_b: np.ndarray, k: Intrinsics, config: VoConfig):
     """General motion: (E (3,3), R (3,3), t (3,) unit, inlier mask) with X_b = R X_a + t, or None on failure."""
     kmat = k.matrix()
-    e, mask = cv2.findEssentialMat(p_a, p_b, kmat, ESTIMATORS[config.estimator], config.ransac_confidence,
-                                   config.ransac_threshold)
+    e, mask = cv2.findEssentialMat(
+        p_a, p_b, kmat, ESTIMATORS[config.estimator], config.ransac_confidence, config.ransac_threshold
+    )
     if e is None or mask is None or e.shape[0] < 3 or not mask.any():
         return None
     e = e[:3]
@@ -217,8 +225,9 @@ def gric(residuals: np.ndarray, sigma: float, manifold_dim: int, parameters: int
     return float(rho.sum() + np.log(4.0) * manifold_dim * n + np.log(4.0 * n) * parameters)
 
 
-def pair_motion(image_a: np.ndarray, image_b: np.ndarray, intrinsics: Intrinsics,
-                config: VoConfig | None = None) -> PairMotion:
+def pair_motion(
+    image_a: np.ndarray, image_b: np.ndarray, intrinsics: Intrinsics, config: VoConfig | None = None
+) -> PairMotion:
     """Camera motion from frame a to frame b (same camera, images HxW(x3) uint8) by two-view geometry."""
     cfg = config or VoConfig()
     cfg.validate()
@@ -234,10 +243,18 @@ def pair_motion(image_a: np.ndarray, image_b: np.ndarray, intrinsics: Intrinsics
     n_ess = 0 if essential is None else int(essential[3].sum())
     # a homography's geometric error in R^4 is the one-image transfer error / sqrt(2)
     g_rot = gric(np.minimum(transfer, 1e6) / np.sqrt(2.0), cfg.track_noise_px, 2, 3)
-    g_ess = math.inf if essential is None else gric(sampson_distance(essential[0], p_a, p_b, intrinsics),
-                                                    cfg.track_noise_px, 3, 5)
-    info = dict(rotation_inliers=n_rot, essential_inliers=n_ess, gric_rotation=g_rot, gric_essential=g_ess,
-                parallax_px=float(np.median(transfer)))
+    g_ess = (
+        math.inf
+        if essential is None
+        else gric(sampson_distance(essential[0], p_a, p_b, intrinsics), cfg.track_noise_px, 3, 5)
+    )
+    info = dict(
+        rotation_inliers=n_rot,
+        essential_inliers=n_ess,
+        gric_rotation=g_rot,
+        gric_essential=g_ess,
+        parallax_px=float(np.median(transfer)),
+    )
     if g_rot <= g_ess:
         if n_rot < cfg.min_tracks:
             return _failed(n, f"rotation model explains {n_rot} tracks < min_tracks {cfg.min_tracks}", **info)

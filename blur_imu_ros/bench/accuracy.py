@@ -89,15 +89,30 @@ def score(recordings: list[Recording], runs: list[MethodRun]) -> Score:
     if first.pair_models is not None:
         n = {key: sum(r.pair_models[key] for r in runs) for key in first.pair_models}
         detail = f"pairs: {n['essential']} essential, {n['rotation']} rotation-only, {n['failed']} failed"
-    return Score(first.method, metrics["angular"], metrics["linear"], sum(r.frames for r in runs),
-                 sum(r.failures for r in runs), sum(r.seconds for r in runs), first.accuracy, detail)
+    return Score(
+        first.method,
+        metrics["angular"],
+        metrics["linear"],
+        sum(r.frames for r in runs),
+        sum(r.failures for r in runs),
+        sum(r.seconds for r in runs),
+        first.accuracy,
+        detail,
+    )
 
 
 def score_row(s: Score) -> list[str]:
     sign, n = s.sign
     if not s.accuracy:
-        return [s.method, "(random weights)", "(random weights)", DASH, number(s.fps), f"{s.failures}/{s.frames}",
-                s.detail]
+        return [
+            s.method,
+            "(random weights)",
+            "(random weights)",
+            DASH,
+            number(s.fps),
+            f"{s.failures}/{s.frames}",
+            s.detail,
+        ]
     return [
         s.method,
         axes(None if s.angular is None else s.angular.rmse),
@@ -113,8 +128,12 @@ HEADERS = ["method", "ω RMSE x / y / z (rad/s)", "v RMSE x / y / z (m/s)", "sig
            "no estimate", "note"]  # fmt: skip
 
 
-def compare_methods(recordings: list[Recording], models: list[ModelEntry], config: PipelineConfig | None = None,
-                    progress: Callable[[str], None] = lambda _: None) -> list[Score | tuple[str, str]]:
+def compare_methods(
+    recordings: list[Recording],
+    models: list[ModelEntry],
+    config: PipelineConfig | None = None,
+    progress: Callable[[str], None] = lambda _: None,
+) -> list[Score | tuple[str, str]]:
     """All methods on the recordings, in table order; (name, reason) where a model is unavailable."""
     out: list[Score | tuple[str, str]] = []
     for entry in models:
@@ -141,8 +160,9 @@ def compare_methods(recordings: list[Recording], models: list[ModelEntry], confi
 
 def accuracy_table(rows: list[Score | tuple[str, str]]) -> str:
     """The table of one source; an unavailable row's reason is cut at its first ';' (the full text is in JSON)."""
-    body = [score_row(r) if isinstance(r, Score) else [r[0], DASH, DASH, DASH, DASH, DASH, r[1].split(";")[0]]
-            for r in rows]
+    body = [
+        score_row(r) if isinstance(r, Score) else [r[0], DASH, DASH, DASH, DASH, DASH, r[1].split(";")[0]] for r in rows
+    ]
     return markdown_table(HEADERS, body)
 
 
@@ -166,8 +186,11 @@ class SweepPoint:
 
 def blur_length(recordings: list[Recording]) -> float:
     """Median length (px) of the ground-truth flow across the exposure, over valid pixels of all frames."""
-    lengths = [np.linalg.norm(np.nan_to_num(f.sample.flow_fw), axis=0)[f.sample.valid]
-               for r in recordings for f in r.sequence.frames]
+    lengths = [
+        np.linalg.norm(np.nan_to_num(f.sample.flow_fw), axis=0)[f.sample.valid]
+        for r in recordings
+        for f in r.sequence.frames
+    ]
     return float(np.median(np.concatenate(lengths)))
 
 
@@ -176,9 +199,17 @@ def sweep_rate(exposure: float) -> float:
     return 30.0 if exposure < 0.9 / 30.0 else 15.0
 
 
-def exposure_sweep(exposures: list[float], seeds: list[int], frames: int, height: int, width: int, preset: str,
-                   model: FlowDepthModel | None, config: PipelineConfig | None = None,
-                   progress: Callable[[str], None] = lambda _: None) -> list[SweepPoint]:
+def exposure_sweep(
+    exposures: list[float],
+    seeds: list[int],
+    frames: int,
+    height: int,
+    width: int,
+    preset: str,
+    model: FlowDepthModel | None,
+    config: PipelineConfig | None = None,
+    progress: Callable[[str], None] = lambda _: None,
+) -> list[SweepPoint]:
     """Render the same motion (seeds, preset, camera) at each exposure time (at sweep_rate's frame rate) and score
     VO, the model's three estimators and the oracle."""
     points = []
@@ -217,9 +248,10 @@ def crossover(points: list[SweepPoint], estimator: str, other: str) -> str:
     if not any(ahead):
         return f"{label} is ahead of '{estimator}' at every exposure tried (up to {usable[-1].exposure * 1e3:g} ms)"
     first = next(p for p, a in zip(usable, ahead, strict=True) if a)
-    stays = all(ahead[usable.index(first):])
-    return (f"'{estimator}' overtakes {label} at {first.exposure * 1e3:g} ms (median blur {first.blur_px:.1f} px)"
-            + ("" if stays else "; the lead changes again at longer exposures"))
+    stays = all(ahead[usable.index(first) :])
+    return f"'{estimator}' overtakes {label} at {first.exposure * 1e3:g} ms (median blur {first.blur_px:.1f} px)" + (
+        "" if stays else "; the lead changes again at longer exposures"
+    )
 
 
 def sweep_table(points: list[SweepPoint]) -> str:
@@ -227,8 +259,26 @@ def sweep_table(points: list[SweepPoint]) -> str:
     for p in points:
         best = min([("VO", p.vo)] + [(e, p.model[e]) for e in ESTIMATORS if np.isfinite(p.model[e])],
                    key=lambda kv: kv[1])  # fmt: skip
-        rows.append([f"{p.exposure * 1e3:g}", number(p.blur_px), number(p.vo, 3), f"{p.vo_failures}/{p.frames}",
-                     *(number(p.model[e], 3) for e in ESTIMATORS), number(p.oracle, 3), best[0]])
-    return markdown_table(["exposure (ms)", "median blur (px)", "VO ω RMSE (rad/s)", "VO no estimate",
-                           *(f"{e} ω RMSE (rad/s)" for e in ESTIMATORS), "oracle (blur, GT flow + depth)",
-                           "best"], rows)
+        rows.append(
+            [
+                f"{p.exposure * 1e3:g}",
+                number(p.blur_px),
+                number(p.vo, 3),
+                f"{p.vo_failures}/{p.frames}",
+                *(number(p.model[e], 3) for e in ESTIMATORS),
+                number(p.oracle, 3),
+                best[0],
+            ]
+        )
+    return markdown_table(
+        [
+            "exposure (ms)",
+            "median blur (px)",
+            "VO ω RMSE (rad/s)",
+            "VO no estimate",
+            *(f"{e} ω RMSE (rad/s)" for e in ESTIMATORS),
+            "oracle (blur, GT flow + depth)",
+            "best",
+        ],
+        rows,
+    )

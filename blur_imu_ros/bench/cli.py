@@ -59,8 +59,9 @@ class Settings:
     dds_seconds: float = 20.0
     dds_memory_frames: int = 10_000
     dds_memory_rate: float = 120.0
-    script_args: dict[str, list[str]] = field(default_factory=lambda: {
-        "bench_solver.py": [], "bench_replay.py": [], "bench_synth.py": []})
+    script_args: dict[str, list[str]] = field(
+        default_factory=lambda: {"bench_solver.py": [], "bench_replay.py": [], "bench_synth.py": []}
+    )
 
 
 def quick() -> Settings:
@@ -99,19 +100,35 @@ def _floats(text: str) -> tuple[float, ...]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0],
-                                epilog="Writes bench/results/<date>_<time>.md and .json (see --output-dir).")
+    p = argparse.ArgumentParser(
+        prog=PROG,
+        description=__doc__.split("\n\n")[0],
+        epilog="Writes bench/results/<date>_<time>.md and .json (see --output-dir).",
+    )
     p.add_argument("--quick", action="store_true", help="tiny sizes and few frames: checks that everything runs")
     p.add_argument("--model", type=Path, default=None, help="ONNX model to benchmark (default: the shipped one)")
-    p.add_argument("--output-dir", type=Path, default=default_output_dir(),
-                   help="where the results go (default: bench/results of the source checkout, else ./bench/results)")
-    p.add_argument("--bags", type=Path, default=SOURCE_ROOT / "test" / "data",
-                   help="folder of recorded bags (default: test/data of the source checkout)")
-    p.add_argument("--sections", default=",".join(SECTIONS),
-                   help=f"comma-separated subset of {','.join(SECTIONS)} (default: all)")
-    p.add_argument("--threads", type=int, default=2,
-                   help="onnxruntime threads of the one-frame-at-a-time measurements (stage costs, scaling, "
-                   "accuracy); the DDS runs use the node's defaults")
+    p.add_argument(
+        "--output-dir",
+        type=Path,
+        default=default_output_dir(),
+        help="where the results go (default: bench/results of the source checkout, else ./bench/results)",
+    )
+    p.add_argument(
+        "--bags",
+        type=Path,
+        default=SOURCE_ROOT / "test" / "data",
+        help="folder of recorded bags (default: test/data of the source checkout)",
+    )
+    p.add_argument(
+        "--sections", default=",".join(SECTIONS), help=f"comma-separated subset of {','.join(SECTIONS)} (default: all)"
+    )
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=2,
+        help="onnxruntime threads of the one-frame-at-a-time measurements (stage costs, scaling, "
+        "accuracy); the DDS runs use the node's defaults",
+    )
     p.add_argument("--sequences", type=int, help="rendered validation sequences (default 4; quick 2)")
     p.add_argument("--frames", type=int, help="frames per rendered sequence (default 20; quick 4)")
     p.add_argument("--size", type=_size, help="rendered frame size HxW (default 240x320; quick 96x128)")
@@ -119,8 +136,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sweep-seeds", type=int, help="sequences per sweep exposure (default 2; quick 1)")
     p.add_argument("--stage-frames", type=int, help="frames timed per stage measurement (default 200; quick 10)")
     p.add_argument("--dds-seconds", type=float, help="seconds per DDS rate (default 20; quick 1.5)")
-    p.add_argument("--dds-memory-frames", type=int,
-                   help="frames of the DDS memory run at 120 Hz (default 10000; quick and 0: none)")
+    p.add_argument(
+        "--dds-memory-frames",
+        type=int,
+        help="frames of the DDS memory run at 120 Hz (default 10000; quick and 0: none)",
+    )
     return p
 
 
@@ -167,12 +187,14 @@ def accuracy_section(report: Report, s: Settings, args: argparse.Namespace, mode
     from .accuracy import accuracy_table, compare_methods, rows_to_dict
     from .recordings import BENCH_FIRST_SEED, bag_sources, load_bag, validation_recordings
 
-    report.add("## Accuracy side by side",
-               "Estimates at mid-exposure against ground truth (blur-imu-replay's scoring). A frame without an "
-               "estimate counts as zero velocity and is counted under 'no estimate'. frames/s: this machine, "
-               "decoded frames in, estimates out (the oracle runs no network). Classical VO takes its metric "
-               "scale from ground truth; the sign accuracy counts frames whose dominant ground-truth component "
-               "exceeds 0.05 rad/s (0.02 m/s).")
+    report.add(
+        "## Accuracy side by side",
+        "Estimates at mid-exposure against ground truth (blur-imu-replay's scoring). A frame without an "
+        "estimate counts as zero velocity and is counted under 'no estimate'. frames/s: this machine, "
+        "decoded frames in, estimates out (the oracle runs no network). Classical VO takes its metric "
+        "scale from ground truth; the sign accuracy counts frames whose dominant ground-truth component "
+        "exceeds 0.05 rad/s (0.02 m/s).",
+    )
     data = report.data.setdefault("accuracy", {})
     for entry in models:
         if entry.model is None or not entry.accuracy:
@@ -198,8 +220,11 @@ def accuracy_section(report: Report, s: Settings, args: argparse.Namespace, mode
     recs = validation_recordings(s.sequences, s.frames, h, w)
     rows = compare_methods(recs, models, progress=lambda m: _log(f"  {m}"))
     listing = "; ".join(f"{r.name} {r.exposure_time * 1e3:.1f} ms" for r in recs)
-    report.add(f"### Rendered validation sequences ({s.sequences} x {s.frames} frames, {w}x{h}, seeds "
-               f"{BENCH_FIRST_SEED}..)", f"Pooled over: {listing}.", accuracy_table(rows))
+    report.add(
+        f"### Rendered validation sequences ({s.sequences} x {s.frames} frames, {w}x{h}, seeds {BENCH_FIRST_SEED}..)",
+        f"Pooled over: {listing}.",
+        accuracy_table(rows),
+    )
     data["rendered"] = rows_to_dict(rows)
 
 
@@ -209,19 +234,25 @@ def sweep_section(report: Report, s: Settings, model) -> None:
 
     seeds = [BENCH_FIRST_SEED + 100 + k for k in range(s.sweep_seeds)]
     h, w = s.size
-    report.add("## Exposure sweep: where classical VO breaks down",
-               f"Seeds {', '.join(map(str, seeds))}, {s.frames} frames each at 30 Hz (15 Hz from 30 ms), {w}x{h}: "
-               "per preset the same "
-               "motion, camera and room at every exposure. ω RMSE is the RMS of the error vector's norm (rad/s); "
-               "VO frames without an estimate count as zero velocity.")
+    report.add(
+        "## Exposure sweep: where classical VO breaks down",
+        f"Seeds {', '.join(map(str, seeds))}, {s.frames} frames each at 30 Hz (15 Hz from 30 ms), {w}x{h}: "
+        "per preset the same "
+        "motion, camera and room at every exposure. ω RMSE is the RMS of the error vector's norm (rad/s); "
+        "VO frames without an estimate count as zero velocity.",
+    )
     report.data["sweep"] = {}
     for preset in s.sweep_presets:
         _log(f"exposure sweep: {preset}")
         points = exposure_sweep(list(s.exposures), seeds, s.frames, h, w, preset, model,
                                 progress=lambda m: _log(f"  {m}"))  # fmt: skip
-        report.add(f"### Preset {preset}", sweep_table(points),
-                   "Crossovers: " + "; ".join(crossover(points, a, b) for a, b in
-                                              (("fused", "frames"), ("fused", "vo"), ("frames", "vo"))) + ".")
+        report.add(
+            f"### Preset {preset}",
+            sweep_table(points),
+            "Crossovers: "
+            + "; ".join(crossover(points, a, b) for a, b in (("fused", "frames"), ("fused", "vo"), ("frames", "vo")))
+            + ".",
+        )
         report.data["sweep"][preset] = [p.__dict__ for p in points]
 
 
@@ -238,13 +269,15 @@ def stages_section(report: Report, s: Settings, runner, frames, intrinsics) -> N
     from .stages import BENCH_LENS, resized, stage_costs, stage_table
 
     vga, k = resized(frames, intrinsics, 480, 640)
-    report.add("## Stage costs per frame (640x480 rgb8)",
-               f"Per estimator, {s.stage_frames} frames after 5 warm-up frames; network input "
-               f"{runner.metadata.input_height}x{runner.metadata.input_width}; sequential (the node overlaps "
-               "nothing but decoding with inference). undistort: camera_info's lens "
-               f"({BENCH_LENS.describe()}) remapped to a pinhole image (0 with input_rectified or zero D). "
-               "registration + resolve is what the fused and frames estimators add to the blur estimator's "
-               "direction check.")
+    report.add(
+        "## Stage costs per frame (640x480 rgb8)",
+        f"Per estimator, {s.stage_frames} frames after 5 warm-up frames; network input "
+        f"{runner.metadata.input_height}x{runner.metadata.input_width}; sequential (the node overlaps "
+        "nothing but decoding with inference). undistort: camera_info's lens "
+        f"({BENCH_LENS.describe()}) remapped to a pinhole image (0 with input_rectified or zero D). "
+        "registration + resolve is what the fused and frames estimators add to the blur estimator's "
+        "direction check.",
+    )
     report.data["stages"] = {}
     for estimator in ESTIMATORS:
         _log(f"stage costs at 640x480, estimator {estimator}")
@@ -267,14 +300,26 @@ def scaling_section(report: Report, s: Settings, runner, frames, intrinsics) -> 
     strides = []
     for stride in s.strides:
         _log(f"scaling: sample_stride {stride}")
-        strides.append((stride, stage_costs(runner, vga, k, s.stage_frames, PipelineConfig(sample_stride=stride),
-                                            distortion=BENCH_LENS)))
-    report.add("## Scaling", "Cost per frame against input resolution (rgb8; the network input stays "
-               f"{runner.metadata.input_height}x{runner.metadata.input_width}):", resolution_table(results),
-               "Against sample_stride (640x480; the solve uses every k-th point of the flow grid):",
-               stride_table(strides))
-    report.data["scaling"] = {"resolution": [t.to_dict() for t in results],
-                              "sample_stride": [{"stride": k, **t.to_dict()} for k, t in strides]}
+        strides.append(
+            (
+                stride,
+                stage_costs(
+                    runner, vga, k, s.stage_frames, PipelineConfig(sample_stride=stride), distortion=BENCH_LENS
+                ),
+            )
+        )
+    report.add(
+        "## Scaling",
+        "Cost per frame against input resolution (rgb8; the network input stays "
+        f"{runner.metadata.input_height}x{runner.metadata.input_width}):",
+        resolution_table(results),
+        "Against sample_stride (640x480; the solve uses every k-th point of the flow grid):",
+        stride_table(strides),
+    )
+    report.data["scaling"] = {
+        "resolution": [t.to_dict() for t in results],
+        "sample_stride": [{"stride": k, **t.to_dict()} for k, t in strides],
+    }
 
 
 def dds_section(report: Report, s: Settings, args: argparse.Namespace, model_path: Path) -> None:
@@ -288,28 +333,44 @@ def dds_section(report: Report, s: Settings, args: argparse.Namespace, model_pat
     results = node_over_dds(model_path, s.dds_rates, frames, threads, workers, estimator=node["estimator"])
     _log("DDS: the same rates with estimator blur")
     blur = node_over_dds(model_path, s.dds_rates, frames, threads, workers, estimator="blur")
-    ratios = ", ".join(f"{a['rate']:g} Hz in: {a['output_hz']:.1f} vs {b['output_hz']:.1f} Hz "
-                       f"({a['output_hz'] / b['output_hz'] - 1:+.1%})" for a, b in zip(results, blur, strict=True))
+    ratios = ", ".join(
+        f"{a['rate']:g} Hz in: {a['output_hz']:.1f} vs {b['output_hz']:.1f} Hz "
+        f"({a['output_hz'] / b['output_hz'] - 1:+.1%})"
+        for a, b in zip(results, blur, strict=True)
+    )
     if s.dds_memory_frames > 0:
         _log(f"DDS memory run: {s.dds_memory_frames} frames at {s.dds_memory_rate:g} Hz")
-        memory = node_over_dds(model_path, (s.dds_memory_rate,), {s.dds_memory_rate: s.dds_memory_frames},
-                               threads, workers, estimator=node["estimator"])
-        memory_text = (f"Memory over a long run ({s.dds_memory_frames} frames at {s.dds_memory_rate:g} Hz; RSS "
-                       "growth = at end vs after 100 frames):")
+        memory = node_over_dds(
+            model_path,
+            (s.dds_memory_rate,),
+            {s.dds_memory_rate: s.dds_memory_frames},
+            threads,
+            workers,
+            estimator=node["estimator"],
+        )
+        memory_text = (
+            f"Memory over a long run ({s.dds_memory_frames} frames at {s.dds_memory_rate:g} Hz; RSS "
+            "growth = at end vs after 100 frames):"
+        )
     else:
         memory = results[-1:]
         memory_text = "No separate memory run (--dds-memory-frames 0): RSS growth above is over the last run."
-    report.add("## Through DDS (node process, 640x480 rgb8)",
-               "bench/bench_node.py's measurement: per run a fresh node (python -m blur_imu_ros.ros.node, reliable "
-               f"QoS, three_frame, the node's defaults: {workers} inference threads with {threads} onnxruntime "
-               "thread(s) each) fed image + camera_info by a publisher "
-               "process; this process listens to twist_with_covariance. Latency: image stamp (publication time) "
-               "to estimate received (three_frame estimates wait for the next frame). Frames without estimate: "
-               "skipped while inference was busy, or lost in transport. CPU: node process, in cores.",
-               f"Estimator {node['estimator']} (the default):", node_table(results),
-               "Estimator blur, measured in the same run:", node_table(blur),
-               f"Output rate, {node['estimator']} vs blur: {ratios}.",
-               memory_text, *([node_table(memory)] if s.dds_memory_frames > 0 else []))
+    report.add(
+        "## Through DDS (node process, 640x480 rgb8)",
+        "bench/bench_node.py's measurement: per run a fresh node (python -m blur_imu_ros.ros.node, reliable "
+        f"QoS, three_frame, the node's defaults: {workers} inference threads with {threads} onnxruntime "
+        "thread(s) each) fed image + camera_info by a publisher "
+        "process; this process listens to twist_with_covariance. Latency: image stamp (publication time) "
+        "to estimate received (three_frame estimates wait for the next frame). Frames without estimate: "
+        "skipped while inference was busy, or lost in transport. CPU: node process, in cores.",
+        f"Estimator {node['estimator']} (the default):",
+        node_table(results),
+        "Estimator blur, measured in the same run:",
+        node_table(blur),
+        f"Output rate, {node['estimator']} vs blur: {ratios}.",
+        memory_text,
+        *([node_table(memory)] if s.dds_memory_frames > 0 else []),
+    )
     report.data["dds"] = {"rates": results, "blur_rates": blur, "memory": memory[0]}
 
 
@@ -369,19 +430,24 @@ def targets_section(report: Report) -> None:
             lines.append(f"- {name}, estimator fused: " + "; ".join(parts))
     dds = data.get("dds")
     if dds:
-        best = max((r for r in dds["rates"] if r["output_hz"] == r["output_hz"]), key=lambda r: r["output_hz"],
-                   default=None)
+        best = max(
+            (r for r in dds["rates"] if r["output_hz"] == r["output_hz"]), key=lambda r: r["output_hz"], default=None
+        )
         if best is not None:
             growing = best["last_quarter_p50_ms"] > 1.5 * best["first_quarter_p50_ms"]
-            lines.append(f"- DDS: best sustained output {best['output_hz']:.1f} Hz (input {best['rate']:g} Hz), "
-                         f">= 60 Hz: **{'yes' if best['output_hz'] >= 60 else 'no'}**; latency p50 first -> last "
-                         f"quarter {best['first_quarter_p50_ms']:.0f} -> {best['last_quarter_p50_ms']:.0f} ms "
-                         f"(growing backlog: **{'yes' if growing else 'no'}**)")
+            lines.append(
+                f"- DDS: best sustained output {best['output_hz']:.1f} Hz (input {best['rate']:g} Hz), "
+                f">= 60 Hz: **{'yes' if best['output_hz'] >= 60 else 'no'}**; latency p50 first -> last "
+                f"quarter {best['first_quarter_p50_ms']:.0f} -> {best['last_quarter_p50_ms']:.0f} ms "
+                f"(growing backlog: **{'yes' if growing else 'no'}**)"
+            )
         m = dds["memory"]
         if m["rss_100_mib"] == m["rss_100_mib"]:
             growth = m["rss_end_mib"] / m["rss_100_mib"] - 1
-            lines.append(f"- memory: RSS after {m['sent']} frames {m['rss_end_mib']:.1f} MiB vs {m['rss_100_mib']:.1f} "
-                         f"MiB after 100 ({growth:+.1%}): within 5 %: **{'yes' if abs(growth) <= 0.05 else 'no'}**")
+            lines.append(
+                f"- memory: RSS after {m['sent']} frames {m['rss_end_mib']:.1f} MiB vs {m['rss_100_mib']:.1f} "
+                f"MiB after 100 ({growth:+.1%}): within 5 %: **{'yes' if abs(growth) <= 0.05 else 'no'}**"
+            )
     if lines:
         report.add("## Targets", "\n".join(lines))
 
@@ -413,8 +479,11 @@ def run(args: argparse.Namespace, argv: list[str] | None = None, progress: Calla
         model_status = f"{Path(model_path).name}"
     except ModelError as exc:
         model_status = f"unavailable: {' '.join(str(exc).split())}"
-    report.data["model"] = {"path": str(model_path), "status": model_status,
-                            "provenance": dict(runner.metadata.provenance) if runner else None}
+    report.data["model"] = {
+        "path": str(model_path),
+        "status": model_status,
+        "provenance": dict(runner.metadata.provenance) if runner else None,
+    }
     report.add(f"Model: `{model_path}` ({model_status})")
 
     with tempfile.TemporaryDirectory(prefix="blur_imu_bench_") as tmp:
@@ -422,8 +491,10 @@ def run(args: argparse.Namespace, argv: list[str] | None = None, progress: Calla
             progress("paper architecture: converting the official network")
             paper = paper_model(Path(tmp), args.threads)
             progress(f"paper architecture: {paper.status}")
-            models = [ModelEntry("this project's model", runner, True, model_status),
-                      ModelEntry("paper architecture (official)", paper.runner, paper.accuracy, paper.status)]
+            models = [
+                ModelEntry("this project's model", runner, True, model_status),
+                ModelEntry("paper architecture (official)", paper.runner, paper.accuracy, paper.status),
+            ]
             accuracy_section(report, s, args, models)
         if "sweep" in sections:
             sweep_section(report, s, runner)

@@ -30,8 +30,14 @@ def _version(module: str) -> str:
 
 def _git_commit() -> str:
     try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True,
-                             cwd=Path(__file__).resolve().parent, timeout=10)
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=Path(__file__).resolve().parent,
+            timeout=10,
+        )
         return out.stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -53,9 +59,11 @@ class Machine:
     commit: str
 
     def markdown(self) -> str:
-        return (f"- date: {self.date}\n- CPU: {self.cpu}, {self.cores} cores (load average {self.load_average:.2f} "
-                f"at start)\n- {self.system}, Python {self.python}, onnxruntime {self.onnxruntime}, OpenCV "
-                f"{self.opencv}, numpy {self.numpy}\n- commit: {self.commit}")
+        return (
+            f"- date: {self.date}\n- CPU: {self.cpu}, {self.cores} cores (load average {self.load_average:.2f} "
+            f"at start)\n- {self.system}, Python {self.python}, onnxruntime {self.onnxruntime}, OpenCV "
+            f"{self.opencv}, numpy {self.numpy}\n- commit: {self.commit}"
+        )
 
     def to_dict(self) -> dict:
         return asdict(self)

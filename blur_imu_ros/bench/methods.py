@@ -67,8 +67,13 @@ def per_frame(estimates: list[Estimate], frames: int) -> tuple[np.ndarray, np.nd
     return angular, linear
 
 
-def pipeline_run(method: str, recording: Recording, model: FlowDepthModel, config: PipelineConfig | None = None,
-                 accuracy: bool = True) -> MethodRun:
+def pipeline_run(
+    method: str,
+    recording: Recording,
+    model: FlowDepthModel,
+    config: PipelineConfig | None = None,
+    accuracy: bool = True,
+) -> MethodRun:
     """A flow + depth model through VisualImu over the recording's frames (timed: prepare to estimate)."""
     start = time.perf_counter()
     estimates = run_pipeline(recording.sequence, model, config)
@@ -102,8 +107,13 @@ def vo_run(recording: Recording, config: VoConfig | None = None) -> MethodRun:
     """Classical two-frame VO between neighbouring frames, scale from ground truth (counts its failures)."""
     result = visual_odometry(recording.images, recording.mid_stamps, recording.sequence.intrinsics,
                              travelled(recording), config)  # fmt: skip
-    return MethodRun("classical VO (2-frame, GT scale)", result.angular, result.linear, result.seconds,
-                     pair_models=result.model_counts())
+    return MethodRun(
+        "classical VO (2-frame, GT scale)",
+        result.angular,
+        result.linear,
+        result.seconds,
+        pair_models=result.model_counts(),
+    )
 
 
 def zero_run(recording: Recording) -> MethodRun:

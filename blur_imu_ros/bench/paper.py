@@ -50,8 +50,9 @@ def paper_model(workdir: Path, threads: int = 2) -> PaperModel:
     try:
         from ..training.official import OfficialCheckpointError, OfficialPackageError, convert_official
     except ImportError as exc:
-        return PaperModel(None, False, f"unavailable: the converter needs torch ({_first_line(exc)}); "
-                                       "pip install '.[train]'")
+        return PaperModel(
+            None, False, f"unavailable: the converter needs torch ({_first_line(exc)}); pip install '.[train]'"
+        )
     output = workdir / "official.onnx"
     try:
         convert_official(checkpoint, output)

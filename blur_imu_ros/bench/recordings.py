@@ -78,21 +78,29 @@ def rendered_truth(seq: Sequence) -> GroundTruth:
     )
 
 
-def rendered_recording(seed: int, preset: str, frames: int, height: int, width: int,
-                       exposure_time: float | None = None, fps: float = 30.0) -> Recording:
+def rendered_recording(
+    seed: int, preset: str, frames: int, height: int, width: int, exposure_time: float | None = None, fps: float = 30.0
+) -> Recording:
     """A freshly rendered sequence (seed >= BENCH_FIRST_SEED keeps it out of every training set)."""
     if seed < BENCH_FIRST_SEED:
         raise ValueError(f"benchmark seeds start at {BENCH_FIRST_SEED} (lower ones may overlap training data)")
     seq = render_sequence(seed, SynthConfig(height=height, width=width), frames, fps, preset, exposure_time)
-    return Recording(f"seed {seed} ({preset})", seq, rendered_truth(seq), True,
-                     f"rendered {width}x{height}, {frames} frames at {fps:g} Hz, preset {preset}, exposure "
-                     f"{seq.exposure_time * 1e3:.1f} ms, seed {seed}")
+    return Recording(
+        f"seed {seed} ({preset})",
+        seq,
+        rendered_truth(seq),
+        True,
+        f"rendered {width}x{height}, {frames} frames at {fps:g} Hz, preset {preset}, exposure "
+        f"{seq.exposure_time * 1e3:.1f} ms, seed {seed}",
+    )
 
 
 def validation_recordings(count: int, frames: int, height: int, width: int) -> list[Recording]:
     """``count`` rendered validation sequences, presets cycling through PRESET_CYCLE, random exposures."""
-    return [rendered_recording(BENCH_FIRST_SEED + k, PRESET_CYCLE[k % len(PRESET_CYCLE)], frames, height, width)
-            for k in range(count)]
+    return [
+        rendered_recording(BENCH_FIRST_SEED + k, PRESET_CYCLE[k % len(PRESET_CYCLE)], frames, height, width)
+        for k in range(count)
+    ]
 
 
 def stamp_ns(msg) -> int:
@@ -134,8 +142,10 @@ def load_bag(path: Path) -> Recording:
         if tau is None:
             raise BagError(f"{path} records no exposure time (metadata custom_data blur_imu_ros.exposure_time)")
         if (bag.exposure_stamp() or "start") != "start":
-            raise BagError(f"{path}: image stamps mark the exposure's {bag.exposure_stamp()}; the benchmark "
-                           "expects shutter-opening stamps (exposure_stamp: start)")
+            raise BagError(
+                f"{path}: image stamps mark the exposure's {bag.exposure_stamp()}; the benchmark "
+                "expects shutter-opening stamps (exposure_stamp: start)"
+            )
         image_conns = bag.connections(image_topic, IMAGE_TYPES, "image")
         compressed = image_conns[0].msgtype.endswith("CompressedImage")
         decode = decode_compressed if compressed else decode_image
@@ -148,9 +158,11 @@ def load_bag(path: Path) -> Recording:
         except ValueError as exc:
             raise BagError(f"{path}: {exc}") from None
         if lens is not None or info.get("readout_time"):
-            raise BagError(f"{path}: the benchmark's methods take a pinhole, global-shutter camera, and this one has "
-                           f"{'a ' + lens.describe() + ' lens' if lens else 'a rolling shutter'} "
-                           "(test/test_cameras.py measures such recordings)")
+            raise BagError(
+                f"{path}: the benchmark's methods take a pinhole, global-shutter camera, and this one has "
+                f"{'a ' + lens.describe() + ' lens' if lens else 'a rolling shutter'} "
+                "(test/test_cameras.py measures such recordings)"
+            )
         images: list[tuple[int, np.ndarray]] = []
         for message in bag.messages(image_conns):
             msg = bag.deserialize(message)
@@ -171,17 +183,33 @@ def load_bag(path: Path) -> Recording:
         rendered, _ = rerender(path)
         same = len(rendered.frames) == len(frames) and all(
             r.stamp_ns == f.stamp_ns and r.sample.image.shape[:2] == (h, w)
-            for r, f in zip(rendered.frames, frames, strict=True))
+            for r, f in zip(rendered.frames, frames, strict=True)
+        )
         if same:
-            frames = [Frame(f.stamp_ns, dataclasses.replace(r.sample, image=f.sample.image))
-                      for r, f in zip(rendered.frames, frames, strict=True)]
+            frames = [
+                Frame(f.stamp_ns, dataclasses.replace(r.sample, image=f.sample.image))
+                for r, f in zip(rendered.frames, frames, strict=True)
+            ]
             oracle, note = True, "re-rendered for the oracle"
         else:
             note = "re-rendering does not match the bag's frames: no oracle"
     except (FileNotFoundError, KeyError, ValueError) as exc:
         note = f"cannot re-render ({exc}): no oracle"
-    seq = Sequence(frames, intrinsics, w, h, float(tau), float(info.get("fps", 0.0) or 0.0),
-                   int(info.get("seed", -1)), str(info.get("preset", "recorded")))
+    seq = Sequence(
+        frames,
+        intrinsics,
+        w,
+        h,
+        float(tau),
+        float(info.get("fps", 0.0) or 0.0),
+        int(info.get("seed", -1)),
+        str(info.get("preset", "recorded")),
+    )
     kind = "compressed" if compressed else "raw"
-    return Recording(path.name, seq, truth.build(), oracle,
-                     f"bag {path.name}: {len(frames)} frames {w}x{h} ({kind}), exposure {tau * 1e3:.1f} ms; {note}")
+    return Recording(
+        path.name,
+        seq,
+        truth.build(),
+        oracle,
+        f"bag {path.name}: {len(frames)} frames {w}x{h} ({kind}), exposure {tau * 1e3:.1f} ms; {note}",
+    )

@@ -55,10 +55,13 @@ def load_script(name: str) -> ModuleType:
 def run_script(name: str, args: list[str]) -> tuple[int, str]:
     """Run bench/<name> with this Python and the source tree on PYTHONPATH; (exit code, stdout [+ error])."""
     path = script_path(name)
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(SOURCE_ROOT), os.environ.get("PYTHONPATH"))
-                                                          if p)}
-    done = subprocess.run([sys.executable, str(path), *args], capture_output=True, text=True, env=env,
-                          cwd=SOURCE_ROOT, check=False)
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join(p for p in (str(SOURCE_ROOT), os.environ.get("PYTHONPATH")) if p),
+    }
+    done = subprocess.run(
+        [sys.executable, str(path), *args], capture_output=True, text=True, env=env, cwd=SOURCE_ROOT, check=False
+    )
     text = done.stdout.strip() or "(no output)"
     if done.returncode:
         last = done.stderr.strip().splitlines()[-1:] or ["no error output"]
@@ -66,8 +69,16 @@ def run_script(name: str, args: list[str]) -> tuple[int, str]:
     return done.returncode, text
 
 
-def node_over_dds(model: Path, rates: tuple[float, ...], frames: dict[float, int], threads: int, workers: int,
-                  disambiguation: str = "three_frame", qos: str = "reliable", estimator: str = "fused") -> list[dict]:
+def node_over_dds(
+    model: Path,
+    rates: tuple[float, ...],
+    frames: dict[float, int],
+    threads: int,
+    workers: int,
+    disambiguation: str = "three_frame",
+    qos: str = "reliable",
+    estimator: str = "fused",
+) -> list[dict]:
     """bench/bench_node.py's measurement (a fresh node and publisher process per run) at each rate.
 
     frames: frames to send per rate; threads, workers: the node's num_threads and inference_workers; estimator: the
@@ -79,8 +90,15 @@ def node_over_dds(model: Path, rates: tuple[float, ...], frames: dict[float, int
     results = []
     with tempfile.TemporaryDirectory(prefix="blur_imu_bench_ros_log_") as log_dir:
         for rate in rates:
-            args = argparse.Namespace(model=str(model), frames=int(frames[rate]), disambiguation=disambiguation,
-                                      num_threads=threads, workers=workers, qos=qos, estimator=estimator)
+            args = argparse.Namespace(
+                model=str(model),
+                frames=int(frames[rate]),
+                disambiguation=disambiguation,
+                num_threads=threads,
+                workers=workers,
+                qos=qos,
+                estimator=estimator,
+            )
             try:
                 results.append(bench_node.run_rate(args, rate, log_dir))
             except SystemExit as exc:  # bench_node reports a node that did not start this way
@@ -94,12 +112,38 @@ def node_table(results: list[dict]) -> str:
     for r in results:
         sent = r["sent"]
         growth = r["rss_end_mib"] / r["rss_100_mib"] - 1 if r["rss_100_mib"] == r["rss_100_mib"] else float("nan")
-        rows.append([f"{r['rate']:g}", str(sent), number(r["output_hz"]), f"{1 - r['estimates'] / sent:.1%}",
-                     f"{number(r['dropped'], 0)}/{number(r['received_by_node'], 0)}", number(r["p50_ms"]),
-                     number(r["p99_ms"]), f"{number(r['first_quarter_p50_ms'])} → {number(r['last_quarter_p50_ms'])}",
-                     number(r["inference_ms"]), number(r["cpu_cores"], 2), number(r["rss_100_mib"]),
-                     number(r["rss_end_mib"]), "–" if growth != growth else f"{growth:+.1%}"])
-    return markdown_table(["input (Hz)", "frames sent", "estimates (Hz)", "frames without estimate",
-                           "node dropped/received", "latency p50 (ms)", "latency p99 (ms)",
-                           "p50 first → last quarter (ms)", "inference (ms)", "node CPU (cores)",
-                           "RSS after 100 (MiB)", "RSS at end (MiB)", "RSS growth"], rows)
+        rows.append(
+            [
+                f"{r['rate']:g}",
+                str(sent),
+                number(r["output_hz"]),
+                f"{1 - r['estimates'] / sent:.1%}",
+                f"{number(r['dropped'], 0)}/{number(r['received_by_node'], 0)}",
+                number(r["p50_ms"]),
+                number(r["p99_ms"]),
+                f"{number(r['first_quarter_p50_ms'])} → {number(r['last_quarter_p50_ms'])}",
+                number(r["inference_ms"]),
+                number(r["cpu_cores"], 2),
+                number(r["rss_100_mib"]),
+                number(r["rss_end_mib"]),
+                "–" if growth != growth else f"{growth:+.1%}",
+            ]
+        )
+    return markdown_table(
+        [
+            "input (Hz)",
+            "frames sent",
+            "estimates (Hz)",
+            "frames without estimate",
+            "node dropped/received",
+            "latency p50 (ms)",
+            "latency p99 (ms)",
+            "p50 first → last quarter (ms)",
+            "inference (ms)",
+            "node CPU (cores)",
+            "RSS after 100 (MiB)",
+            "RSS at end (MiB)",
+            "RSS growth",
+        ],
+        rows,
+    )

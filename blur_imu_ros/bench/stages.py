@@ -55,8 +55,12 @@ class StageTimes:
         return len(total) / sum(total) if total else float("nan")
 
     def to_dict(self) -> dict:
-        return {"size": list(self.size), "frames": self.frames, "fps": self.fps,
-                **{s: {"p50_ms": self.p(s, 50), "p99_ms": self.p(s, 99)} for s in STAGES}}
+        return {
+            "size": list(self.size),
+            "frames": self.frames,
+            "fps": self.fps,
+            **{s: {"p50_ms": self.p(s, 50), "p99_ms": self.p(s, 99)} for s in STAGES},
+        }
 
 
 def message_types():
@@ -82,14 +86,21 @@ def image_message(rgb: np.ndarray):
 def resized(frames: Sequence[np.ndarray], intrinsics: Intrinsics, height: int, width: int):
     """The frames resized to height x width and their intrinsics there."""
     h, w = frames[0].shape[:2]
-    out = [cv2.resize(f, (width, height), interpolation=cv2.INTER_AREA if width < w else cv2.INTER_LINEAR)
-           for f in frames]
+    out = [
+        cv2.resize(f, (width, height), interpolation=cv2.INTER_AREA if width < w else cv2.INTER_LINEAR) for f in frames
+    ]
     return out, intrinsics.scale(width / w, height / h)
 
 
-def stage_costs(model: FlowDepthModel, frames: Sequence[np.ndarray], intrinsics: Intrinsics, count: int,
-                config: PipelineConfig | None = None, fps: float = 30.0,
-                distortion: Distortion | None = None) -> StageTimes:
+def stage_costs(
+    model: FlowDepthModel,
+    frames: Sequence[np.ndarray],
+    intrinsics: Intrinsics,
+    count: int,
+    config: PipelineConfig | None = None,
+    fps: float = 30.0,
+    distortion: Distortion | None = None,
+) -> StageTimes:
     """Time each stage on ``count`` frames (cycling through ``frames``, all of one size) after a warm-up.
 
     distortion: the frames' lens, undone as prepare() would (timed on its own as "undistort").
@@ -122,8 +133,11 @@ def stage_costs(model: FlowDepthModel, frames: Sequence[np.ndarray], intrinsics:
             continue
         solve = (t3 - t2) - motion.inference_s
         register = frame.registration_s
-        for stage, seconds in zip(STAGES, (t1 - t0, t1u - t1, t2 - t1u, motion.inference_s, solve, register,
-                                           t4 - t3 - register, t5 - t4, t5 - t0), strict=True):
+        for stage, seconds in zip(
+            STAGES,
+            (t1 - t0, t1u - t1, t2 - t1u, motion.inference_s, solve, register, t4 - t3 - register, t5 - t4, t5 - t0),
+            strict=True,
+        ):
             times.seconds[stage].append(seconds)
     return times
 
@@ -135,12 +149,21 @@ def stage_table(times: StageTimes) -> str:
 
 def resolution_table(results: list[StageTimes]) -> str:
     headers = ["input", *(f"{s} p50 (ms)" for s in STAGES), "total p99 (ms)", "frames/s"]
-    rows = [[f"{t.size[1]}x{t.size[0]}", *(number(t.p(s, 50), 2) for s in STAGES), number(t.p("total", 99), 2),
-             number(t.fps)] for t in results]
+    rows = [
+        [
+            f"{t.size[1]}x{t.size[0]}",
+            *(number(t.p(s, 50), 2) for s in STAGES),
+            number(t.p("total", 99), 2),
+            number(t.fps),
+        ]
+        for t in results
+    ]
     return markdown_table(headers, rows)
 
 
 def stride_table(results: list[tuple[int, StageTimes]]) -> str:
-    rows = [[str(k), number(t.p("solve", 50), 2), number(t.p("solve", 99), 2), number(t.p("total", 50), 2),
-             number(t.fps)] for k, t in results]
+    rows = [
+        [str(k), number(t.p("solve", 50), 2), number(t.p("solve", 99), 2), number(t.p("total", 50), 2), number(t.fps)]
+        for k, t in results
+    ]
     return markdown_table(["sample_stride", "solve p50 (ms)", "solve p99 (ms)", "total p50 (ms)", "frames/s"], rows)

@@ -125,8 +125,17 @@ class NodeMonitor:
             period, self._period, self._period_start = self._period, _Period(), now
             never = self.last_image is None
             since_image = now - (self._started if never else self.last_image)
-            totals = (self.images, self.estimates, self.dropped, sum(self.rejected.values()), self.ambiguous,
-                      self.stream_resets, self.last_reset, dict(self.rejected), self.last_error)
+            totals = (
+                self.images,
+                self.estimates,
+                self.dropped,
+                sum(self.rejected.values()),
+                self.ambiguous,
+                self.stream_resets,
+                self.last_reset,
+                dict(self.rejected),
+                self.last_error,
+            )
         images, estimates, dropped, rejected, ambiguous, resets, last_reset, by_reason, last_error = totals
         level, problems = OK, []
         if since_image > image_timeout:

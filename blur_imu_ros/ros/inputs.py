@@ -33,8 +33,24 @@ DISTORTION = "unsupported_distortion"  # camera_info's distortion model or D can
 DEPTH = "bad_depth"  # a depth image that cannot be decoded (the colour frames go on without it)
 FOCAL_RANGE = (0.01, 1000.0)  # plausible focal lengths, in units of the image's larger side
 
-REASONS = (DEPTH, TOO_LARGE, ENCODING, EMPTY, DATA_SIZE, DECODE, CAMERA_INFO_SIZE, BAD_INTRINSICS, NO_INTRINSICS,
-           STAMP_REPEAT, STAMP_BACK, BAD_IMAGE, MODEL_OUTPUT, FEW_POINTS, INFERENCE, DISTORTION)
+REASONS = (
+    DEPTH,
+    TOO_LARGE,
+    ENCODING,
+    EMPTY,
+    DATA_SIZE,
+    DECODE,
+    CAMERA_INFO_SIZE,
+    BAD_INTRINSICS,
+    NO_INTRINSICS,
+    STAMP_REPEAT,
+    STAMP_BACK,
+    BAD_IMAGE,
+    MODEL_OUTPUT,
+    FEW_POINTS,
+    INFERENCE,
+    DISTORTION,
+)
 
 
 class InputError(ValueError):
@@ -98,11 +114,25 @@ class IntrinsicsSource:
         self._lens: Distortion | None = None
         self._lens_error = ""
 
-    def update(self, k: Sequence[float], width: int, height: int, fallback: FallbackIntrinsics,
-               distortion_model: str = "", d: Sequence[float] = (), p: Sequence[float] = ()) -> str | None:
+    def update(
+        self,
+        k: Sequence[float],
+        width: int,
+        height: int,
+        fallback: FallbackIntrinsics,
+        distortion_model: str = "",
+        d: Sequence[float] = (),
+        p: Sequence[float] = (),
+    ) -> str | None:
         """Store a camera_info; returns a message to log once when it is uncalibrated (K[0] == 0)."""
-        info = CameraInfo(tuple(float(v) for v in k), int(width), int(height), str(distortion_model),
-                          tuple(float(v) for v in d), tuple(float(v) for v in p))
+        info = CameraInfo(
+            tuple(float(v) for v in k),
+            int(width),
+            int(height),
+            str(distortion_model),
+            tuple(float(v) for v in d),
+            tuple(float(v) for v in p),
+        )
         if self.latest is None or (info.distortion_model, info.d) != (self.latest.distortion_model, self.latest.d):
             try:
                 self._lens, self._lens_error = parse_distortion(info.distortion_model, info.d), ""
@@ -113,10 +143,14 @@ class IntrinsicsSource:
             return None
         self._told_uncalibrated = True
         if fallback.is_set:
-            return (f"camera_info on {self.topic} has K[0] == 0: the camera is uncalibrated; using the fx, fy, cx, "
-                    "cy parameters instead (calibrate the camera for better estimates)")
-        return (f"camera_info on {self.topic} has K[0] == 0: the camera is uncalibrated, and the fx, fy parameters "
-                "are not set: no output until a calibrated camera_info arrives or fx, fy, cx, cy are set")
+            return (
+                f"camera_info on {self.topic} has K[0] == 0: the camera is uncalibrated; using the fx, fy, cx, "
+                "cy parameters instead (calibrate the camera for better estimates)"
+            )
+        return (
+            f"camera_info on {self.topic} has K[0] == 0: the camera is uncalibrated, and the fx, fy parameters "
+            "are not set: no output until a calibrated camera_info arrives or fx, fy, cx, cy are set"
+        )
 
     def lens(self, rectified: bool = False) -> Distortion | None:
         """The distortion to undo on images with the latest calibrated camera_info (None: pinhole input).
@@ -142,8 +176,7 @@ class IntrinsicsSource:
             return f"none: camera_info distortion_model {model} with zero D"
         return f"undistorting: {self._lens.describe()}"
 
-    def for_image(self, width: int, height: int, fallback: FallbackIntrinsics, rectified: bool = False
-                  ) -> Intrinsics:
+    def for_image(self, width: int, height: int, fallback: FallbackIntrinsics, rectified: bool = False) -> Intrinsics:
         """Validated intrinsics (px) for a width x height image; InputError when there are none usable.
 
         They are those of the raw image (camera_info K), or of the rectified image (P) with ``rectified``.
@@ -156,11 +189,14 @@ class IntrinsicsSource:
                     f"image is {width}x{height} but camera_info on {self.topic} is {info.width}x{info.height}; "
                     "remap camera_info to the one of this image stream (or publish camera_info for this resolution)",
                 )
-            intrinsics = info.rectified_intrinsics() if rectified else Intrinsics(info.k[0], info.k[4], info.k[2],
-                                                                                   info.k[5])
+            intrinsics = (
+                info.rectified_intrinsics() if rectified else Intrinsics(info.k[0], info.k[4], info.k[2], info.k[5])
+            )
             matrix = "P" if rectified else "K = [fx 0 cx; 0 fy cy; 0 0 1]"
-            remedy = (f"fix the calibration that camera_info on {self.topic} carries ({matrix}, px); the fx, fy, "
-                      "cx, cy parameters apply only while camera_info is absent or has K[0] == 0")
+            remedy = (
+                f"fix the calibration that camera_info on {self.topic} carries ({matrix}, px); the fx, fy, "
+                "cx, cy parameters apply only while camera_info is absent or has K[0] == 0"
+            )
         elif fallback.is_set:
             intrinsics = fallback.at(width, height)
             remedy = "set the fx, fy, cx, cy parameters to the camera's calibration (px)"
@@ -206,9 +242,11 @@ class StampVerdict:
         """A warning when frames come closer together than one exposure (s) lasts, else ''."""
         if self.interval is None or self.interval >= exposure_time:
             return ""
-        return (f"image stamps {self.interval * 1e3:.3f} ms apart are closer than exposure_time "
-                f"{exposure_time * 1e3:.3f} ms, which a camera cannot do: set exposure_time to the camera's shutter "
-                "time (or check the driver's stamps)")
+        return (
+            f"image stamps {self.interval * 1e3:.3f} ms apart are closer than exposure_time "
+            f"{exposure_time * 1e3:.3f} ms, which a camera cannot do: set exposure_time to the camera's shutter "
+            "time (or check the driver's stamps)"
+        )
 
 
 class StampGuard:
@@ -228,15 +266,21 @@ class StampGuard:
             return StampVerdict("")
         dt = stamp - self.last
         if dt == 0:
-            raise InputError(STAMP_REPEAT, f"image stamp {stamp:.9f} s repeats the previous image's; dropped as a "
-                             "duplicate (does the camera driver stamp each frame?)")
+            raise InputError(
+                STAMP_REPEAT,
+                f"image stamp {stamp:.9f} s repeats the previous image's; dropped as a "
+                "duplicate (does the camera driver stamp each frame?)",
+            )
         if dt > max_frame_gap:
             return StampVerdict(f"gap of {dt:.3f} s between image stamps exceeds max_frame_gap {max_frame_gap} s")
         if dt < -max_frame_gap:
             return StampVerdict(f"image stamp jumped back by {-dt:.3f} s (clock reset or bag restarted)")
         if dt < 0:
-            raise InputError(STAMP_BACK, f"image stamp {stamp:.9f} s is {-dt * 1e3:.3f} ms older than the previous "
-                             "image's; dropped as out of order")
+            raise InputError(
+                STAMP_BACK,
+                f"image stamp {stamp:.9f} s is {-dt * 1e3:.3f} ms older than the previous "
+                "image's; dropped as out of order",
+            )
         return StampVerdict("", dt)
 
     def accept(self, stamp: float) -> None:
@@ -244,6 +288,12 @@ class StampGuard:
 
 
 __all__ = [
-    "REASONS", "CameraInfo", "InputError", "IntrinsicsSource", "StampGuard", "StampVerdict", "check_pixel_count",
+    "REASONS",
+    "CameraInfo",
+    "InputError",
+    "IntrinsicsSource",
+    "StampGuard",
+    "StampVerdict",
+    "check_pixel_count",
     "failure_reason",
 ]

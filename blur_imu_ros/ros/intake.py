@@ -38,8 +38,13 @@ class Intake:
     ``settings`` is replaced whole by the node on a parameter change.
     """
 
-    def __init__(self, vimu: VisualImu, settings: NodeSettings, warn: Callable[[str, str], None],
-                 camera_info_topic: str = "camera_info") -> None:
+    def __init__(
+        self,
+        vimu: VisualImu,
+        settings: NodeSettings,
+        warn: Callable[[str, str], None],
+        camera_info_topic: str = "camera_info",
+    ) -> None:
         self.vimu = vimu
         self.settings = settings
         self.warn = warn
@@ -66,8 +71,13 @@ class Intake:
         try:
             rgb = decode_image(msg)
         except ImageDecodeError as exc:
-            reason = (inputs.ENCODING if str(msg.encoding) not in SUPPORTED_ENCODINGS
-                      else inputs.EMPTY if int(msg.width) <= 0 or int(msg.height) <= 0 else inputs.DATA_SIZE)
+            reason = (
+                inputs.ENCODING
+                if str(msg.encoding) not in SUPPORTED_ENCODINGS
+                else inputs.EMPTY
+                if int(msg.width) <= 0 or int(msg.height) <= 0
+                else inputs.DATA_SIZE
+            )
             raise InputError(reason, str(exc)) from None
         return self._accept(rgb, msg)
 
@@ -76,8 +86,11 @@ class Intake:
         limit = self.settings.max_image_pixels
         size = len(msg.data)
         if size > COMPRESSION_RATIO_LIMIT * limit:
-            raise InputError(inputs.TOO_LARGE, f"compressed image of {size} bytes is larger than an uncompressed "
-                             f"image of max_image_pixels={limit}; raise max_image_pixels")
+            raise InputError(
+                inputs.TOO_LARGE,
+                f"compressed image of {size} bytes is larger than an uncompressed "
+                f"image of max_image_pixels={limit}; raise max_image_pixels",
+            )
         try:
             rgb = decode_compressed(msg, max_pixels=limit)
         except ImageTooLargeError as exc:
@@ -96,8 +109,15 @@ class Intake:
 
     def camera_info(self, msg: Any) -> Submission | None:
         """A sensor_msgs/CameraInfo (K, size, distortion, P); returns the held first image once it can go on."""
-        notice = self.intrinsics.update(list(msg.k), int(msg.width), int(msg.height), self.settings.fallback,
-                                        str(msg.distortion_model), list(msg.d), list(msg.p))
+        notice = self.intrinsics.update(
+            list(msg.k),
+            int(msg.width),
+            int(msg.height),
+            self.settings.fallback,
+            str(msg.distortion_model),
+            list(msg.d),
+            list(msg.p),
+        )
         if notice:
             self.warn("camera_info_uncalibrated", notice)
         early, self._early = self._early, None
@@ -122,8 +142,11 @@ class Intake:
             return None
         depth = self.depths.match(stamp) if self.depths.received else None
         if depth is not None and depth.shape != rgb.shape[:2]:
-            self.warn("depth_size", f"depth image {depth.shape[1]}x{depth.shape[0]} does not match the colour image "
-                      f"{width}x{height}: not used; remap depth to the depth image registered to the colour camera")
+            self.warn(
+                "depth_size",
+                f"depth image {depth.shape[1]}x{depth.shape[0]} does not match the colour image "
+                f"{width}x{height}: not used; remap depth to the depth image registered to the colour camera",
+            )
             depth = None
         try:
             frame = self.vimu.prepare(rgb, stamp, intrinsics, lens, depth)
@@ -139,8 +162,11 @@ class Intake:
         frame_id = s.frame_id or str(msg.header.frame_id)
         if not frame_id and "frame_id" not in self._told:
             self._told.add("frame_id")
-            self.warn("frame_id", "images carry no frame_id and the frame_id parameter is empty: the outputs have no "
-                      "frame; set frame_id to the camera's optical frame")
+            self.warn(
+                "frame_id",
+                "images carry no frame_id and the frame_id parameter is empty: the outputs have no "
+                "frame; set frame_id to the camera's optical frame",
+            )
         return Submission(frame, frame_id, verdict.new_stream)
 
 

@@ -87,8 +87,9 @@ class _LogBridge(logging.Handler):
         text = record.getMessage().removeprefix("blur_imu_ros: ")
         if record.exc_info and record.exc_info[1] is not None:
             text += f" ({type(record.exc_info[1]).__name__}: {record.exc_info[1]})"
-        severity = "error" if record.levelno >= logging.ERROR else "warn" if record.levelno >= logging.WARNING \
-            else "info"
+        severity = (
+            "error" if record.levelno >= logging.ERROR else "warn" if record.levelno >= logging.WARNING else "info"
+        )
         self.node.log_throttled(f"core:{record.msg}", text, severity)
 
 
@@ -139,8 +140,9 @@ class BlurImuNode(Node):
         info_sub = self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, input_qos)
         self.intake = Intake(self.vimu, s, self.log_throttled, info_sub.topic_name)
         if s.image_transport == "compressed":
-            self._image_sub = self.create_subscription(CompressedImage, "image/compressed", self._on_compressed,
-                                                       input_qos)
+            self._image_sub = self.create_subscription(
+                CompressedImage, "image/compressed", self._on_compressed, input_qos
+            )
         else:
             self._image_sub = self.create_subscription(Image, "image", self._on_image, input_qos)
         # measured depth registered to the colour image (optional: nothing arrives unless it is remapped)
@@ -307,15 +309,25 @@ class BlurImuNode(Node):
     def _publish_diagnostics(self) -> None:
         s = self.settings
         info = self.intake.intrinsics.latest
-        source = ("camera_info" if info is not None and info.calibrated
-                  else "fx/fy/cx/cy parameters" if s.fallback.is_set else "none")
+        source = (
+            "camera_info"
+            if info is not None and info.calibrated
+            else "fx/fy/cx/cy parameters"
+            if s.fallback.is_set
+            else "none"
+        )
         extra = [
             ("backlog (frames)", str(self.worker.backlog)),
             ("inference threads", f"{len(self.worker.threads)} x {s.num_threads} onnxruntime thread(s)"),
             ("exposure time (s)", f"{s.config.exposure_time}"),
             ("estimator", s.config.estimator),
-            ("depth", f"{self._depth_sub.topic_name}: {self.intake.depths.received} received, "
-                      f"{self.intake.frames_with_depth} frames paired" if self.intake.depths.received else "network"),
+            (
+                "depth",
+                f"{self._depth_sub.topic_name}: {self.intake.depths.received} received, "
+                f"{self.intake.frames_with_depth} frames paired"
+                if self.intake.depths.received
+                else "network",
+            ),
             ("disambiguation", s.config.disambiguation),
             ("estimates by mode", ", ".join(f"{m} {n}" for m, n in self.vimu.stats.modes.items())),
             ("registration failures", str(self.vimu.stats.registration_failures)),
@@ -324,8 +336,10 @@ class BlurImuNode(Node):
             ("lens distortion", self.intake.intrinsics.describe_lens(s.input_rectified)),
             ("readout time (s)", f"{s.config.readout_time}"),
             ("input topic", self._image_sub.topic_name),
-            *((f"subscribers {pub.topic_name}", str(pub.get_subscription_count()))
-              for pub in (self._imu_pub, self._twist_pub, self._twist_cov_pub)),
+            *(
+                (f"subscribers {pub.topic_name}", str(pub.get_subscription_count()))
+                for pub in (self._imu_pub, self._twist_pub, self._twist_cov_pub)
+            ),
         ]
         report = self.monitor.report(s.image_timeout, extra)
         now = self.get_clock().now().to_msg()
@@ -360,8 +374,10 @@ def _rcl_error_text(exc: Exception) -> str:
     path = Path(named.group(1))
     if not path.is_file():
         return f"--params-file {path}: no such file; give the path of a ROS 2 parameter file, e.g. config/params.yaml"
-    return (f"--params-file {path} is not a valid ROS 2 parameter file ({text.split('Error: ', 1)[-1].strip()}); "
-            f"write it as {NODE_NAME}: ros__parameters: name: value, as config/params.yaml does")
+    return (
+        f"--params-file {path} is not a valid ROS 2 parameter file ({text.split('Error: ', 1)[-1].strip()}); "
+        f"write it as {NODE_NAME}: ros__parameters: name: value, as config/params.yaml does"
+    )
 
 
 def main(args: list[str] | None = None) -> int:
@@ -379,8 +395,10 @@ def main(args: list[str] | None = None) -> int:
         log.fatal(f"cannot start: {_rcl_error_text(exc)}")
         return 1
     except UnknownROSArgsError as exc:
-        log.fatal(f"cannot start: unknown ROS arguments {exc}; --ros-args takes -p name:=value, "
-                  "--params-file FILE, -r from:=to and --log-level LEVEL")
+        log.fatal(
+            f"cannot start: unknown ROS arguments {exc}; --ros-args takes -p name:=value, "
+            "--params-file FILE, -r from:=to and --log-level LEVEL"
+        )
         return 1
     finally:
         if rclpy.logging.get_logger_effective_level("rcl") == LoggingSeverity.FATAL:  # not set by --log-level

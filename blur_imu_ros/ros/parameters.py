@@ -43,78 +43,151 @@ def _cfg(name: str) -> Any:
 
 PARAMETERS: tuple[ParamSpec, ...] = (
     # model (read-only: loaded once at start-up)
-    ParamSpec("model_path", "", "ONNX flow+depth model meeting docs/design.md's contract; empty: the shipped model",
-              read_only=True),
-    ParamSpec("providers", ["CPUExecutionProvider"],
-              "onnxruntime execution providers in order of preference (CPU is always the last fallback)",
-              read_only=True),
-    ParamSpec("num_threads", 1, "onnxruntime intra-op threads per inference thread (0: onnxruntime's default)",
-              read_only=True, limits=(0, 256)),
-    ParamSpec("inference_workers", 2,
-              "threads that run the network and the solve on the newest frames at the same time (one per core)",
-              read_only=True, limits=(1, 64)),
+    ParamSpec(
+        "model_path",
+        "",
+        "ONNX flow+depth model meeting docs/design.md's contract; empty: the shipped model",
+        read_only=True,
+    ),
+    ParamSpec(
+        "providers",
+        ["CPUExecutionProvider"],
+        "onnxruntime execution providers in order of preference (CPU is always the last fallback)",
+        read_only=True,
+    ),
+    ParamSpec(
+        "num_threads",
+        1,
+        "onnxruntime intra-op threads per inference thread (0: onnxruntime's default)",
+        read_only=True,
+        limits=(0, 256),
+    ),
+    ParamSpec(
+        "inference_workers",
+        2,
+        "threads that run the network and the solve on the newest frames at the same time (one per core)",
+        read_only=True,
+        limits=(1, 64),
+    ),
     # inputs (read-only: they choose subscriptions)
-    ParamSpec("image_transport", "raw", "subscribe to 'image' (raw) or 'image/compressed' (jpeg/png)",
-              read_only=True, choices=IMAGE_TRANSPORTS),
-    ParamSpec("qos_reliability", "best_effort",
-              "reliability of the image and camera_info subscriptions (sensor-data QoS otherwise)",
-              read_only=True, choices=QOS_RELIABILITIES),
-    ParamSpec("max_image_pixels", 4096 * 4096, "images with more pixels (width*height) are rejected",
-              limits=(64, 1 << 30)),
+    ParamSpec(
+        "image_transport",
+        "raw",
+        "subscribe to 'image' (raw) or 'image/compressed' (jpeg/png)",
+        read_only=True,
+        choices=IMAGE_TRANSPORTS,
+    ),
+    ParamSpec(
+        "qos_reliability",
+        "best_effort",
+        "reliability of the image and camera_info subscriptions (sensor-data QoS otherwise)",
+        read_only=True,
+        choices=QOS_RELIABILITIES,
+    ),
+    ParamSpec(
+        "max_image_pixels", 4096 * 4096, "images with more pixels (width*height) are rejected", limits=(64, 1 << 30)
+    ),
     # camera
     ParamSpec("exposure_time", _cfg("exposure_time"), "shutter open time tau (s)", limits=(1e-6, 1.0)),
-    ParamSpec("exposure_stamp", _cfg("exposure_stamp"),
-              "what an image's header.stamp marks: the shutter opening (start), middle or end of the exposure",
-              choices=EXPOSURE_STAMPS),
-    ParamSpec("fx", 0.0, "fallback focal length x (px) when no calibrated camera_info arrives; 0: unset",
-              limits=(0.0, 1e7)),
+    ParamSpec(
+        "exposure_stamp",
+        _cfg("exposure_stamp"),
+        "what an image's header.stamp marks: the shutter opening (start), middle or end of the exposure",
+        choices=EXPOSURE_STAMPS,
+    ),
+    ParamSpec(
+        "fx", 0.0, "fallback focal length x (px) when no calibrated camera_info arrives; 0: unset", limits=(0.0, 1e7)
+    ),
     ParamSpec("fy", 0.0, "fallback focal length y (px); 0: unset", limits=(0.0, 1e7)),
     ParamSpec("cx", -1.0, "fallback principal point x (px); -1: image centre (width-1)/2", limits=(-1.0, 1e7)),
     ParamSpec("cy", -1.0, "fallback principal point y (px); -1: image centre (height-1)/2", limits=(-1.0, 1e7)),
-    ParamSpec("input_rectified", False,
-              "the images are already rectified (image_proc's image_rect): no undistortion, intrinsics from "
-              "camera_info P; false: undo camera_info's distortion (plumb_bob, rational_polynomial, equidistant)"),
-    ParamSpec("readout_time", _cfg("readout_time"),
-              "rolling-shutter readout (s): row r starts readout_time*r/height after row 0 (line time x rows); "
-              "0: global shutter", limits=(0.0, 0.999)),
+    ParamSpec(
+        "input_rectified",
+        False,
+        "the images are already rectified (image_proc's image_rect): no undistortion, intrinsics from "
+        "camera_info P; false: undo camera_info's distortion (plumb_bob, rational_polynomial, equidistant)",
+    ),
+    ParamSpec(
+        "readout_time",
+        _cfg("readout_time"),
+        "rolling-shutter readout (s): row r starts readout_time*r/height after row 0 (line time x rows); "
+        "0: global shutter",
+        limits=(0.0, 0.999),
+    ),
     # estimator (PipelineConfig)
-    ParamSpec("estimator", _cfg("estimator"),
-              "fused: the frame's blur and its registrations to the neighbouring frames in one solve; blur: the "
-              "frame's blur alone (the paper's method); frames: the registrations alone", choices=ESTIMATORS),
-    ParamSpec("disambiguation", _cfg("disambiguation"),
-              "direction-of-time check: previous and next frame, previous only, or none", choices=DISAMBIGUATION_MODES),
-    ParamSpec("max_frame_gap", _cfg("max_frame_gap"),
-              "a longer interval between image stamps (s) starts a new stream", limits=(1e-3, 3600.0)),
-    ParamSpec("border_crop", _cfg("border_crop"), "fraction of the flow grid dropped at each border before the solve",
-              limits=(0.0, 0.499)),
+    ParamSpec(
+        "estimator",
+        _cfg("estimator"),
+        "fused: the frame's blur and its registrations to the neighbouring frames in one solve; blur: the "
+        "frame's blur alone (the paper's method); frames: the registrations alone",
+        choices=ESTIMATORS,
+    ),
+    ParamSpec(
+        "disambiguation",
+        _cfg("disambiguation"),
+        "direction-of-time check: previous and next frame, previous only, or none",
+        choices=DISAMBIGUATION_MODES,
+    ),
+    ParamSpec(
+        "max_frame_gap",
+        _cfg("max_frame_gap"),
+        "a longer interval between image stamps (s) starts a new stream",
+        limits=(1e-3, 3600.0),
+    ),
+    ParamSpec(
+        "border_crop",
+        _cfg("border_crop"),
+        "fraction of the flow grid dropped at each border before the solve",
+        limits=(0.0, 0.499),
+    ),
     ParamSpec("sample_stride", _cfg("sample_stride"), "use every k-th flow grid point in the solve", limits=(1, 64)),
     ParamSpec("robust_loss", _cfg("robust_loss"), "IRLS loss of the motion-field solve", choices=ROBUST_LOSSES),
-    ParamSpec("robust_scale", _cfg("robust_scale"), "scale of the robust loss (px of the flow grid)",
-              limits=(1e-6, 1e3)),
-    ParamSpec("linear_velocity_prior", _cfg("linear_velocity_prior"),
-              "stddev of a zero-mean prior on the linear velocity in the solve (m/s); 0: no prior",
-              limits=(0.0, 1e3)),
-    ParamSpec("angular_velocity_prior", _cfg("angular_velocity_prior"),
-              "stddev of a zero-mean prior on the angular velocity in the solve (rad/s); 0: no prior",
-              limits=(0.0, 1e3)),
-    ParamSpec("ambiguity_threshold", _cfg("ambiguity_threshold"),
-              "|photometric margin| below which the direction of motion counts as ambiguous", limits=(0.0, 0.999)),
-    ParamSpec("covariance_scale", _cfg("covariance_scale"), "factor on the least-squares covariance",
-              limits=(1e-6, 1e6)),
-    ParamSpec("min_angular_stddev", _cfg("min_angular_stddev"), "floor of the reported angular stddev (rad/s)",
-              limits=(1e-9, 1e3)),
-    ParamSpec("min_linear_stddev", _cfg("min_linear_stddev"), "floor of the reported linear stddev (m/s)",
-              limits=(1e-9, 1e3)),
+    ParamSpec(
+        "robust_scale", _cfg("robust_scale"), "scale of the robust loss (px of the flow grid)", limits=(1e-6, 1e3)
+    ),
+    ParamSpec(
+        "linear_velocity_prior",
+        _cfg("linear_velocity_prior"),
+        "stddev of a zero-mean prior on the linear velocity in the solve (m/s); 0: no prior",
+        limits=(0.0, 1e3),
+    ),
+    ParamSpec(
+        "angular_velocity_prior",
+        _cfg("angular_velocity_prior"),
+        "stddev of a zero-mean prior on the angular velocity in the solve (rad/s); 0: no prior",
+        limits=(0.0, 1e3),
+    ),
+    ParamSpec(
+        "ambiguity_threshold",
+        _cfg("ambiguity_threshold"),
+        "|photometric margin| below which the direction of motion counts as ambiguous",
+        limits=(0.0, 0.999),
+    ),
+    ParamSpec(
+        "covariance_scale", _cfg("covariance_scale"), "factor on the least-squares covariance", limits=(1e-6, 1e6)
+    ),
+    ParamSpec(
+        "min_angular_stddev",
+        _cfg("min_angular_stddev"),
+        "floor of the reported angular stddev (rad/s)",
+        limits=(1e-9, 1e3),
+    ),
+    ParamSpec(
+        "min_linear_stddev", _cfg("min_linear_stddev"), "floor of the reported linear stddev (m/s)", limits=(1e-9, 1e3)
+    ),
     # outputs
     ParamSpec("frame_id", "", "frame_id of the outputs; empty: the image's (its optical frame)"),
-    ParamSpec("output_frame_rotation", [0.0, 0.0, 0.0, 1.0],
-              "rotation from the camera optical frame into the output frame: quaternion x y z w or a row-major "
-              "3x3 matrix (9 values); rotates velocities and covariances"),
+    ParamSpec(
+        "output_frame_rotation",
+        [0.0, 0.0, 0.0, 1.0],
+        "rotation from the camera optical frame into the output frame: quaternion x y z w or a row-major "
+        "3x3 matrix (9 values); rotates velocities and covariances",
+    ),
     ParamSpec("publish_debug", False, "also publish debug/flow (colour-coded, rgb8) and debug/depth (32FC1, m)"),
-    ParamSpec("image_timeout", 2.0, "diagnostics report ERROR after this long without an image (s)",
-              limits=(0.01, 3600.0)),
-    ParamSpec("diagnostic_period", 1.0, "period of the /diagnostics status (s)", read_only=True,
-              limits=(0.05, 60.0)),
+    ParamSpec(
+        "image_timeout", 2.0, "diagnostics report ERROR after this long without an image (s)", limits=(0.01, 3600.0)
+    ),
+    ParamSpec("diagnostic_period", 1.0, "period of the /diagnostics status (s)", read_only=True, limits=(0.05, 60.0)),
 )
 """Every parameter of the node, in params.yaml order."""
 
@@ -139,7 +212,8 @@ class FallbackIntrinsics:
     def at(self, width: int, height: int) -> Intrinsics:
         """The intrinsics for a width x height image (the centre where cx / cy are negative)."""
         return Intrinsics(
-            self.fx, self.fy,
+            self.fx,
+            self.fy,
             self.cx if self.cx >= 0 else (width - 1) / 2.0,
             self.cy if self.cy >= 0 else (height - 1) / 2.0,
         )
@@ -197,8 +271,10 @@ def settings_from(values: Mapping[str, Any]) -> NodeSettings:
         raise ValueError("providers is empty; list at least CPUExecutionProvider")
     rotation = list(values["output_frame_rotation"])
     if not rotation or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in rotation):
-        raise ValueError(f"output_frame_rotation={rotation!r}: give [0.0, 0.0, 0.0, 1.0] for no rotation, else a "
-                         "quaternion x y z w or the 9 values of a row-major rotation matrix")
+        raise ValueError(
+            f"output_frame_rotation={rotation!r}: give [0.0, 0.0, 0.0, 1.0] for no rotation, else a "
+            "quaternion x y z w or the 9 values of a row-major rotation matrix"
+        )
     return NodeSettings(
         config=config,
         model_path=str(values["model_path"]),
@@ -219,6 +295,16 @@ def settings_from(values: Mapping[str, Any]) -> NodeSettings:
 
 
 __all__ = [
-    "CONFIG_FIELDS", "IMAGE_TRANSPORTS", "NODE_NAME", "PARAMETERS", "QOS_RELIABILITIES", "READ_ONLY", "SPECS",
-    "FallbackIntrinsics", "NodeSettings", "ParamSpec", "defaults", "settings_from",
+    "CONFIG_FIELDS",
+    "IMAGE_TRANSPORTS",
+    "NODE_NAME",
+    "PARAMETERS",
+    "QOS_RELIABILITIES",
+    "READ_ONLY",
+    "SPECS",
+    "FallbackIntrinsics",
+    "NodeSettings",
+    "ParamSpec",
+    "defaults",
+    "settings_from",
 ]

@@ -127,8 +127,9 @@ class _Messages:
         return self.store.serialize_cdr(msg, msg.__msgtype__)
 
 
-def sequence_info(seq: Sequence, *, encoding: str, compressed: bool, storage: str, command: str | None,
-                  depth: bool = False) -> dict:
+def sequence_info(
+    seq: Sequence, *, encoding: str, compressed: bool, storage: str, command: str | None, depth: bool = False
+) -> dict:
     """What sequence.yaml records about a recording."""
     k = seq.intrinsics
     return {
@@ -141,8 +142,9 @@ def sequence_info(seq: Sequence, *, encoding: str, compressed: bool, storage: st
         "width": int(seq.width),
         "height": int(seq.height),
         "intrinsics": {"fx": float(k.fx), "fy": float(k.fy), "cx": float(k.cx), "cy": float(k.cy)},
-        "distortion": None if seq.distortion is None else {"model": seq.distortion.model,
-                                                           "coefficients": list(seq.distortion.coefficients)},
+        "distortion": None
+        if seq.distortion is None
+        else {"model": seq.distortion.model, "coefficients": list(seq.distortion.coefficients)},
         "readout_time": float(seq.readout_time),
         "encoding": encoding,
         "compressed": bool(compressed),
@@ -188,8 +190,10 @@ def write_bag(
     if ros1 and path.suffix != ".bag":
         raise ValueError(f"a ROS 1 bag path must end in .bag, got {path}")
     if not ros1 and path.suffix == ".bag":
-        raise ValueError(f"{path} ends in .bag, which readers take for a ROS 1 bag; name the ROS 2 bag directory "
-                         "differently or use --storage ros1")
+        raise ValueError(
+            f"{path} ends in .bag, which readers take for a ROS 1 bag; name the ROS 2 bag directory "
+            "differently or use --storage ros1"
+        )
     yaml_path = path.with_name(f"{path.stem}.{SEQUENCE_FILE}") if ros1 else path / SEQUENCE_FILE
     if path.exists():
         if not overwrite:

@@ -53,12 +53,19 @@ class LensCanvas:
         right = max(0, int(np.ceil(px.max() - (width - 1))) + 2)
         bottom = max(0, int(np.ceil(py.max() - (height - 1))) + 2)
         if max(left + right - width, top + bottom - height) > 4 * max(width, height):
-            raise ValueError(f"{distortion.describe()} sees too wide a field for a pinhole canvas; use smaller "
-                             "coefficients")
+            raise ValueError(
+                f"{distortion.describe()} sees too wide a field for a pinhole canvas; use smaller coefficients"
+            )
         canvas = Intrinsics(intrinsics.fx, intrinsics.fy, intrinsics.cx + left, intrinsics.cy + top)
-        return cls(canvas, width + left + right, height + top + bottom, left, top,
-                   (px + left).reshape(height, width).astype(np.float32),
-                   (py + top).reshape(height, width).astype(np.float32))
+        return cls(
+            canvas,
+            width + left + right,
+            height + top + bottom,
+            left,
+            top,
+            (px + left).reshape(height, width).astype(np.float32),
+            (py + top).reshape(height, width).astype(np.float32),
+        )
 
     def raw(self, image: np.ndarray) -> np.ndarray:
         """The raw (distorted) image of a canvas image (linear light, bilinear)."""
@@ -71,8 +78,15 @@ class LensCanvas:
     def exposure(self, exp: Exposure, height: int, width: int) -> Exposure:
         """A canvas Exposure as the raw camera records it: the raw image's light, the pinhole image's geometry."""
         crop = lambda a: np.ascontiguousarray(self.pinhole(a, height, width))  # noqa: E731
-        return Exposure(self.raw(exp.linear), crop(exp.first), crop(exp.last), crop(exp.depth_first),
-                        crop(exp.depth_last), exp.rotations, exp.positions)
+        return Exposure(
+            self.raw(exp.linear),
+            crop(exp.first),
+            crop(exp.last),
+            crop(exp.depth_first),
+            crop(exp.depth_last),
+            exp.rotations,
+            exp.positions,
+        )
 
 
 def hat_window_weights(times: np.ndarray, starts: np.ndarray, length: float) -> np.ndarray:
@@ -94,8 +108,17 @@ def hat_window_weights(times: np.ndarray, starts: np.ndarray, length: float) -> 
 
 
 def render_rolling_exposure(
-    scene: Scene, traj: Trajectory, t0: float, tau: float, readout: float, intr: Intrinsics, height: int,
-    width: int, atlas: TextureAtlas, max_step: float = 0.5, max_subframes: int = 96,
+    scene: Scene,
+    traj: Trajectory,
+    t0: float,
+    tau: float,
+    readout: float,
+    intr: Intrinsics,
+    height: int,
+    width: int,
+    atlas: TextureAtlas,
+    max_step: float = 0.5,
+    max_subframes: int = 96,
 ) -> Exposure:
     """Render a rolling-shutter frame whose first row is exposed over [t0, t0 + tau] (s).
 
@@ -118,8 +141,7 @@ def render_rolling_exposure(
     def radiance(r_wc: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         hits = cast(scene, r_wc, p, rays, subsets)
         surf = surface(scene, hits, r_wc, p, rays)
-        light = texture(surf.tu, surf.tv, surf.light, lookup(scene, surf.kf, surf.level, atlas), atlas,
-                        (height, width))
+        light = texture(surf.tu, surf.tv, surf.light, lookup(scene, surf.kf, surf.level, atlas), atlas, (height, width))
         return light.reshape(height, width, 3), hits.depth.reshape(height, width)
 
     for k in range(count):

@@ -71,8 +71,10 @@ def load_camera(path: str | Path) -> tuple[Intrinsics, int, int]:
             intr = Intrinsics(float(data["fx"]), float(data["fy"]), float(data["cx"]), float(data["cy"]))
             size = int(data["width"]), int(data["height"])
     except (KeyError, TypeError, ValueError) as exc:
-        raise SystemExit(f"camera file {p}: {exc!r}; it needs fx, fy, cx, cy, width, height (pixels) or a ROS "
-                         "calibration file with image_width, image_height and camera_matrix") from None
+        raise SystemExit(
+            f"camera file {p}: {exc!r}; it needs fx, fy, cx, cy, width, height (pixels) or a ROS "
+            "calibration file with image_width, image_height and camera_matrix"
+        ) from None
     intr.validate()
     return intr, size[0], size[1]
 
@@ -80,8 +82,12 @@ def load_camera(path: str | Path) -> tuple[Intrinsics, int, int]:
 def texture_config(args: argparse.Namespace) -> TextureConfig:
     """The texture options as a TextureConfig (folders made absolute, so that sequence.yaml stays valid)."""
     dirs = tuple(str(Path(d).resolve()) for d in args.texture_dir or ())
-    return TextureConfig(photo_dirs=dirs, split=args.texture_split, procedural_share=args.procedural_share,
-                         tiles_per_photo=args.tiles_per_photo)
+    return TextureConfig(
+        photo_dirs=dirs,
+        split=args.texture_split,
+        procedural_share=args.procedural_share,
+        tiles_per_photo=args.tiles_per_photo,
+    )
 
 
 def _samples(args: argparse.Namespace) -> int:
@@ -94,11 +100,21 @@ def _samples(args: argparse.Namespace) -> int:
         nonlocal done
         done += count
         rate = done / (time.perf_counter() - start)
-        print(f"{name}: {count} samples in {seconds:.1f} s ({done}/{args.count}, {rate:.1f} samples/s overall)",
-              flush=True)
+        print(
+            f"{name}: {count} samples in {seconds:.1f} s ({done}/{args.count}, {rate:.1f} samples/s overall)",
+            flush=True,
+        )
 
-    index = write_dataset(args.out, args.count, args.seed, cfg, workers=args.workers, shard_size=args.shard_size,
-                          codec=args.codec, progress=progress)
+    index = write_dataset(
+        args.out,
+        args.count,
+        args.seed,
+        cfg,
+        workers=args.workers,
+        shard_size=args.shard_size,
+        codec=args.codec,
+        progress=progress,
+    )
     size = sum(p.stat().st_size for p in Path(args.out).glob("shard_*.npz"))
     print(f"wrote {index} ({size / 1e6:.1f} MB, {size / max(args.count, 1) / 1e3:.0f} KB per sample)")
     return 0
@@ -119,14 +135,34 @@ def _sequence(args: argparse.Namespace) -> int:
     if args.exposure is not None and args.exposure < 0:
         raise SystemExit("--exposure must be >= 0 seconds (0: sharp frames)")
     start = time.perf_counter()
-    seq = render_sequence(args.seed, cfg, args.frames, args.fps, args.preset, args.exposure, intr,
-                          distortion=args.lens, readout_time=args.readout_time)
+    seq = render_sequence(
+        args.seed,
+        cfg,
+        args.frames,
+        args.fps,
+        args.preset,
+        args.exposure,
+        intr,
+        distortion=args.lens,
+        readout_time=args.readout_time,
+    )
     rendered = time.perf_counter() - start
     command = "blur-imu-synth " + " ".join(shlex.quote(a) for a in args.argv)
-    info = write_bag(seq, args.out, storage=args.storage, encoding=args.encoding, compressed=args.compressed,
-                     jpeg_quality=args.jpeg_quality, command=command, overwrite=args.overwrite, depth=args.depth)
-    print(f"wrote {args.out} ({len(seq.frames)} frames, {w}x{h}, exposure {seq.exposure_time * 1e3:.1f} ms, "
-          f"{args.fps:g} Hz, rendered in {rendered:.1f} s) and {info}")
+    info = write_bag(
+        seq,
+        args.out,
+        storage=args.storage,
+        encoding=args.encoding,
+        compressed=args.compressed,
+        jpeg_quality=args.jpeg_quality,
+        command=command,
+        overwrite=args.overwrite,
+        depth=args.depth,
+    )
+    print(
+        f"wrote {args.out} ({len(seq.frames)} frames, {w}x{h}, exposure {seq.exposure_time * 1e3:.1f} ms, "
+        f"{args.fps:g} Hz, rendered in {rendered:.1f} s) and {info}"
+    )
     return 0
 
 
@@ -148,20 +184,37 @@ def _textures(args: argparse.Namespace) -> int:
 def add_texture_options(p: argparse.ArgumentParser, split: str) -> None:
     """--texture-dir and the options that shape the bank (defaults: TextureConfig)."""
     t = TextureConfig()
-    p.add_argument("--texture-dir", action="append", metavar="DIR",
-                   help="folder of photos (searched recursively) to texture the surfaces with; repeatable "
-                        "(default: procedural textures and scikit-image's sample photos)")
-    p.add_argument("--texture-split", choices=[*SPLITS, "all"], default=split,
-                   help=f"which photos of the folders to use, split by each file's hash (default {split})")
-    p.add_argument("--procedural-share", type=float, default=t.procedural_share,
-                   help=f"share of surfaces textured procedurally when photos are used (default {t.procedural_share})")
-    p.add_argument("--tiles-per-photo", type=int, default=t.tiles_per_photo,
-                   help=f"texture tiles cut from each photo (default {t.tiles_per_photo})")
+    p.add_argument(
+        "--texture-dir",
+        action="append",
+        metavar="DIR",
+        help="folder of photos (searched recursively) to texture the surfaces with; repeatable "
+        "(default: procedural textures and scikit-image's sample photos)",
+    )
+    p.add_argument(
+        "--texture-split",
+        choices=[*SPLITS, "all"],
+        default=split,
+        help=f"which photos of the folders to use, split by each file's hash (default {split})",
+    )
+    p.add_argument(
+        "--procedural-share",
+        type=float,
+        default=t.procedural_share,
+        help=f"share of surfaces textured procedurally when photos are used (default {t.procedural_share})",
+    )
+    p.add_argument(
+        "--tiles-per-photo",
+        type=int,
+        default=t.tiles_per_photo,
+        help=f"texture tiles cut from each photo (default {t.tiles_per_photo})",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="blur-imu-synth", description=__doc__.split("\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="blur-imu-synth", description=__doc__.split("\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     s = sub.add_parser("samples", help="render training samples into shards (DIR/shard_*.npz + dataset.yaml)")
     s.add_argument("--out", required=True, help="output folder (existing complete shards are kept: resume)")
@@ -170,8 +223,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     s.add_argument("--shard-size", type=int, default=256, help="samples per shard file (default 256)")
     s.add_argument("--size", type=parse_size, default=(320, 224), help="WIDTHxHEIGHT (default 320x224)")
-    s.add_argument("--codec", choices=sorted(CODECS), default="jpeg",
-                   help="image storage: jpeg (quality 95, 4:4:4, default), png or webp (lossless)")
+    s.add_argument(
+        "--codec",
+        choices=sorted(CODECS),
+        default="jpeg",
+        help="image storage: jpeg (quality 95, 4:4:4, default), png or webp (lossless)",
+    )
     add_texture_options(s, "train")
     s.set_defaults(func=_samples)
     q = sub.add_parser("sequence", help="record a rendered sequence with ground truth as a bag")
@@ -183,17 +240,28 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--exposure", type=float, default=None, help="exposure time in s (default: random 2-30 ms)")
     q.add_argument("--size", type=parse_size, default=None, help="WIDTHxHEIGHT (default 320x240 or the camera's)")
     q.add_argument("--camera", help="YAML with fx fy cx cy width height (or a ROS calibration file)")
-    q.add_argument("--lens", type=parse_lens, default=None,
-                   help="distorted lens, camera_info's model and D: plumb_bob=k1,k2,p1,p2,k3, "
-                   "rational_polynomial=k1,k2,p1,p2,k3,k4,k5,k6 or equidistant=k1,k2,k3,k4 (default: pinhole)")
-    q.add_argument("--readout-time", type=float, default=0.0,
-                   help="rolling shutter: row r opens readout_time*r/height s after row 0 (default 0: global)")
+    q.add_argument(
+        "--lens",
+        type=parse_lens,
+        default=None,
+        help="distorted lens, camera_info's model and D: plumb_bob=k1,k2,p1,p2,k3, "
+        "rational_polynomial=k1,k2,p1,p2,k3,k4,k5,k6 or equidistant=k1,k2,k3,k4 (default: pinhole)",
+    )
+    q.add_argument(
+        "--readout-time",
+        type=float,
+        default=0.0,
+        help="rolling shutter: row r opens readout_time*r/height s after row 0 (default 0: global)",
+    )
     q.add_argument("--storage", choices=["sqlite3", "mcap", "ros1"], default="sqlite3")
     q.add_argument("--encoding", choices=ENCODINGS, default="rgb8")
     q.add_argument("--compressed", action="store_true", help="write /camera/image_raw/compressed (jpeg) instead")
     q.add_argument("--jpeg-quality", type=int, default=90, help="JPEG quality with --compressed (default 90)")
-    q.add_argument("--depth", action="store_true",
-                   help="also write the rendered depth as an RGB-D camera's aligned depth (16UC1 mm)")
+    q.add_argument(
+        "--depth",
+        action="store_true",
+        help="also write the rendered depth as an RGB-D camera's aligned depth (16UC1 mm)",
+    )
     q.add_argument("--overwrite", action="store_true", help="replace an existing output")
     add_texture_options(q, "validation")
     q.set_defaults(func=_sequence)
@@ -217,4 +285,3 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
-

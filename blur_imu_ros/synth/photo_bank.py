@@ -51,8 +51,10 @@ def find_photos(folders: Iterable[str | Path]) -> list[Photo]:
     seen: set[str] = set()
     for folder in map(Path, folders):
         if not folder.is_dir():
-            raise FileNotFoundError(f"texture folder {folder} not found; pass a folder of photos "
-                                    "(or run `make textures` for data/textures/photos)")
+            raise FileNotFoundError(
+                f"texture folder {folder} not found; pass a folder of photos "
+                "(or run `make textures` for data/textures/photos)"
+            )
         found = sorted(p for p in folder.rglob("*") if p.suffix.lower() in PHOTO_SUFFIXES and p.is_file())
         if not found:
             raise ValueError(f"texture folder {folder} holds no photos ({', '.join(PHOTO_SUFFIXES)})")

@@ -57,8 +57,11 @@ def gather_debian(entry: dict, out: Path) -> int:
     """Copy one Debian package's photos into out/<package>/; returns how many."""
     missing = [p for p in entry["photos"] if not Path(p).exists()]
     if missing:
-        print(f"{entry['package']}: {len(missing)} of {len(entry['photos'])} listed photos missing (e.g. "
-              f"{missing[0]}); install it with `sudo apt-get install {entry['package']}`: skipped", file=sys.stderr)
+        print(
+            f"{entry['package']}: {len(missing)} of {len(entry['photos'])} listed photos missing (e.g. "
+            f"{missing[0]}); install it with `sudo apt-get install {entry['package']}`: skipped",
+            file=sys.stderr,
+        )
         return 0
     dest = out / entry["package"]
     dest.mkdir(parents=True, exist_ok=True)

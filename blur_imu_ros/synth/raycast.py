@@ -179,8 +179,9 @@ class Surface:
 def shade(scene: Scene, hits: Hits, r_wc: np.ndarray, p: np.ndarray, rays: RayGrid, atlas: TextureAtlas) -> np.ndarray:
     """Linear-light RGB radiance (P,3) float32 of the surfaces hit."""
     surf = surface(scene, hits, r_wc, p, rays)
-    return texture(surf.tu, surf.tv, surf.light, lookup(scene, surf.kf, surf.level, atlas), atlas,
-                   (rays.height, rays.width))
+    return texture(
+        surf.tu, surf.tv, surf.light, lookup(scene, surf.kf, surf.level, atlas), atlas, (rays.height, rays.width)
+    )
 
 
 def surface(scene: Scene, hits: Hits, r_wc: np.ndarray, p: np.ndarray, rays: RayGrid) -> Surface:
@@ -264,12 +265,19 @@ def lookup(scene: Scene, kf: np.ndarray, level: np.ndarray, atlas: TextureAtlas)
     tab = material_tables(scene)
     size = (TILE >> level).astype(f32)
     flat = tab.tile[kf] * LEVELS + level
-    return Lookup(size, f32(1.0) / size, size * f32(1.0 / TILE), atlas.origin_x[flat], atlas.origin_y[flat],
-                  np.take(tab.gain, kf, axis=0))
+    return Lookup(
+        size,
+        f32(1.0) / size,
+        size * f32(1.0 / TILE),
+        atlas.origin_x[flat],
+        atlas.origin_y[flat],
+        np.take(tab.gain, kf, axis=0),
+    )
 
 
-def texture(tu: np.ndarray, tv: np.ndarray, light: np.ndarray, lk: Lookup, atlas: TextureAtlas,
-            shape: tuple[int, int]) -> np.ndarray:
+def texture(
+    tu: np.ndarray, tv: np.ndarray, light: np.ndarray, lk: Lookup, atlas: TextureAtlas, shape: tuple[int, int]
+) -> np.ndarray:
     """Linear-light RGB radiance (P,3) float32: wrapped, mip-mapped texture lookup x albedo x irradiance."""
     half = np.float32(0.5)
     ou = (tu + half) * lk.inv_scale - half
@@ -278,8 +286,9 @@ def texture(tu: np.ndarray, tv: np.ndarray, light: np.ndarray, lk: Lookup, atlas
     ov -= np.floor(ov * lk.inv_size) * lk.size
     ou += lk.origin_x
     ov += lk.origin_y
-    tex = cv2.remap(atlas.image, ou.reshape(shape), ov.reshape(shape), cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_REPLICATE).reshape(-1, 3)
+    tex = cv2.remap(
+        atlas.image, ou.reshape(shape), ov.reshape(shape), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    ).reshape(-1, 3)
     tex *= lk.gain
     tex *= light[:, None]
     return tex

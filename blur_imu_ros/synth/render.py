@@ -100,8 +100,15 @@ class Exposure:
 
 
 def subframe_count(
-    scene: Scene, traj: Trajectory, t0: float, tau: float, intr: Intrinsics, height: int, width: int,
-    max_step: float, max_n: int,
+    scene: Scene,
+    traj: Trajectory,
+    t0: float,
+    tau: float,
+    intr: Intrinsics,
+    height: int,
+    width: int,
+    max_step: float,
+    max_n: int,
 ) -> int:
     """Sub-frames needed so that image points of a coarse grid move <= max_step px between them."""
     if tau <= 0:
@@ -228,7 +235,8 @@ def random_body_motion(rng: np.random.Generator, cfg: SynthConfig) -> tuple[np.n
     static = kind < cfg.static_fraction
     rot_only = not static and kind < cfg.static_fraction + cfg.rotation_only_fraction
     trans_only = (
-        not static and not rot_only
+        not static
+        and not rot_only
         and kind < cfg.static_fraction + cfg.rotation_only_fraction + cfg.translation_only_fraction
     )
 
@@ -275,19 +283,27 @@ def render_training_exposure(seed: int, config: SynthConfig | None = None) -> tu
     motion_radius = float(np.abs(vel_c[0]).max() * tau + np.abs(vel_c[1]).max() * tau**2) + 0.01
     scene, p0 = random_scene(rng, cfg.scene, atlas.num_tiles, r0, motion_radius)
     traj = exposure_trajectory(r0, p0, omega_c, vel_c, tau)
-    exp = render_exposure(scene, traj, 0.0, tau, intr, cfg.height, cfg.width, atlas, cfg.max_step_px,
-                          cfg.max_subframes, cfg.key_step_px)
+    exp = render_exposure(
+        scene, traj, 0.0, tau, intr, cfg.height, cfg.width, atlas, cfg.max_step_px, cfg.max_subframes, cfg.key_step_px
+    )
     return sample_from_exposure(exp, traj, tau, intr, Sensor.random(rng, cfg.sensor), rng), exp
 
 
 def sample_from_exposure(
-    exp: Exposure, traj: Trajectory, tau: float, intr: Intrinsics, sensor: Sensor, rng: np.random.Generator,
-    gain: float | None = None, t0: float = 0.0,
+    exp: Exposure,
+    traj: Trajectory,
+    tau: float,
+    intr: Intrinsics,
+    sensor: Sensor,
+    rng: np.random.Generator,
+    gain: float | None = None,
+    t0: float = 0.0,
 ) -> Sample:
     """Capture an exposure with a sensor and attach the ground truth."""
     motion = relative_motion(exp.rotations[0], exp.positions[0], exp.rotations[-1], exp.positions[-1])
-    flow_fw, valid = flow_and_validity(exp.depth_first, exp.depth_last, intr, motion.rotation_matrix,
-                                       motion.translation)
+    flow_fw, valid = flow_and_validity(
+        exp.depth_first, exp.depth_last, intr, motion.rotation_matrix, motion.translation
+    )
     back = relative_motion(exp.rotations[-1], exp.positions[-1], exp.rotations[0], exp.positions[0])
     flow_bw, _ = flow_and_validity(exp.depth_last, exp.depth_first, intr, back.rotation_matrix, back.translation)
     omega, vel = traj.velocities(np.array([t0 + tau / 2]))

@@ -146,7 +146,12 @@ def render_sequence(
     offset0 = offsets.value(np.zeros(1))[0]
     position = replace(offsets, offset=p_start - offset0)
     traj = Trajectory(
-        r0, p_start, omega.value, duration + readout_time, 1e-3, world_position=position.value,
+        r0,
+        p_start,
+        omega.value,
+        duration + readout_time,
+        1e-3,
+        world_position=position.value,
         world_velocity=position.derivative,
     )
     # a raw video camera: colour, no JPEG (bag writers compress on request)
@@ -157,17 +162,44 @@ def render_sequence(
     for i in range(num_frames):
         t0 = i / fps
         if readout_time > 0:
-            exp = render_rolling_exposure(scene, traj, t0, tau, readout_time, intr, cfg.height, cfg.width, atlas,
-                                          cfg.max_step_px, cfg.max_subframes)
+            exp = render_rolling_exposure(
+                scene,
+                traj,
+                t0,
+                tau,
+                readout_time,
+                intr,
+                cfg.height,
+                cfg.width,
+                atlas,
+                cfg.max_step_px,
+                cfg.max_subframes,
+            )
         elif lens is not None:
-            exp = lens.exposure(render_exposure(scene, traj, t0, tau, lens.intrinsics, lens.height, lens.width,
-                                                atlas, cfg.max_step_px, cfg.max_subframes), cfg.height, cfg.width)
+            exp = lens.exposure(
+                render_exposure(
+                    scene,
+                    traj,
+                    t0,
+                    tau,
+                    lens.intrinsics,
+                    lens.height,
+                    lens.width,
+                    atlas,
+                    cfg.max_step_px,
+                    cfg.max_subframes,
+                ),
+                cfg.height,
+                cfg.width,
+            )
         else:
-            exp = render_exposure(scene, traj, t0, tau, intr, cfg.height, cfg.width, atlas, cfg.max_step_px,
-                                  cfg.max_subframes)
+            exp = render_exposure(
+                scene, traj, t0, tau, intr, cfg.height, cfg.width, atlas, cfg.max_step_px, cfg.max_subframes
+            )
         if gain is None:
             gain = sensor.exposure_gain(exp.linear)  # auto exposure locked after the first frame
         sample = sample_from_exposure(exp, traj, tau, intr, sensor, rng, gain=gain, t0=t0 + 0.5 * readout_time)
         frames.append(Frame(start_ns + round(i * 1e9 / fps), sample, readout_time))
-    return Sequence(frames, intr, cfg.width, cfg.height, tau, float(fps), seed, preset, distortion, readout_time,
-                    cfg.textures)
+    return Sequence(
+        frames, intr, cfg.width, cfg.height, tau, float(fps), seed, preset, distortion, readout_time, cfg.textures
+    )

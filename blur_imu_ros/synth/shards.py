@@ -40,8 +40,10 @@ CODECS = {
     "png": (".png", [cv2.IMWRITE_PNG_COMPRESSION, 6, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_DEFAULT]),
     "webp": (".webp", [cv2.IMWRITE_WEBP_QUALITY, 101]),  # 101: lossless, ~15 % smaller, slow to encode
     # near-lossless (PSNR ~45 dB, below the simulated sensor noise), ~30-60 KB: the default
-    "jpeg": (".jpg", [cv2.IMWRITE_JPEG_QUALITY, 95, cv2.IMWRITE_JPEG_SAMPLING_FACTOR,
-                      cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444]),
+    "jpeg": (
+        ".jpg",
+        [cv2.IMWRITE_JPEG_QUALITY, 95, cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444],
+    ),
 }
 
 
@@ -82,8 +84,9 @@ def samples_to_arrays(samples: list[Sample], seeds: list[int], codec: str) -> di
     out["image_bytes"], out["image_offsets"] = _pack(images)
     out["depth_first_bytes"], out["depth_first_offsets"] = _pack(d0)
     out["depth_last_bytes"], out["depth_last_offsets"] = _pack(d1)
-    out["intrinsics"] = np.array([[s.intrinsics.fx, s.intrinsics.fy, s.intrinsics.cx, s.intrinsics.cy]
-                                  for s in samples])
+    out["intrinsics"] = np.array(
+        [[s.intrinsics.fx, s.intrinsics.fy, s.intrinsics.cx, s.intrinsics.cy] for s in samples]
+    )
     for name in ("translation", "rotation", "angular_velocity", "linear_velocity"):
         out[name] = np.stack([getattr(s, name) for s in samples]).astype(np.float64)
     out["exposure_time"] = np.array([s.exposure_time for s in samples], np.float64)

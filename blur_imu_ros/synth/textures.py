@@ -99,7 +99,7 @@ def _dead_leaves(rng: np.random.Generator, size: int) -> np.ndarray:
     img[:] = _palette(rng, 1)[0]
     rmin, rmax = 2.0, size / 4
     n = int(rng.integers(300, 1200))
-    radii = (rmin ** -2 + rng.random(n) * (rmax ** -2 - rmin ** -2)) ** -0.5
+    radii = (rmin**-2 + rng.random(n) * (rmax**-2 - rmin**-2)) ** -0.5
     centres = rng.uniform(0, size, size=(n, 2))
     cols = _palette(rng, n)
     for (x, y), r, c in zip(centres, radii, cols, strict=True):
@@ -214,8 +214,10 @@ def build_atlas(tiles: list[np.ndarray], physical: np.ndarray | None = None) -> 
     slot_h = TILE + 2
     rows = (len(tiles) + cols - 1) // cols
     if rows * slot_h > MAX_ATLAS_SIDE:
-        raise ValueError(f"{len(tiles)} texture tiles exceed the atlas' limit of {cols * (MAX_ATLAS_SIDE // slot_h)}; "
-                         "use fewer photos or a smaller --tiles-per-photo")
+        raise ValueError(
+            f"{len(tiles)} texture tiles exceed the atlas' limit of {cols * (MAX_ATLAS_SIDE // slot_h)}; "
+            "use fewer photos or a smaller --tiles-per-photo"
+        )
     atlas = np.zeros((rows * slot_h, cols * slot_w, 3), np.float32)
     origin = np.zeros((len(tiles), LEVELS, 2), np.float32)
     for k, tile in enumerate(tiles):

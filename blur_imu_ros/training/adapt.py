@@ -113,10 +113,15 @@ class AdaptOptions:
     def key(self, base: Path) -> dict[str, str]:
         """What the labels depend on: a work folder holding other labels is not reused."""
         return {
-            "bag": str(self.bag.expanduser().resolve()), "image_topic": self.image_topic,
-            "camera_info_topic": str(self.camera_info_topic), "exposure_time": str(self.exposure_time),
-            "params": str(self.params), "base_model": str(base.expanduser().resolve()), "estimator": self.estimator,
-            "max_angular_stddev": repr(self.labels.max_angular_stddev), "start": repr(self.start),
+            "bag": str(self.bag.expanduser().resolve()),
+            "image_topic": self.image_topic,
+            "camera_info_topic": str(self.camera_info_topic),
+            "exposure_time": str(self.exposure_time),
+            "params": str(self.params),
+            "base_model": str(base.expanduser().resolve()),
+            "estimator": self.estimator,
+            "max_angular_stddev": repr(self.labels.max_angular_stddev),
+            "start": repr(self.start),
             "duration": repr(self.duration),
         }
 
@@ -125,16 +130,30 @@ class AdaptOptions:
 def collect_labels(options: AdaptOptions, base: Path, metadata: ModelMetadata) -> tuple[dict[str, np.ndarray], dict]:
     """Replay the bag with a PseudoLabeller; returns the stacked labels and what the replay counted."""
     labeller = PseudoLabeller(metadata, options.labels)
-    result = replay(ReplayOptions(
-        input=options.bag, image_topic=options.image_topic, camera_info_topic=options.camera_info_topic,
-        exposure_time=options.exposure_time, params=options.params, model=base, estimator=options.estimator,
-        start=options.start, duration=options.duration, progress=options.progress,
-    ), observer=labeller)
+    result = replay(
+        ReplayOptions(
+            input=options.bag,
+            image_topic=options.image_topic,
+            camera_info_topic=options.camera_info_topic,
+            exposure_time=options.exposure_time,
+            params=options.params,
+            model=base,
+            estimator=options.estimator,
+            start=options.start,
+            duration=options.duration,
+            progress=options.progress,
+        ),
+        observer=labeller,
+    )
     if result.status != "complete":
         why = result.error if result.status == "failed" else "interrupted"
         raise AdaptError(f"the replay of {options.bag} stopped ({why}); no labels were kept: rerun the command")
-    summary = {"frames": result.metrics["frames_in"], "estimates": labeller.estimates,
-               "labelled": len(labeller.labels), "rejected": labeller.rejected}
+    summary = {
+        "frames": result.metrics["frames_in"],
+        "estimates": labeller.estimates,
+        "labelled": len(labeller.labels),
+        "rejected": labeller.rejected,
+    }
     if not labeller.labels:
         raise AdaptError(
             f"no frame of {options.bag} was registered confidently to both neighbours ({summary['frames']} frames, "
@@ -144,8 +163,9 @@ def collect_labels(options: AdaptOptions, base: Path, metadata: ModelMetadata) -
     return stack_labels(labeller.labels), summary
 
 
-def load_or_collect_labels(options: AdaptOptions, base: Path,
-                           metadata: ModelMetadata) -> tuple[dict[str, np.ndarray], dict]:
+def load_or_collect_labels(
+    options: AdaptOptions, base: Path, metadata: ModelMetadata
+) -> tuple[dict[str, np.ndarray], dict]:
     """The work folder's labels when they were made from the same inputs, else a fresh replay's (saved there)."""
     path = options.folder / LABELS_FILE
     key = options.key(base)
@@ -154,8 +174,10 @@ def load_or_collect_labels(options: AdaptOptions, base: Path,
             stored = json.loads(str(data["key"]))
             if stored == key:
                 return {k: data[k] for k in data.files if k not in ("key", "summary")}, json.loads(str(data["summary"]))
-        raise AdaptError(f"work folder {options.folder} holds an adaptation of other inputs ({stored['bag']}); "
-                         "pass another --work-dir or delete that folder")
+        raise AdaptError(
+            f"work folder {options.folder} holds an adaptation of other inputs ({stored['bag']}); "
+            "pass another --work-dir or delete that folder"
+        )
     labels, summary = collect_labels(options, base, metadata)
     options.folder.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
@@ -165,8 +187,16 @@ def load_or_collect_labels(options: AdaptOptions, base: Path,
 
 
 # ---------------------------------------------------------------- fine-tuning
-def augment(image: np.ndarray, flow: np.ndarray, depth: np.ndarray, motion: np.ndarray, intrinsics: np.ndarray,
-            *, mirror: bool, turn: bool) -> dict[str, np.ndarray]:
+def augment(
+    image: np.ndarray,
+    flow: np.ndarray,
+    depth: np.ndarray,
+    motion: np.ndarray,
+    intrinsics: np.ndarray,
+    *,
+    mirror: bool,
+    turn: bool,
+) -> dict[str, np.ndarray]:
     """A sample mirrored left-right and/or turned by 180 deg, with its labels transformed exactly.
 
     image (H,W,3), flow (2,h,w) px, depth (h,w), motion (6,) = (t, theta) over the exposure in the optical
@@ -178,24 +208,38 @@ def augment(image: np.ndarray, flow: np.ndarray, depth: np.ndarray, motion: np.n
     fx, fy, cx, cy = intrinsics
     t, theta = motion[:3].copy(), motion[3:].copy()
     if mirror:
-        image, flow, depth = image[:, ::-1], flow[:, :, ::-1] * np.array([-1, 1], np.float32)[:, None, None], \
-            depth[:, ::-1]
+        image, flow, depth = (
+            image[:, ::-1],
+            flow[:, :, ::-1] * np.array([-1, 1], np.float32)[:, None, None],
+            depth[:, ::-1],
+        )
         cx = width - 1 - cx
         t, theta = t * [-1, 1, 1], theta * [1, -1, -1]
     if turn:
         image, flow, depth = image[::-1, ::-1], -flow[:, ::-1, ::-1], depth[::-1, ::-1]
         cx, cy = width - 1 - cx, height - 1 - cy
         t, theta = t * [-1, -1, 1], theta * [-1, -1, 1]
-    return {"image": np.ascontiguousarray(image), "flow": np.ascontiguousarray(flow),
-            "depth": np.ascontiguousarray(depth), "motion": np.concatenate([t, theta]).astype(np.float32),
-            "intrinsics": np.array([fx, fy, cx, cy], np.float32)}
+    return {
+        "image": np.ascontiguousarray(image),
+        "flow": np.ascontiguousarray(flow),
+        "depth": np.ascontiguousarray(depth),
+        "motion": np.concatenate([t, theta]).astype(np.float32),
+        "intrinsics": np.array([fx, fy, cx, cy], np.float32),
+    }
 
 
 class Adapter:
     """The network, optimiser and labels; :meth:`run` fine-tunes to ``config.steps`` (resuming a checkpoint)."""
 
-    def __init__(self, net: BlurNet, metadata: ModelMetadata, labels: dict[str, np.ndarray], config: AdaptConfig,
-                 folder: Path, key: dict[str, str]) -> None:
+    def __init__(
+        self,
+        net: BlurNet,
+        metadata: ModelMetadata,
+        labels: dict[str, np.ndarray],
+        config: AdaptConfig,
+        folder: Path,
+        key: dict[str, str],
+    ) -> None:
         self.net, self.labels, self.cfg, self.folder, self.key = net, labels, config, folder, key
         self.mean = torch.tensor(metadata.mean).view(1, 3, 1, 1)
         self.std = torch.tensor(metadata.std).view(1, 3, 1, 1)
@@ -234,16 +278,23 @@ class Adapter:
             return
         state = torch.load(self.checkpoint_path, map_location="cpu", weights_only=False)
         if state["key"] != self.key:
-            raise AdaptError(f"checkpoint {self.checkpoint_path} is of an adaptation of other inputs; pass another "
-                             "--work-dir or delete that folder")
+            raise AdaptError(
+                f"checkpoint {self.checkpoint_path} is of an adaptation of other inputs; pass another "
+                "--work-dir or delete that folder"
+            )
         self.net.load_state_dict(state["model"])
         self.opt.load_state_dict(state["optimizer"])
         self.step, self.seconds_before = int(state["step"]), float(state["train_seconds"])
 
     def save(self) -> None:
-        state = {"model": self.net.state_dict(), "optimizer": self.opt.state_dict(), "step": self.step,
-                 "train_seconds": self.train_seconds, "key": self.key,
-                 "config": dataclasses.asdict(self.cfg)}
+        state = {
+            "model": self.net.state_dict(),
+            "optimizer": self.opt.state_dict(),
+            "step": self.step,
+            "train_seconds": self.train_seconds,
+            "key": self.key,
+            "config": dataclasses.asdict(self.cfg),
+        }
         tmp = self.checkpoint_path.with_suffix(".tmp")
         torch.save(state, tmp)
         os.replace(tmp, self.checkpoint_path)
@@ -259,10 +310,13 @@ class Adapter:
             x0 = int(rng.integers(0, (width - cw) // s + 1)) * s
             grid = np.s_[y0 // s : (y0 + ch) // s, x0 // s : (x0 + cw) // s]
             sample = augment(
-                self.labels["image"][i, y0 : y0 + ch, x0 : x0 + cw], self.labels["flow"][i][(slice(None), *grid)],
-                self.labels["depth"][i][grid], self.labels["motion"][i],
+                self.labels["image"][i, y0 : y0 + ch, x0 : x0 + cw],
+                self.labels["flow"][i][(slice(None), *grid)],
+                self.labels["depth"][i][grid],
+                self.labels["motion"][i],
                 self.labels["intrinsics"][i] - np.array([0, 0, x0, y0], np.float32),
-                mirror=bool(rng.integers(2)), turn=bool(rng.integers(2)),
+                mirror=bool(rng.integers(2)),
+                turn=bool(rng.integers(2)),
             )
             for key, value in sample.items():
                 out[key].append(value)
@@ -279,12 +333,21 @@ class Adapter:
         valid = torch.ones_like(batch["depth"])
         parts = blur_losses(orientation, length, log_depth, flow_pred, batch["flow"], batch["depth"], valid, net.config)
         depth_pred = net.depth_from_log(log_depth)[:, 0]
-        motion = solve_motion(flow_pred / self.stride, depth_pred, grid_intrinsics(batch["intrinsics"], self.stride),
-                              valid, batch["motion"])
+        motion = solve_motion(
+            flow_pred / self.stride,
+            depth_pred,
+            grid_intrinsics(batch["intrinsics"], self.stride),
+            valid,
+            batch["motion"],
+        )
         parts["pose"] = pose_loss(motion, batch["motion"], batch["intrinsics"][:, 0])
-        parts["loss"] = (cfg.weight_orientation * parts["orientation"] + cfg.weight_length * parts["length"]
-                         + cfg.weight_depth * parts["depth"] + cfg.weight_epe * parts["epe"]
-                         + cfg.weight_pose * parts["pose"])
+        parts["loss"] = (
+            cfg.weight_orientation * parts["orientation"]
+            + cfg.weight_length * parts["length"]
+            + cfg.weight_depth * parts["depth"]
+            + cfg.weight_epe * parts["epe"]
+            + cfg.weight_pose * parts["pose"]
+        )
         return parts
 
     def request_stop(self, *_: object) -> None:
@@ -298,8 +361,15 @@ class Adapter:
         rng = np.random.default_rng([cfg.seed, self.step])
         self.net.eval()  # frozen BatchNorm statistics: the base model's are folded into its convolutions
         previous = [signal.signal(s, self.request_stop) for s in (signal.SIGINT, signal.SIGTERM)]
-        bar = tqdm(total=cfg.steps, initial=self.step, unit="step", desc=PROG, dynamic_ncols=True, leave=False,
-                   disable=None if progress else True)
+        bar = tqdm(
+            total=cfg.steps,
+            initial=self.step,
+            unit="step",
+            desc=PROG,
+            dynamic_ncols=True,
+            leave=False,
+            disable=None if progress else True,
+        )
         last_save = time.time()
         try:
             while self.step < cfg.steps and not self._stop:
@@ -315,8 +385,10 @@ class Adapter:
                 bar.update(1)
                 bar.set_postfix(loss=f"{row['loss']:.3f}", epe=f"{row['epe']:.2f}")
                 if self.step % cfg.log_every == 0 or self.step == cfg.steps:
-                    self._log({"step": self.step, "seconds": round(self.train_seconds, 1)}
-                              | {k: round(v, 5) for k, v in row.items()})
+                    self._log(
+                        {"step": self.step, "seconds": round(self.train_seconds, 1)}
+                        | {k: round(v, 5) for k, v in row.items()}
+                    )
                 if time.time() - last_save > 60 * cfg.checkpoint_minutes:
                     self.save()
                     last_save = time.time()
@@ -331,8 +403,9 @@ class Adapter:
         append_row(self.folder / LOG_FILE, row)
 
 
-def adapted_metadata(base: ModelMetadata, base_path: Path, options: AdaptOptions, adapter: Adapter,
-                     summary: dict) -> ModelMetadata:
+def adapted_metadata(
+    base: ModelMetadata, base_path: Path, options: AdaptOptions, adapter: Adapter, summary: dict
+) -> ModelMetadata:
     """The base model's metadata with the adaptation's provenance added."""
     provenance = dict(base.provenance) | {
         "adapted_from": str(base_path),
@@ -356,8 +429,10 @@ def adapt(options: AdaptOptions, config: AdaptConfig | None = None) -> dict:
     """
     config = config or AdaptConfig()
     if options.estimator not in LABEL_ESTIMATORS:
-        raise AdaptError(f"--estimator {options.estimator!r}: labels come from the registrations; use one of "
-                         f"{', '.join(LABEL_ESTIMATORS)}")
+        raise AdaptError(
+            f"--estimator {options.estimator!r}: labels come from the registrations; use one of "
+            f"{', '.join(LABEL_ESTIMATORS)}"
+        )
     options.labels.validate()
     if options.output.suffix != ".onnx":
         raise AdaptError(f"--output {options.output} must end in .onnx")
@@ -366,8 +441,12 @@ def adapt(options: AdaptOptions, config: AdaptConfig | None = None) -> dict:
     labels, summary = load_or_collect_labels(options, base, metadata)
     adapter = Adapter(net, metadata, labels, config, options.folder, options.key(base))
     complete = adapter.run(options.progress)
-    summary |= {"steps": adapter.step, "seconds": adapter.train_seconds,
-                "complete": complete, "work_dir": str(options.folder)}
+    summary |= {
+        "steps": adapter.step,
+        "seconds": adapter.train_seconds,
+        "complete": complete,
+        "work_dir": str(options.folder),
+    }
     if complete:
         export_onnx(adapter.net, options.output, adapted_metadata(metadata, base, options, adapter, summary))
         summary["output"] = str(options.output)
@@ -377,29 +456,54 @@ def adapt(options: AdaptOptions, config: AdaptConfig | None = None) -> dict:
 # ---------------------------------------------------------------- command line
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog=PROG, description="Adapt the blur network to your own recording: label its frames with the node's "
-        "registration-based velocity (no ground truth), fine-tune, export an ONNX model for model_path.")
+        prog=PROG,
+        description="Adapt the blur network to your own recording: label its frames with the node's "
+        "registration-based velocity (no ground truth), fine-tune, export an ONNX model for model_path.",
+    )
     p.add_argument("bag", type=Path, metavar="BAG", help="rosbag2 directory, bare .db3/.mcap or ROS 1 .bag")
     p.add_argument("--image-topic", required=True, help="sensor_msgs/Image or CompressedImage topic")
-    p.add_argument("--camera-info-topic", default=None,
-                   help="sensor_msgs/CameraInfo topic (default /camera/camera_info if present, else --params' fx fy)")
+    p.add_argument(
+        "--camera-info-topic",
+        default=None,
+        help="sensor_msgs/CameraInfo topic (default /camera/camera_info if present, else --params' fx fy)",
+    )
     p.add_argument("--exposure-time", type=float, default=None, help="shutter time in s (default: the bag's)")
     p.add_argument("--params", type=Path, default=None, help="the node's ROS 2 parameter file (default: installed)")
-    p.add_argument("--model", type=Path, default=None,
-                   help="base ONNX model written by blur-imu-export (default: params model_path, else the shipped)")
+    p.add_argument(
+        "--model",
+        type=Path,
+        default=None,
+        help="base ONNX model written by blur-imu-export (default: params model_path, else the shipped)",
+    )
     p.add_argument("--output", type=Path, required=True, help="adapted ONNX model to write (.onnx)")
-    p.add_argument("--work-dir", type=Path, default=None,
-                   help="labels, checkpoint and log (default: OUTPUT with suffix .adapt); rerun to resume")
-    p.add_argument("--estimator", choices=LABEL_ESTIMATORS, default="frames",
-                   help="estimator whose velocities label the frames (default frames)")
-    p.add_argument("--max-angular-stddev", type=float, default=LabelSettings.max_angular_stddev,
-                   help="label only estimates from both neighbours whose angular standard deviation is at most "
-                   "this on every axis (rad/s, default %(default)s)")
+    p.add_argument(
+        "--work-dir",
+        type=Path,
+        default=None,
+        help="labels, checkpoint and log (default: OUTPUT with suffix .adapt); rerun to resume",
+    )
+    p.add_argument(
+        "--estimator",
+        choices=LABEL_ESTIMATORS,
+        default="frames",
+        help="estimator whose velocities label the frames (default frames)",
+    )
+    p.add_argument(
+        "--max-angular-stddev",
+        type=float,
+        default=LabelSettings.max_angular_stddev,
+        help="label only estimates from both neighbours whose angular standard deviation is at most "
+        "this on every axis (rad/s, default %(default)s)",
+    )
     p.add_argument("--steps", type=int, default=AdaptConfig.steps, help="fine-tuning steps (default %(default)s)")
     p.add_argument("--batch-size", type=int, default=AdaptConfig.batch_size)
     p.add_argument("--lr", type=float, default=AdaptConfig.lr, help="learning rate (default %(default)s)")
-    p.add_argument("--trainable", choices=TRAINABLE, default=AdaptConfig.trainable,
-                   help="layers that learn: the flow and depth heads, or all (default %(default)s)")
+    p.add_argument(
+        "--trainable",
+        choices=TRAINABLE,
+        default=AdaptConfig.trainable,
+        help="layers that learn: the flow and depth heads, or all (default %(default)s)",
+    )
     p.add_argument("--threads", type=int, default=AdaptConfig.threads, help="torch threads (default %(default)s)")
     p.add_argument("--start", type=float, default=0.0, help="skip this many seconds from the bag's start")
     p.add_argument("--duration", type=float, default=None, help="use only this many seconds")
@@ -411,13 +515,23 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     options = AdaptOptions(
-        bag=args.bag, image_topic=args.image_topic, output=args.output, camera_info_topic=args.camera_info_topic,
-        exposure_time=args.exposure_time, params=args.params, model=args.model, estimator=args.estimator,
-        labels=LabelSettings(args.max_angular_stddev), work_dir=args.work_dir, start=args.start,
-        duration=args.duration, progress=not args.no_progress,
+        bag=args.bag,
+        image_topic=args.image_topic,
+        output=args.output,
+        camera_info_topic=args.camera_info_topic,
+        exposure_time=args.exposure_time,
+        params=args.params,
+        model=args.model,
+        estimator=args.estimator,
+        labels=LabelSettings(args.max_angular_stddev),
+        work_dir=args.work_dir,
+        start=args.start,
+        duration=args.duration,
+        progress=not args.no_progress,
     )
-    config = AdaptConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, trainable=args.trainable,
-                         threads=args.threads)
+    config = AdaptConfig(
+        steps=args.steps, batch_size=args.batch_size, lr=args.lr, trainable=args.trainable, threads=args.threads
+    )
     try:
         summary = adapt(options, config)
     except (AdaptError, ReplayError, BagError, ModelError, ValueError, OSError) as exc:
@@ -425,8 +539,10 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"{PROG}: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 1
-    print(f"labelled {summary['labelled']} of {summary['frames']} frames (rejected: {summary['rejected']}); "
-          f"{summary['steps']} steps in {summary['seconds']:.0f} s; work folder {summary['work_dir']}")
+    print(
+        f"labelled {summary['labelled']} of {summary['frames']} frames (rejected: {summary['rejected']}); "
+        f"{summary['steps']} steps in {summary['seconds']:.0f} s; work folder {summary['work_dir']}"
+    )
     if not summary["complete"]:
         print(f"{PROG}: stopped at step {summary['steps']}; rerun the same command to resume", file=sys.stderr)
         return 130

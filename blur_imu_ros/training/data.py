@@ -72,8 +72,9 @@ class SamplePool:
                 "depth": np.stack([s.depth for s in samples]).astype(np.float16),
                 "flow_fw": np.stack([np.nan_to_num(s.flow_fw) for s in samples]).astype(np.float16),
                 "valid": np.stack([s.valid for s in samples]),
-                "intrinsics": np.array([[s.intrinsics.fx, s.intrinsics.fy, s.intrinsics.cx, s.intrinsics.cy]
-                                        for s in samples], np.float32),
+                "intrinsics": np.array(
+                    [[s.intrinsics.fx, s.intrinsics.fy, s.intrinsics.cx, s.intrinsics.cy] for s in samples], np.float32
+                ),
                 "translation": np.stack([s.translation for s in samples]).astype(np.float32),
                 "rotation": np.stack([s.rotation for s in samples]).astype(np.float32),
             }

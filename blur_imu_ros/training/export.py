@@ -25,8 +25,13 @@ INPUT_SIZE = (224, 320)
 def git_commit() -> str:
     """The source tree's commit (or 'unknown' outside a git checkout)."""
     try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True,
-                             cwd=Path(__file__).resolve().parent)
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=Path(__file__).resolve().parent,
+        )
         return out.stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
@@ -43,15 +48,20 @@ def export_onnx(
     output.parent.mkdir(parents=True, exist_ok=True)
     module.eval()
     example = torch.from_numpy(
-        np.random.default_rng(seed).standard_normal((1, 3, metadata.input_height, metadata.input_width)).astype(
-            np.float32
-        )
+        np.random.default_rng(seed)
+        .standard_normal((1, 3, metadata.input_height, metadata.input_width))
+        .astype(np.float32)
     )
     tmp = output.with_suffix(".tmp.onnx")
     with torch.no_grad():
         torch.onnx.export(
-            module, (example,), str(tmp), input_names=["image"], output_names=["flow", "depth"],
-            opset_version=17, dynamo=False,
+            module,
+            (example,),
+            str(tmp),
+            input_names=["image"],
+            output_names=["flow", "depth"],
+            opset_version=17,
+            dynamo=False,
         )
         expected = [t.numpy() for t in module(example)]
     model = onnx.load(str(tmp))
@@ -88,8 +98,10 @@ def training_history(state: dict) -> tuple[int, float, list[str]]:
     source = state.get("train_config", {}).get("init_from", "")
     while source:
         if not Path(source).exists() or source in chain:
-            print(f"blur-imu-export: warning: start checkpoint {source} is gone; its training is not counted",
-                  file=sys.stderr)
+            print(
+                f"blur-imu-export: warning: start checkpoint {source} is gone; its training is not counted",
+                file=sys.stderr,
+            )
             break
         chain.append(source)
         if Path(source).suffix.lower() == ".onnx":  # an exported model: its provenance counts its training

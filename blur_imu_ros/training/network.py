@@ -180,7 +180,8 @@ class BlurNet(nn.Module):
         head_in = w[1]
         self.wide = WideStructureTensor(self.config.context_windows) if self.config.context_windows else None
         self.flow_head = nn.Sequential(
-            nn.Conv2d(head_in + (self.wide.channels if self.wide else 0), head_in, 3, 1, 1), nn.ReLU(inplace=True),
+            nn.Conv2d(head_in + (self.wide.channels if self.wide else 0), head_in, 3, 1, 1),
+            nn.ReLU(inplace=True),
             nn.Conv2d(head_in, self.config.orientation_bins + self.config.length_bins, 1),
         )
         self.depth_head = nn.Sequential(

@@ -301,9 +301,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 2
     try:
-        diff = convert_official(
-            args.checkpoint, args.output, args.height, args.width, args.seed, args.training_data
-        )
+        diff = convert_official(args.checkpoint, args.output, args.height, args.width, args.seed, args.training_data)
     except (OfficialPackageError, OfficialCheckpointError, ValueError, ModelError) as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
         return 2
@@ -311,8 +309,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: {exc}", file=sys.stderr)
         return 1
     print(
-        f"wrote {args.output}: {args.height}x{args.width}, NMF bases seed {args.seed}, "
-        f"max |onnx - torch| = {diff:.2e}"
+        f"wrote {args.output}: {args.height}x{args.width}, NMF bases seed {args.seed}, max |onnx - torch| = {diff:.2e}"
     )
     return 0
 

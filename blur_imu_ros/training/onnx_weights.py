@@ -28,10 +28,12 @@ def net_config_from_metadata(metadata: ModelMetadata, path: str | Path) -> NetCo
     """The NetConfig in a model's ``architecture`` provenance; ModelError when it is not a BlurNet."""
     text = metadata.provenance.get(ARCHITECTURE_KEY, "")
     if not text.startswith("BlurNet "):
-        raise ModelError(f"{path}: metadata architecture={text!r} is not a BlurNet; only models written by "
-                         "blur-imu-export (BlurNet) can be adapted")
+        raise ModelError(
+            f"{path}: metadata architecture={text!r} is not a BlurNet; only models written by "
+            "blur-imu-export (BlurNet) can be adapted"
+        )
     try:
-        fields = ast.literal_eval(text[len("BlurNet "):])
+        fields = ast.literal_eval(text[len("BlurNet ") :])
         return NetConfig(**fields)
     except (ValueError, SyntaxError, TypeError) as exc:
         raise ModelError(f"{path}: cannot read the BlurNet settings in metadata architecture={text!r}: {exc}") from None
@@ -81,8 +83,10 @@ def blurnet_from_onnx(path: str | Path, tolerance: float = 1e-3) -> tuple[BlurNe
     convs = _learned_convolutions(net)
     weights = _onnx_convolutions(onnx.load(str(path)))
     if [tuple(c.weight.shape) for c, _ in convs] != [w.shape for w, _ in weights]:
-        raise ModelError(f"{path}: its convolutions do not match the BlurNet of its metadata architecture; "
-                         "adapt a model written by blur-imu-export of this version")
+        raise ModelError(
+            f"{path}: its convolutions do not match the BlurNet of its metadata architecture; "
+            "adapt a model written by blur-imu-export of this version"
+        )
     with torch.no_grad():
         for (conv, norm), (weight, bias) in zip(convs, weights, strict=True):
             conv.weight.copy_(torch.tensor(weight))
@@ -100,6 +104,8 @@ def blurnet_from_onnx(path: str | Path, tolerance: float = 1e-3) -> tuple[BlurNe
         flow_t, depth_t = net(torch.from_numpy(image))
     diff = max(float(np.abs(flow - flow_t[0].numpy()).max()), float(np.abs(depth - depth_t[0, 0].numpy()).max()))
     if not diff <= tolerance:
-        raise ModelError(f"{path}: the BlurNet loaded from it differs from onnxruntime by {diff:.2e}; adapt a model "
-                         "written by blur-imu-export of this version")
+        raise ModelError(
+            f"{path}: the BlurNet loaded from it differs from onnxruntime by {diff:.2e}; adapt a model "
+            "written by blur-imu-export of this version"
+        )
     return net, meta

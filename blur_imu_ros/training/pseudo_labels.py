@@ -83,14 +83,16 @@ class PseudoLabeller:
             self.rejected["no_depth"] = self.rejected.get("no_depth", 0) + 1
             return
         k = frame.intrinsics
-        self.labels.append(PseudoLabel(
-            frame_index=frame.index,
-            image=self._rgb(frame.tensor),
-            flow=(flow * self.metadata.output_stride).astype(np.float32),
-            depth=motion.depth.astype(np.float32),
-            motion=np.concatenate([translation, rotation]).astype(np.float32),
-            intrinsics=np.array([k.fx, k.fy, k.cx, k.cy], dtype=np.float32),
-        ))
+        self.labels.append(
+            PseudoLabel(
+                frame_index=frame.index,
+                image=self._rgb(frame.tensor),
+                flow=(flow * self.metadata.output_stride).astype(np.float32),
+                depth=motion.depth.astype(np.float32),
+                motion=np.concatenate([translation, rotation]).astype(np.float32),
+                intrinsics=np.array([k.fx, k.fy, k.cx, k.cy], dtype=np.float32),
+            )
+        )
 
     def _rgb(self, tensor: np.ndarray) -> np.ndarray:
         """The (H,W,3) uint8 RGB image a (1,3,H,W) network input was normalised from."""

@@ -114,8 +114,10 @@ def warm_start(net: torch.nn.Module, checkpoint: str | Path) -> list[str]:
     """Load a checkpoint's or ONNX model's weights into ``net`` (see TrainConfig.init_from); returns the
     widened tensors."""
     if not Path(checkpoint).is_file():
-        raise FileNotFoundError(f"init_from {checkpoint}: no such checkpoint; point init_from at a blur-imu-train "
-                                "last.pt or a blur-imu-export ONNX model, or remove it to train from scratch")
+        raise FileNotFoundError(
+            f"init_from {checkpoint}: no such checkpoint; point init_from at a blur-imu-train "
+            "last.pt or a blur-imu-export ONNX model, or remove it to train from scratch"
+        )
     if Path(checkpoint).suffix.lower() == ".onnx":
         from .onnx_weights import blurnet_from_onnx
 
@@ -130,15 +132,21 @@ def warm_start(net: torch.nn.Module, checkpoint: str | Path) -> list[str]:
             raise ValueError(f"init_from {checkpoint}: tensor {name} is not in this network; check the net config")
         if new.shape == old.shape:
             own[name] = old
-        elif new.ndim == 4 and new.shape[0] == old.shape[0] and new.shape[2:] == old.shape[2:] \
-                and new.shape[1] > old.shape[1]:
+        elif (
+            new.ndim == 4
+            and new.shape[0] == old.shape[0]
+            and new.shape[2:] == old.shape[2:]
+            and new.shape[1] > old.shape[1]
+        ):
             grown = torch.zeros_like(new)
             grown[:, : old.shape[1]] = old
             own[name] = grown
             widened.append(name)
         else:
-            raise ValueError(f"init_from {checkpoint}: {name} is {tuple(old.shape)}, the network needs "
-                             f"{tuple(new.shape)}; only added input channels can be started from another network")
+            raise ValueError(
+                f"init_from {checkpoint}: {name} is {tuple(old.shape)}, the network needs "
+                f"{tuple(new.shape)}; only added input channels can be started from another network"
+            )
     net.load_state_dict(own)
     return widened
 
@@ -173,8 +181,9 @@ class Trainer:
         if not self.checkpoint_path.exists():
             if self.cfg.init_from:
                 widened = warm_start(self.net, self.cfg.init_from)
-                print(f"started from the weights of {self.cfg.init_from}; widened inputs: {widened or 'none'}",
-                      flush=True)
+                print(
+                    f"started from the weights of {self.cfg.init_from}; widened inputs: {widened or 'none'}", flush=True
+                )
             return
         state = torch.load(self.checkpoint_path, map_location="cpu", weights_only=False)
         self.net.load_state_dict(state["model"])

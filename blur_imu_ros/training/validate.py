@@ -68,15 +68,18 @@ class OracleModel:
 
 
 def validation_sequences(
-    count: int, frames: int, height: int = 224, width: int = 320, first_seed: int = VALIDATION_FIRST_SEED,
+    count: int,
+    frames: int,
+    height: int = 224,
+    width: int = 320,
+    first_seed: int = VALIDATION_FIRST_SEED,
     textures: TextureConfig | None = None,
 ) -> list[Sequence]:
     """``count`` sequences of ``frames`` frames at 30 Hz, presets cycling through PRESET_CYCLE, their
     surfaces textured as ``textures`` says (default: the renderer's default textures)."""
     cfg = SynthConfig(height=height, width=width, textures=textures or TextureConfig())
     return [
-        render_sequence(first_seed + k, cfg, frames, 30.0, PRESET_CYCLE[k % len(PRESET_CYCLE)])
-        for k in range(count)
+        render_sequence(first_seed + k, cfg, frames, 30.0, PRESET_CYCLE[k % len(PRESET_CYCLE)]) for k in range(count)
     ]
 
 
@@ -197,15 +200,27 @@ def by_exposure(estimates: list[list[Estimate]], sequences: list[Sequence]) -> l
             continue
         ests, seqs = [estimates[i] for i in idx], [sequences[i] for i in idx]
         w = velocity_errors(ests, seqs).angular
-        groups.append({"exposure_ms": [lo, hi], "sequences": len(idx), "angular_rmse_ratio": w.rmse_ratio.tolist(),
-                       "sign_accuracy": w.sign_accuracy, "sign_compared": w.sign_compared,
-                       "angular_magnitude_ratio": magnitude_ratio(ests, seqs)})
+        groups.append(
+            {
+                "exposure_ms": [lo, hi],
+                "sequences": len(idx),
+                "angular_rmse_ratio": w.rmse_ratio.tolist(),
+                "sign_accuracy": w.sign_accuracy,
+                "sign_compared": w.sign_compared,
+                "angular_magnitude_ratio": magnitude_ratio(ests, seqs),
+            }
+        )
     return groups
 
 
 def validate(
-    model_path: str | Path, count: int, frames: int, threads: int = 2, split: str = "validation",
-    config: PipelineConfig | None = None, texture_dirs: tuple[str, ...] = (),
+    model_path: str | Path,
+    count: int,
+    frames: int,
+    threads: int = 2,
+    split: str = "validation",
+    config: PipelineConfig | None = None,
+    texture_dirs: tuple[str, ...] = (),
 ) -> dict:
     """Model and oracle figures on ``count`` sequences of a split; a JSON-ready dict.
 
@@ -223,23 +238,38 @@ def validate(
     oracle = dataclasses.replace(base, estimator="blur")  # GT flow + depth: the limit of the blur method
     oracle_est = [run_pipeline(seq, OracleModel(seq.height, seq.width), oracle) for seq in sequences]
     fd = flow_depth_errors(recorded, sequences)
-    result = {"model": str(model_path), "split": split, "sequences": count, "frames_per_sequence": frames,
-              "first_seed": SPLITS[split], "config": dataclasses.asdict(base), "presets": [s.preset for s in sequences],
-              "texture_dirs": list(texture_dirs),
-              "exposures_s": [round(s.exposure_time, 4) for s in sequences], "render_seconds": round(render_s, 1),
-              "inference_ms_median": 1000 * float(np.median(recorded.seconds)),
-              "flow_epe_px": fd.epe, "flow_epe_zero_px": fd.epe_zero, "depth_absrel": fd.depth_absrel,
-              "long_blur_true_px": fd.long_blur_true_px, "long_blur_predicted_px": fd.long_blur_predicted_px}
+    result = {
+        "model": str(model_path),
+        "split": split,
+        "sequences": count,
+        "frames_per_sequence": frames,
+        "first_seed": SPLITS[split],
+        "config": dataclasses.asdict(base),
+        "presets": [s.preset for s in sequences],
+        "texture_dirs": list(texture_dirs),
+        "exposures_s": [round(s.exposure_time, 4) for s in sequences],
+        "render_seconds": round(render_s, 1),
+        "inference_ms_median": 1000 * float(np.median(recorded.seconds)),
+        "flow_epe_px": fd.epe,
+        "flow_epe_zero_px": fd.epe_zero,
+        "depth_absrel": fd.depth_absrel,
+        "long_blur_true_px": fd.long_blur_true_px,
+        "long_blur_predicted_px": fd.long_blur_predicted_px,
+    }
     for name, ests in (("model", model_est), ("oracle", oracle_est)):
         v = velocity_errors(ests, sequences)
         result[name + "_velocity"] = {
-            "estimates": v.estimates, "frames": v.frames,
-            "angular": v.angular.to_dict(), "linear": v.linear.to_dict(),
+            "estimates": v.estimates,
+            "frames": v.frames,
+            "angular": v.angular.to_dict(),
+            "linear": v.linear.to_dict(),
             "angular_normalised_error_rms": v.angular_normalised_rms.tolist(),
             "linear_normalised_error_rms": v.linear_normalised_rms.tolist(),
             # the blur estimator's covariance_scale, or the registration-based solve's (fused, frames)
-            "calibrated_covariance_scale": (base.covariance_scale if base.estimator == "blur"
-                                            else base.fused.covariance_scale) * v.covariance_factor,
+            "calibrated_covariance_scale": (
+                base.covariance_scale if base.estimator == "blur" else base.fused.covariance_scale
+            )
+            * v.covariance_factor,
             "angular_magnitude_ratio": magnitude_ratio(ests, sequences),
             "by_exposure": by_exposure(ests, sequences),
         }
@@ -274,13 +304,22 @@ def _sign(figures: dict) -> str:
 
 def markdown_table(result: dict) -> str:
     """The validation table of the model card."""
+
     def row(name: str, key: str) -> str:
         w, lin = result[key]["angular"], result[key]["linear"]
-        return (f"| {name} | {_axes(w['rmse'])} | {_axes(w['rmse_ratio'])} | {_axes(lin['rmse'])} | "
-                f"{_axes(lin['rmse_ratio'])} | {_sign(w)} |")
+        return (
+            f"| {name} | {_axes(w['rmse'])} | {_axes(w['rmse_ratio'])} | {_axes(lin['rmse'])} | "
+            f"{_axes(lin['rmse_ratio'])} | {_sign(w)} |"
+        )
 
-    long_blur = "none" if result["long_blur_true_px"] is None else (
-        f"median true length {result['long_blur_true_px']:.1f} px, predicted {result['long_blur_predicted_px']:.1f} px")
+    long_blur = (
+        "none"
+        if result["long_blur_true_px"] is None
+        else (
+            f"median true length {result['long_blur_true_px']:.1f} px, "
+            f"predicted {result['long_blur_predicted_px']:.1f} px"
+        )
+    )
     zero_w = _axes(result["model_velocity"]["angular"]["rmse_zero_velocity"])
     zero_v = _axes(result["model_velocity"]["linear"]["rmse_zero_velocity"])
     lines = [
@@ -303,7 +342,8 @@ def markdown_table(result: dict) -> str:
         "",
         "Covariance check (RMS of error / reported stddev, 1 = honest): w x/y/z "
         + _axes(result["model_velocity"]["angular_normalised_error_rms"], 2)
-        + ", v x/y/z " + _axes(result["model_velocity"]["linear_normalised_error_rms"], 2)
+        + ", v x/y/z "
+        + _axes(result["model_velocity"]["linear_normalised_error_rms"], 2)
         + f"; {'covariance_scale' if result['config']['estimator'] == 'blur' else 'FusedConfig.covariance_scale'} "
         f"that calibrates it: {result['model_velocity']['calibrated_covariance_scale']:.3g}",
         "",
@@ -314,12 +354,15 @@ def markdown_table(result: dict) -> str:
         "| oracle magnitude ratio |",
         "|---|---|---|---|---|---|",
     ]
-    for model, oracle in zip(result["model_velocity"]["by_exposure"], result["oracle_velocity"]["by_exposure"],
-                             strict=True):
+    for model, oracle in zip(
+        result["model_velocity"]["by_exposure"], result["oracle_velocity"]["by_exposure"], strict=True
+    ):
         lo, hi = model["exposure_ms"]
-        lines.append(f"| {lo:g}-{hi:g} | {model['sequences']} | {_axes(model['angular_rmse_ratio'])} | "
-                     f"{_sign(model)} | {model['angular_magnitude_ratio']:.2f} | "
-                     f"{oracle['angular_magnitude_ratio']:.2f} |")
+        lines.append(
+            f"| {lo:g}-{hi:g} | {model['sequences']} | {_axes(model['angular_rmse_ratio'])} | "
+            f"{_sign(model)} | {model['angular_magnitude_ratio']:.2f} | "
+            f"{oracle['angular_magnitude_ratio']:.2f} |"
+        )
     return "\n".join(lines)
 
 
@@ -330,12 +373,26 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=20)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--json", default=None, help="write the figures to this JSON file")
-    parser.add_argument("--split", choices=sorted(SPLITS), default="validation",
-                        help="validation (the model card's figures) or development (for choosing settings)")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="estimator setting (a PipelineConfig field, e.g. linear_velocity_prior=0.5); repeatable")
-    parser.add_argument("--texture-dir", action="append", default=[], metavar="DIR",
-                        help="photo folder whose photos of the split texture the surfaces (docs/textures.md)")
+    parser.add_argument(
+        "--split",
+        choices=sorted(SPLITS),
+        default="validation",
+        help="validation (the model card's figures) or development (for choosing settings)",
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="estimator setting (a PipelineConfig field, e.g. linear_velocity_prior=0.5); repeatable",
+    )
+    parser.add_argument(
+        "--texture-dir",
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="photo folder whose photos of the split texture the surfaces (docs/textures.md)",
+    )
     args = parser.parse_args(argv)
     try:
         config = pipeline_config(args.set)
