@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import math
+import re
 import sys
 import threading
 import time
@@ -362,7 +363,7 @@ def test_every_estimator_setting_is_a_parameter_and_defaults_match_the_pipeline(
     assert set(CONFIG_FIELDS) == {f.name for f in fields(PipelineConfig)}
     assert settings_from(defaults()).config == PipelineConfig()
     assert all(spec.description for spec in PARAMETERS)
-    documents = "".join(p.read_text() for p in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))])
+    documented = set(node_md_parameters())  # docs/node.md's table; its test below checks every column
     names = {s.name for s in PARAMETERS}
     for name in (
         "model_path",
@@ -388,7 +389,41 @@ def test_every_estimator_setting_is_a_parameter_and_defaults_match_the_pipeline(
         "readout_time",
     ):
         assert name in names, name
-        assert f"`{name}`" in documents or name in ("fx", "fy", "cx", "cy"), f"{name} is not documented"
+        assert name in documented, f"{name} is not in docs/node.md's parameter table"
+
+
+def node_md_parameters() -> dict[str, tuple[str, str, str, str]]:
+    """docs/node.md's parameter table: name -> (type, default, run time, meaning), in the table's order."""
+    text = (ROOT / "docs" / "node.md").read_text(encoding="utf-8")
+    section = text.split("\n## Parameters\n", 1)[1].split("\n## ", 1)[0]
+    rows = re.findall(r"^\| `(\w+)` \| ([\w ]+) \| `([^`]*)` \| (yes|no) \| (.*) \|$", section, flags=re.M)
+    assert len(rows) == section.count("\n| `"), "a row of docs/node.md's parameter table does not parse"
+    names = [row[0] for row in rows]
+    assert len(names) == len(set(names)), "a parameter is listed twice in docs/node.md"
+    return {row[0]: row[1:] for row in rows}
+
+
+ROS_TYPES = {bool: "bool", int: "integer", float: "double", str: "string"}
+
+
+def test_docs_node_md_lists_every_parameter_with_its_type_default_and_mutability() -> None:
+    """The table in docs/node.md, the node's declarations (PARAMETERS, which the node declares one by one)
+    and config/params.yaml name the same parameters in the same order with the same defaults."""
+    table = node_md_parameters()
+    listed = yaml.safe_load((ROOT / "config/params.yaml").read_text())[NODE_NAME]["ros__parameters"]
+    assert list(table) == [spec.name for spec in PARAMETERS] == list(listed)
+    for spec in PARAMETERS:
+        kind, default, run_time, meaning = table[spec.name]
+        shown = yaml.safe_load(default)
+        assert shown == spec.default == listed[spec.name], f"{spec.name}: docs/node.md says {default}"
+        assert type(shown) is type(spec.default) is type(listed[spec.name]), f"{spec.name}: {default} is a {kind}"
+        value = spec.default[0] if isinstance(spec.default, list) else spec.default
+        expected = ROS_TYPES[type(value)] + (" array" if isinstance(spec.default, list) else "")
+        assert kind == expected, f"{spec.name}: docs/node.md says {kind}, the node declares a {expected}"
+        assert (run_time == "no") == spec.read_only, f"{spec.name}: docs/node.md says run time {run_time}"
+        assert meaning.strip(), spec.name
+        for choice in spec.choices or ():
+            assert f"`{choice}`" in meaning, f"{spec.name}: docs/node.md does not list the choice {choice}"
 
 
 @pytest.mark.parametrize(
