@@ -86,7 +86,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         tap = OutputTap(ModelRunner(args.model or default_model_path(), ("CPUExecutionProvider",), 0))
         vimu = VisualImu(args.exposure_time, model=tap)
         frame = vimu.prepare(rgb, 0.0, intrinsics)
-        motion = vimu.estimate_motion(frame)
+        vimu.estimate_motion(frame)
+        fit = vimu.blur_fit(frame)
     except (ValueError, FileNotFoundError) as exc:
         print(f"blur-imu-flow: error: {exc}", file=sys.stderr)
         return 2
@@ -97,7 +98,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     _, _, crop_h, crop_w = crop_to_aspect(height, width, *vimu.input_shape)
     to_photo = crop_w / vimu.input_shape[1]
     length = np.hypot(flow[0], flow[1])
-    fit, tau = motion.fit, args.exposure_time
+    tau = args.exposure_time
     w, v = fit.rotation / tau, fit.translation / tau
     print(
         f"{args.image}: {width}x{height}, network input {vimu.input_shape[1]}x{vimu.input_shape[0]} "

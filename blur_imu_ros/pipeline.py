@@ -164,20 +164,23 @@ class FlowDepthModel(Protocol):
 
 @dataclass
 class FrameMotion:
-    """Network + solver result for one frame; its sign is still arbitrary.
+    """Network result for one frame and, once solved, its blur fit; its sign is still arbitrary.
 
     flow (2,h,w) px of the output grid and depth (h,w) m on it (measured depth where the frame has one),
-    grid_intrinsics: the output grid's.
+    network_depth (h,w) m the network's own; grid_intrinsics: the output grid's. fit and check_flow come from
+    :meth:`VisualImu.blur_fit`: at once for the ``blur`` estimator, only when they fall back to the blur for
+    ``fused`` and ``frames``.
     """
 
-    fit: MotionFit
-    check_flow: np.ndarray  # (2,h,w) flow of the fit at the check resolution (px there)
-    exposure_time: float  # s, the tau the fit was divided by
+    exposure_time: float  # s, the tau the fit is divided by
     inference_s: float
-    solve_s: float
     flow: np.ndarray
     depth: np.ndarray
+    network_depth: np.ndarray
     grid_intrinsics: Intrinsics
+    fit: MotionFit | None = None
+    check_flow: np.ndarray | None = None  # (2,h,w) flow of the fit at the check resolution (px there)
+    solve_s: float = 0.0  # s spent in the blur solve (0 while it has not run)
 
 
 @dataclass
@@ -345,42 +348,52 @@ class VisualImu:
         return cv2.resize(d[y0 : y0 + h, x0 : x0 + w], self.input_shape[::-1], interpolation=cv2.INTER_NEAREST)
 
     def estimate_motion(self, frame: Frame) -> FrameMotion:
-        """Run the network and the least-squares solve on a prepared frame (sets frame.motion)."""
-        cfg = self.config
-        meta = self.model.metadata
+        """Run the network on a prepared frame (sets frame.motion) and, for the ``blur`` estimator, its blur
+        solve (the others solve the blur only when they fall back to it)."""
         t0 = time.perf_counter()
         flow, depth = self.model.run(frame.tensor)
         t1 = time.perf_counter()
         if not (np.isfinite(flow).any() and np.isfinite(depth).any()):
             raise ValueError("the model returned no finite flow/depth (NaN or Inf): check the model file")
-        stride = meta.output_stride
+        stride = self.model.metadata.output_stride
         grid_intr = frame.intrinsics.scale(1.0 / stride, 1.0 / stride)
-        flow = flow / stride
-        network_depth = depth
-        if frame.depth is not None:
-            depth = self._grid_depth(frame.depth, depth.shape, stride)
+        measured = depth if frame.depth is None else self._grid_depth(frame.depth, depth.shape, stride)
+        frame.motion = FrameMotion(self.config.exposure_time, t1 - t0, flow / stride, measured, depth, grid_intr)
+        if self.config.estimator == "blur":
+            self.blur_fit(frame)
+        return frame.motion
+
+    def blur_fit(self, frame: Frame) -> MotionFit:
+        """The least-squares solve of the frame's blur flow (computed once, kept on frame.motion) and the
+        fit's flow at the direction check's resolution."""
+        motion = frame.motion
+        if motion is None:
+            raise ValueError("blur_fit needs the frame's network output: call estimate_motion first")
+        if motion.fit is not None:
+            return motion.fit
+        cfg = self.config
+        t0 = time.perf_counter()
         fit = solve_motion_field(
-            flow,
-            depth,
-            grid_intr,
+            motion.flow,
+            motion.depth,
+            motion.grid_intrinsics,
             border_crop=cfg.border_crop,
             sample_stride=cfg.sample_stride,
             robust_loss=cfg.robust_loss,
             robust_scale=cfg.robust_scale,
-            flow_sign=meta.flow_sign,
+            flow_sign=self.model.metadata.flow_sign,
             prior_stddev=cfg.prior_stddev,
         )
         h, w = self.check_shape
         # the check's flow field needs every pixel: the network's depth fills holes of a measured one
-        dense = depth if frame.depth is None else np.where(np.isfinite(depth), depth, network_depth)
+        dense = motion.depth if frame.depth is None else np.where(np.isfinite(motion.depth), motion.depth,
+                                                                    motion.network_depth)  # fmt: skip
         check_depth = cv2.resize(dense, (w, h), interpolation=cv2.INTER_LINEAR)
         check_intr = frame.intrinsics.scale(w / self.input_shape[1], h / self.input_shape[0])
-        check_flow = flow_from_motion(check_depth, check_intr, fit.translation, fit.rotation)
-        t2 = time.perf_counter()
-        frame.motion = FrameMotion(
-            fit, check_flow.astype(np.float32), cfg.exposure_time, t1 - t0, t2 - t1, flow, depth, grid_intr
-        )
-        return frame.motion
+        motion.check_flow = flow_from_motion(check_depth, check_intr, fit.translation, fit.rotation).astype(np.float32)
+        motion.fit = fit
+        motion.solve_s = time.perf_counter() - t0
+        return fit
 
     @staticmethod
     def _grid_depth(depth: np.ndarray, shape: tuple[int, ...], stride: int) -> np.ndarray:
@@ -492,14 +505,16 @@ class VisualImu:
         """The frame's blur alone, its direction of time from the photometric check against the neighbours."""
         cfg = self.config
         tau = motion.exposure_time
-        fit = motion.fit
+        fit = self.blur_fit(frame)
+        check_flow = motion.check_flow
+        assert check_flow is not None  # blur_fit sets it with the fit
         velocity = fit.vector / tau
         prior = None
         if self._resolver.last_velocity is not None:
             prior = 1 if float(velocity @ self._resolver.last_velocity) >= 0 else -1
         check = resolve_direction(
             frame.check_gray,
-            motion.check_flow,
+            check_flow,
             tau,
             previous=None if previous is None else previous.check_gray,
             dt_previous=None if previous is None else frame.stamp - previous.stamp,
