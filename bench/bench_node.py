@@ -238,7 +238,7 @@ def main() -> None:
     parser.add_argument("--rates", type=float, nargs="+", default=[30.0, 60.0, 120.0], help="input rates (Hz)")
     parser.add_argument("--frames", type=int, default=600, help="frames per rate (10000 for the RSS figure)")
     parser.add_argument("--disambiguation", default="three_frame", choices=["three_frame", "previous_only", "none"])
-    from blur_imu_ros.ros.parameters import defaults
+    from blur_imu_ros.parameters import defaults
 
     node_defaults = defaults()
     parser.add_argument(

@@ -49,12 +49,12 @@ from .bagio import (
 from .decoding import ImageDecodeError, ImageTooLargeError, decode_compressed, decode_depth, decode_image
 from .depth_pairing import DepthPairing
 from .evaluation import Evaluation, EvaluationOptions, GroundTruthCollector, evaluate
+from .inputs import InputError, IntrinsicsSource, StampGuard, check_pixel_count
 from .messages import build_messages, output_vectors, rosbags_types, rotation_from_parameter
 from .model import ModelError
+from .parameters import NODE_NAME, SPECS, NodeSettings, defaults, settings_from
 from .pipeline import ESTIMATORS, Estimate, FlowDepthModel, Frame, PipelineConfig, VisualImu
 from .report import error_table, write_report
-from .ros.inputs import InputError, IntrinsicsSource, StampGuard, check_pixel_count
-from .ros.parameters import NODE_NAME, SPECS, NodeSettings, defaults, settings_from
 
 LOG = logging.getLogger("blur_imu_ros")
 PROG = "blur-imu-replay"

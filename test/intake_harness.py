@@ -15,11 +15,11 @@ import numpy as np
 from node_harness import INTRINSICS, TAU, KnownMotionModel
 
 from blur_imu_ros.decoding import encode_image
+from blur_imu_ros.inputs import REASONS, InputError, failure_reason
+from blur_imu_ros.intake import Intake
+from blur_imu_ros.parameters import defaults, settings_from
 from blur_imu_ros.pipeline import Estimate, VisualImu
-from blur_imu_ros.ros.inputs import REASONS, InputError, failure_reason
-from blur_imu_ros.ros.intake import Intake
-from blur_imu_ros.ros.parameters import defaults, settings_from
-from blur_imu_ros.ros.worker import Submission
+from blur_imu_ros.worker import Submission
 
 
 def header(stamp_ns: int, frame_id: str = "cam") -> types.SimpleNamespace:

@@ -20,13 +20,13 @@ from blur_imu_ros.bagio import BagError, InputBag, stamp_seconds
 from blur_imu_ros.baselines import visual_odometry
 from blur_imu_ros.bench.recordings import load_bag
 from blur_imu_ros.decoding import decode_compressed
+from blur_imu_ros.inputs import DISTORTION, InputError, IntrinsicsSource
 from blur_imu_ros.intrinsics import Intrinsics
 from blur_imu_ros.model import ModelMetadata, default_model_path
+from blur_imu_ros.parameters import FallbackIntrinsics
 from blur_imu_ros.pipeline import PipelineConfig, VisualImu
 from blur_imu_ros.replay import ReplayOptions, replay
 from blur_imu_ros.rolling_shutter import network_row_offsets
-from blur_imu_ros.ros.inputs import DISTORTION, InputError, IntrinsicsSource
-from blur_imu_ros.ros.parameters import FallbackIntrinsics
 from blur_imu_ros.synth.cameras import LensCanvas, hat_window_weights
 from blur_imu_ros.synth.oracle import rerender
 from blur_imu_ros.undistort import (

@@ -3,7 +3,7 @@
 Random raw images (encodings, sizes, steps, byte lengths), compressed payloads (valid, truncated, corrupted,
 with rewritten headers), camera_info values (NaN, Inf, zero, negative, other sizes and lengths, distortion
 models), stamp sequences (repeats, small and large steps either way, second wraps) and run-time parameter
-sets, through :class:`~blur_imu_ros.ros.intake.Intake` and the pipeline behind it. Properties: nothing but a
+sets, through :class:`~blur_imu_ros.intake.Intake` and the pipeline behind it. Properties: nothing but a
 named InputError leaves the intake; every accepted frame ends as an estimate or a failure with a named
 reason; every estimate is finite and no numeric warning is raised; a refused parameter set names a
 parameter it changed.
@@ -28,7 +28,7 @@ from intake_harness import SyncRun, compressed_msg, header, info_msg
 from node_harness import KnownMotionModel, texture
 
 from blur_imu_ros.decoding import SUPPORTED_ENCODINGS, encode_image
-from blur_imu_ros.ros.parameters import PARAMETERS, READ_ONLY, SPECS
+from blur_imu_ros.parameters import PARAMETERS, READ_ONLY, SPECS
 
 SOAK_EXAMPLES = int(os.environ.get("BLUR_IMU_FUZZ_EXAMPLES", "0"))
 FUZZ = settings(

@@ -10,9 +10,8 @@ import pytest
 from intake_harness import SyncRun, compressed_msg, info_msg, raw_msg
 from node_harness import TAU, KnownMotionModel, texture
 
-from blur_imu_ros import decoding
+from blur_imu_ros import decoding, inputs
 from blur_imu_ros.pipeline import MODE_BLUR, PipelineConfig, VisualImu
-from blur_imu_ros.ros import inputs
 from blur_imu_ros.solver import TooFewPointsError
 
 T0 = 1_000_000_000_000  # ns

@@ -16,13 +16,12 @@ import pytest
 import yaml
 from node_harness import DOMAIN, INTRINSICS, OMEGA, TAU, VELOCITY, KnownMotionModel, texture, wait_until
 
+from blur_imu_ros import inputs
+from blur_imu_ros.debug_images import OutputTap, depth_image_fields, flow_to_rgb
+from blur_imu_ros.diagnostics import ERROR, OK, WARN, NodeMonitor, Throttle
+from blur_imu_ros.inputs import InputError, IntrinsicsSource, StampGuard, check_pixel_count
 from blur_imu_ros.intrinsics import Intrinsics
-from blur_imu_ros.pipeline import PipelineConfig, VisualImu
-from blur_imu_ros.ros import inputs
-from blur_imu_ros.ros.debug_images import OutputTap, depth_image_fields, flow_to_rgb
-from blur_imu_ros.ros.diagnostics import ERROR, OK, WARN, NodeMonitor, Throttle
-from blur_imu_ros.ros.inputs import InputError, IntrinsicsSource, StampGuard, check_pixel_count
-from blur_imu_ros.ros.parameters import (
+from blur_imu_ros.parameters import (
     CONFIG_FIELDS,
     NODE_NAME,
     PARAMETERS,
@@ -30,7 +29,8 @@ from blur_imu_ros.ros.parameters import (
     defaults,
     settings_from,
 )
-from blur_imu_ros.ros.worker import InferenceWorker, Submission
+from blur_imu_ros.pipeline import PipelineConfig, VisualImu
+from blur_imu_ros.worker import InferenceWorker, Submission
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -323,7 +323,7 @@ def scaling_section(report: Report, s: Settings, runner, frames, intrinsics) -> 
 
 
 def dds_section(report: Report, s: Settings, args: argparse.Namespace, model_path: Path) -> None:
-    from ..ros.parameters import defaults
+    from ..parameters import defaults
     from .scripts import node_over_dds, node_table
 
     node = defaults()  # the node runs with its own defaults: num_threads onnxruntime threads per worker

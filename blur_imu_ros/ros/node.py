@@ -34,16 +34,16 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
 from std_msgs.msg import Header
 
+from ..debug_images import OutputTap, depth_image_fields, flow_to_rgb
 from ..decoding import encode_image
+from ..diagnostics import NodeMonitor, Throttle
+from ..inputs import InputError, failure_reason
+from ..intake import Intake
 from ..messages import build_messages, rclpy_types, stamp_parts
 from ..model import ModelError, ModelRunner, default_model_path
+from ..parameters import NODE_NAME, PARAMETERS, READ_ONLY, SPECS, NodeSettings, ParamSpec, settings_from
 from ..pipeline import Estimate, FlowDepthModel, VisualImu
-from .debug_images import OutputTap, depth_image_fields, flow_to_rgb
-from .diagnostics import NodeMonitor, Throttle
-from .inputs import InputError, failure_reason
-from .intake import Intake
-from .parameters import NODE_NAME, PARAMETERS, READ_ONLY, SPECS, NodeSettings, ParamSpec, settings_from
-from .worker import InferenceWorker, Submission
+from ..worker import InferenceWorker, Submission
 
 LOG_THROTTLE_S = 5.0
 SPIN_PERIOD_S = 0.1  # longest wait of the spin loop, so a stop signal is seen within this time

@@ -9,10 +9,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from ..intrinsics import Intrinsics
-from ..solver import TooFewPointsError
-from ..undistort import Distortion, parse_distortion
+from .intrinsics import Intrinsics
 from .parameters import FallbackIntrinsics
+from .solver import TooFewPointsError
+from .undistort import Distortion, parse_distortion
 
 # reason keys of rejected frames (diagnostics counters)
 TOO_LARGE = "too_large"

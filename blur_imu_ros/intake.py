@@ -13,8 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from ..bagio import stamp_seconds
-from ..decoding import (
+from . import inputs
+from .bagio import stamp_seconds
+from .decoding import (
     SUPPORTED_ENCODINGS,
     ImageDecodeError,
     ImageTooLargeError,
@@ -22,11 +23,10 @@ from ..decoding import (
     decode_depth,
     decode_image,
 )
-from ..depth_pairing import DepthPairing
-from ..pipeline import VisualImu
-from . import inputs
+from .depth_pairing import DepthPairing
 from .inputs import InputError, IntrinsicsSource, StampGuard, check_pixel_count
 from .parameters import NodeSettings, settings_from
+from .pipeline import VisualImu
 from .worker import Submission
 
 COMPRESSION_RATIO_LIMIT = 3  # bytes per pixel: no jpeg/png of max_image_pixels is larger than the raw RGB image

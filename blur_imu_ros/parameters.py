@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from ..intrinsics import Intrinsics
-from ..messages import rotation_from_parameter
-from ..pipeline import DISAMBIGUATION_MODES, ESTIMATORS, EXPOSURE_STAMPS, ROBUST_LOSSES, PipelineConfig
+from .intrinsics import Intrinsics
+from .messages import rotation_from_parameter
+from .pipeline import DISAMBIGUATION_MODES, ESTIMATORS, EXPOSURE_STAMPS, ROBUST_LOSSES, PipelineConfig
 
 NODE_NAME = "blur_imu_node"
 IMAGE_TRANSPORTS = ("raw", "compressed")

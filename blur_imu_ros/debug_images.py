@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..flow_image import OutputTap, flow_to_rgb
+from .flow_image import OutputTap, flow_to_rgb
 
 
 def depth_image_fields(depth: np.ndarray) -> dict[str, object]:

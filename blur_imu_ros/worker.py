@@ -31,7 +31,7 @@ from typing import Protocol
 
 import numpy as np
 
-from ..pipeline import Estimate, Frame, PipelineConfig, VisualImu
+from .pipeline import Estimate, Frame, PipelineConfig, VisualImu
 
 LOG = logging.getLogger("blur_imu_ros")
 _RELEASED = np.zeros((0,), np.float32)  # stands in for a settled frame's network input, which is no longer needed
