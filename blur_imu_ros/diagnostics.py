@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
+LOG_THROTTLE_S = 5.0  # s: a warning of each key is logged at most once per this time
 
 
 class Throttle:
@@ -38,6 +39,13 @@ class Throttle:
                 return None
             self._last[key] = now
             return self._held.pop(key, 0)
+
+    def message(self, key: str, text: str) -> str | None:
+        """``text`` to log now, saying how many of ``key`` were held back; None to hold it back."""
+        held = self.allow(key)
+        if held is None:
+            return None
+        return f"{text} [{held} more like this in the last {self.period:g} s]" if held else text
 
 
 @dataclass
@@ -179,4 +187,4 @@ class NodeMonitor:
         return Report(level, message, values)
 
 
-__all__ = ["ERROR", "OK", "WARN", "NodeMonitor", "Report", "Throttle"]
+__all__ = ["ERROR", "LOG_THROTTLE_S", "OK", "WARN", "NodeMonitor", "Report", "Throttle"]

@@ -1,9 +1,11 @@
-"""The node's intake: image and camera_info messages in, prepared frames for the worker out. ROS-free.
+"""The one frame intake of the node and the replay: image, depth and camera_info messages in, prepared frames out.
 
-Reads only message fields (``header.stamp.sec/nanosec``, ``header.frame_id``, the Image / CompressedImage
-/ CameraInfo fields), so rclpy messages, rosbags messages and plain objects all work. Every frame it
-does not hand on raises :class:`~.inputs.InputError` with a reason key; warnings that do not stop a frame
-go to ``warn(key, text)``, which the node throttles per key.
+Decode, size limit, header stamp guard, intrinsics and lens distortion, depth pairing, then
+:meth:`VisualImu.prepare`. ROS-free: it reads only message fields (``header.stamp.sec/nanosec``,
+``header.frame_id``, the Image / CompressedImage / CameraInfo fields, ROS 1 CameraInfo's ``K D P`` too), so
+rclpy messages, rosbags messages and plain objects all work. Every frame it does not hand on raises
+:class:`~.inputs.InputError` with one of :data:`~.inputs.REASONS`; warnings that do not stop a frame go to
+``warn(key, text)``, which the caller throttles per key.
 """
 
 from __future__ import annotations
@@ -66,10 +68,18 @@ class Intake:
         return settings
 
     def image(self, msg: Any) -> Submission | None:
-        """A sensor_msgs/Image; the Submission to hand to the worker, or None while it waits for camera_info."""
+        """A sensor_msgs/Image; the Submission to hand on, or None while it waits for camera_info."""
+        return self.accept(self.raw_rgb(msg), msg)
+
+    def compressed(self, msg: Any) -> Submission | None:
+        """A sensor_msgs/CompressedImage (jpeg/png); as :meth:`image`."""
+        return self.accept(self.compressed_rgb(msg), msg)
+
+    def raw_rgb(self, msg: Any) -> np.ndarray:
+        """The (H,W,3) RGB image of a sensor_msgs/Image, its size checked against max_image_pixels first."""
         check_pixel_count(int(msg.width), int(msg.height), self.settings.max_image_pixels)
         try:
-            rgb = decode_image(msg)
+            return decode_image(msg)
         except ImageDecodeError as exc:
             reason = (
                 inputs.ENCODING
@@ -79,10 +89,9 @@ class Intake:
                 else inputs.DATA_SIZE
             )
             raise InputError(reason, str(exc)) from None
-        return self._accept(rgb, msg)
 
-    def compressed(self, msg: Any) -> Submission | None:
-        """A sensor_msgs/CompressedImage (jpeg/png), its size checked from its header before it is decoded."""
+    def compressed_rgb(self, msg: Any) -> np.ndarray:
+        """The (H,W,3) RGB image of a sensor_msgs/CompressedImage, its size checked from its header first."""
         limit = self.settings.max_image_pixels
         size = len(msg.data)
         if size > COMPRESSION_RATIO_LIMIT * limit:
@@ -92,12 +101,11 @@ class Intake:
                 f"image of max_image_pixels={limit}; raise max_image_pixels",
             )
         try:
-            rgb = decode_compressed(msg, max_pixels=limit)
+            return decode_compressed(msg, max_pixels=limit)
         except ImageTooLargeError as exc:
             raise InputError(inputs.TOO_LARGE, str(exc)) from None
         except ImageDecodeError as exc:
             raise InputError(inputs.EMPTY if size == 0 else inputs.DECODE, str(exc)) from None
-        return self._accept(rgb, msg)
 
     def depth(self, msg: Any) -> None:
         """A measured depth sensor_msgs/Image (16UC1 mm or 32FC1 m) registered to the colour image: kept for the
@@ -110,21 +118,22 @@ class Intake:
     def camera_info(self, msg: Any) -> Submission | None:
         """A sensor_msgs/CameraInfo (K, size, distortion, P); returns the held first image once it can go on."""
         notice = self.intrinsics.update(
-            list(msg.k),
+            _values(msg, "k"),
             int(msg.width),
             int(msg.height),
             self.settings.fallback,
             str(msg.distortion_model),
-            list(msg.d),
-            list(msg.p),
+            _values(msg, "d"),
+            _values(msg, "p"),
         )
         if notice:
             self.warn("camera_info_uncalibrated", notice)
         early, self._early = self._early, None
-        return None if early is None else self._accept(*early)
+        return None if early is None else self.accept(*early)
 
-    def _accept(self, rgb: np.ndarray, msg: Any) -> Submission | None:
-        """Checks and prepare the decoded (H,W,3) RGB image of ``msg``; InputError when it is skipped."""
+    def accept(self, rgb: np.ndarray, msg: Any) -> Submission | None:
+        """Check and prepare the decoded (H,W,3) RGB image of ``msg``; InputError when it is skipped, None while
+        the first image waits for the first camera_info."""
         s = self.settings
         stamp = stamp_seconds(msg)
         verdict = self.stamps.check(stamp, s.config.max_frame_gap)
@@ -168,6 +177,12 @@ class Intake:
                 "frame; set frame_id to the camera's optical frame",
             )
         return Submission(frame, frame_id, verdict.new_stream)
+
+
+def _values(msg: Any, name: str) -> list[float]:
+    """A CameraInfo array field (``k``, ``d``, ``p``; ROS 1 bags spell them ``K``, ``D``, ``P``) as floats."""
+    values = getattr(msg, name) if hasattr(msg, name) else getattr(msg, name.upper())
+    return [float(v) for v in np.asarray(values, dtype=float).reshape(-1)]
 
 
 __all__ = ["COMPRESSION_RATIO_LIMIT", "Intake"]

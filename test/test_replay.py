@@ -1,14 +1,14 @@
-"""blur-imu-replay on small synthetic bags: outputs, bag formats, determinism, refusals, damage, Ctrl-C.
+"""blur-imu-replay on small synthetic bags: outputs, bag formats, determinism, refusals, damage, rejections, Ctrl-C.
 
-The bags here are built by the test (a moving random texture, camera_info, gyro and twist ground truth)
-and replayed with a small ONNX graph (test/onnx_graphs.pooling_model) whose flow and depth follow the
+The bags here are built by the test (test/texture_bag.py: a moving random texture, camera_info, gyro and twist
+ground truth) and replayed with a small ONNX graph (test/onnx_graphs.pooling_model) whose flow and depth follow the
 image, so every frame gives a different estimate. Accuracy on recorded bags with the shipped model is
 in test_replay_bags.py.
 """
 
 from __future__ import annotations
 
-import csv
+import dataclasses
 import hashlib
 import json
 import os
@@ -18,104 +18,15 @@ from pathlib import Path
 import numpy as np
 import onnx_graphs
 import pytest
+from intake_harness import SyncRun
 from rosbags.convert.converter import convert
 from rosbags.highlevel import AnyReader
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2 import Writer
+from texture_bag import FRAMES, IMAGE, RATE, T0, read_bag, read_csv, write_bag
 
 from blur_imu_ros.bagio import EXPOSURE_TIME_KEY, jazzy_typestore
-from blur_imu_ros.decoding import encode_image
 from blur_imu_ros.model import ModelRunner
 from blur_imu_ros.replay import CSV_COLUMNS, OUTPUT_TOPICS, ReplayOptions, main, replay
-
-FRAMES = 40
-RATE = 30.0
-H, W = 120, 160
-T0 = 100.0
-IMAGE = "/camera/image_raw"
-
-
-def _header(types, t: float, frame_id: str = "camera_optical"):
-    sec = int(np.floor(t))
-    return types["std_msgs/msg/Header"](
-        stamp=types["builtin_interfaces/msg/Time"](sec=sec, nanosec=round((t - sec) * 1e9)), frame_id=frame_id
-    )
-
-
-def write_bag(path: Path, *, exposure: str | None = "0.01", storage: str = "sqlite3") -> Path:
-    """A rosbag2 with FRAMES moving-texture images (rgb8), camera_info, /ground_truth/imu and /ground_truth/twist."""
-    store = jazzy_typestore()
-    t = store.types
-    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-    writer = Writer(path, version=9, storage_plugin=plugin)
-    if exposure is not None:
-        writer.set_custom_data(EXPOSURE_TIME_KEY, exposure)
-    writer.open()
-    conns = {
-        topic: writer.add_connection(topic, msgtype, typestore=store)
-        for topic, msgtype in (
-            ("/camera/camera_info", "sensor_msgs/msg/CameraInfo"),
-            (IMAGE, "sensor_msgs/msg/Image"),
-            ("/ground_truth/imu", "sensor_msgs/msg/Imu"),
-            ("/ground_truth/twist", "geometry_msgs/msg/TwistStamped"),
-        )
-    }
-    rng = np.random.default_rng(7)
-    texture = (rng.random((H + 2 * FRAMES, W + 4 * FRAMES, 3)) * 255).astype(np.uint8)
-    vec = t["geometry_msgs/msg/Vector3"]
-    messages = []
-    for k in range(FRAMES):
-        stamp = T0 + k / RATE
-        rgb = np.ascontiguousarray(texture[2 * k : 2 * k + H, 4 * k : 4 * k + W])
-        fields = encode_image(rgb, "rgb8")
-        image = t["sensor_msgs/msg/Image"](
-            header=_header(t, stamp),
-            height=H,
-            width=W,
-            encoding="rgb8",
-            is_bigendian=0,
-            step=fields["step"],
-            data=np.frombuffer(fields["data"], np.uint8),
-        )
-        info = t["sensor_msgs/msg/CameraInfo"](
-            header=_header(t, stamp),
-            height=H,
-            width=W,
-            distortion_model="plumb_bob",
-            d=np.zeros(5),
-            k=np.array([120.0, 0, 79.5, 0, 120.0, 59.5, 0, 0, 1]),
-            r=np.eye(3).reshape(9),
-            p=np.zeros(12),
-            binning_x=0,
-            binning_y=0,
-            roi=t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
-        )
-        messages += [(stamp, "/camera/camera_info", info), (stamp, IMAGE, image)]
-    for k in range(int(FRAMES / RATE * 200) + 10):  # 200 Hz gyro, 100 Hz twist
-        stamp = T0 - 0.02 + k / 200
-        w = [np.sin(3 * stamp), 0.5 * np.cos(2 * stamp), 0.2]
-        imu = t["sensor_msgs/msg/Imu"](
-            header=_header(t, stamp, "imu"),
-            orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
-            orientation_covariance=np.zeros(9),
-            angular_velocity=vec(x=w[0], y=w[1], z=w[2]),
-            angular_velocity_covariance=np.zeros(9),
-            linear_acceleration=vec(x=0.0, y=0.0, z=0.0),
-            linear_acceleration_covariance=np.zeros(9),
-        )
-        messages.append((stamp, "/ground_truth/imu", imu))
-        if k % 2 == 0:
-            twist = t["geometry_msgs/msg/TwistStamped"](
-                header=_header(t, stamp, "imu"),
-                twist=t["geometry_msgs/msg/Twist"](
-                    linear=vec(x=0.3, y=-0.1 * stamp, z=0.05), angular=vec(x=w[0], y=w[1], z=w[2])
-                ),
-            )
-            messages.append((stamp, "/ground_truth/twist", twist))
-    for stamp, topic, msg in sorted(messages, key=lambda m: m[0]):
-        conn = conns[topic]
-        writer.write(conn, round(stamp * 1e9), store.serialize_cdr(msg, conn.msgtype))
-    writer.close()
-    return path
 
 
 @pytest.fixture(scope="module")
@@ -143,20 +54,6 @@ def reference(work: Path, bag: Path, model_path: Path) -> Path:
 
 def run(bag: Path, model: Path, *extra: str) -> int:
     return main([str(bag), "--image-topic", IMAGE, "--model", str(model), "--no-progress", *extra])
-
-
-def read_csv(path: Path) -> list[dict[str, str]]:
-    with path.open(newline="") as f:
-        return list(csv.DictReader(f))
-
-
-def read_bag(path: Path) -> dict[str, list[tuple[int, object, bytes]]]:
-    """topic -> [(recording time ns, message, raw bytes)] of a bag."""
-    out: dict[str, list] = {}
-    with AnyReader([path], default_typestore=jazzy_typestore()) as reader:
-        for conn, ns, raw in reader.messages():
-            out.setdefault(conn.topic, []).append((ns, reader.deserialize(raw, conn.msgtype), bytes(raw)))
-    return out
 
 
 def tree_digest(path: Path) -> str:
@@ -491,6 +388,64 @@ def test_compressed_frames_over_max_image_pixels_are_rejected_from_their_header(
     )
     metrics = json.loads((report / "metrics.json").read_text())
     assert metrics["rejected_by_reason"] == {"too_large": 12} and metrics["estimates_out"] == 0  # 12 frames
+
+
+def _write_bag_with_bad_inputs(source: Path, path: Path) -> Path:
+    """``source`` with images the node rejects (one per reason) and an undecodable depth image on /camera/depth."""
+    store = jazzy_typestore()
+    writer = Writer(path, version=9)
+    writer.set_custom_data(EXPOSURE_TIME_KEY, "0.01")
+    writer.open()
+    conns: dict[str, object] = {}
+    images: list[tuple[int, object]] = []
+    with AnyReader([source], default_typestore=store) as reader:
+        for conn, ns, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == IMAGE:
+                images.append((ns, msg))
+                continue
+            if conn.topic not in conns:
+                conns[conn.topic] = writer.add_connection(conn.topic, conn.msgtype, typestore=store)
+            writer.write(conns[conn.topic], ns, store.serialize_cdr(msg, conn.msgtype))
+    image_conn = writer.add_connection(IMAGE, "sensor_msgs/msg/Image", typestore=store)
+    depth_conn = writer.add_connection("/camera/depth", "sensor_msgs/msg/Image", typestore=store)
+    for k, (ns, msg) in enumerate(images):
+        if k == 5:
+            msg = dataclasses.replace(msg, encoding="rgb16")
+        elif k == 8:
+            msg = dataclasses.replace(msg, data=msg.data[:-10])
+        elif k == 11:
+            msg = dataclasses.replace(msg, header=images[10][1].header)
+        elif k == 14:
+            back = round((T0 + 13 / RATE - 0.005) * 1e9)
+            stamp = dataclasses.replace(msg.header.stamp, sec=back // 10**9, nanosec=back % 10**9)
+            msg = dataclasses.replace(msg, header=dataclasses.replace(msg.header, stamp=stamp))
+        elif k == 20:
+            writer.write(depth_conn, ns, store.serialize_cdr(msg, "sensor_msgs/msg/Image"))  # rgb8: no depth
+        writer.write(image_conn, ns, store.serialize_cdr(msg, "sensor_msgs/msg/Image"))
+    writer.close()
+    return path
+
+
+def test_rejections_are_counted_as_the_node_counts_them(work: Path, bag: Path, model_path: Path) -> None:
+    bad = _write_bag_with_bad_inputs(bag, work / "bad_inputs")
+    rep = work / "bad_inputs_report"
+    assert run(bad, model_path, "--depth-topic", "/camera/depth", "--report", str(rep)) == 0
+    metrics = json.loads((rep / "metrics.json").read_text())
+    expected = {"bad_depth": 1, "data_size": 1, "stamp_backwards": 1, "stamp_repeated": 1, "unsupported_encoding": 1}
+    assert metrics["rejected_by_reason"] == expected and metrics["frames_rejected"] == 5
+    assert metrics["frames_in"] == FRAMES - 4
+    node = SyncRun()  # the node's own intake, fed the same messages
+    steps = {
+        "/camera/camera_info": node.intake.camera_info,
+        IMAGE: node.intake.image,
+        "/camera/depth": node.intake.depth,
+    }
+    with AnyReader([bad], default_typestore=jazzy_typestore()) as reader:
+        for conn, _, raw in reader.messages():
+            if conn.topic in steps:
+                node.send(steps[conn.topic], reader.deserialize(raw, conn.msgtype))
+    assert node.rejected == expected
 
 
 class _InterruptAfter:

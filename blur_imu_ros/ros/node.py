@@ -36,7 +36,7 @@ from std_msgs.msg import Header
 
 from ..debug_images import OutputTap, depth_image_fields, flow_to_rgb
 from ..decoding import encode_image
-from ..diagnostics import NodeMonitor, Throttle
+from ..diagnostics import LOG_THROTTLE_S, NodeMonitor, Throttle
 from ..inputs import InputError, failure_reason
 from ..intake import Intake
 from ..messages import build_messages, rclpy_types, stamp_parts
@@ -45,7 +45,6 @@ from ..parameters import NODE_NAME, PARAMETERS, READ_ONLY, SPECS, NodeSettings, 
 from ..pipeline import Estimate, FlowDepthModel, VisualImu
 from ..worker import InferenceWorker, Submission
 
-LOG_THROTTLE_S = 5.0
 SPIN_PERIOD_S = 0.1  # longest wait of the spin loop, so a stop signal is seen within this time
 RCLError = rclpy_implementation.RCLError
 UnknownROSArgsError = rclpy_implementation.UnknownROSArgsError
@@ -207,11 +206,9 @@ class BlurImuNode(Node):
     # ------------------------------------------------------------- logging
     def log_throttled(self, key: str, text: str, severity: str = "warn") -> None:
         """Log ``text`` at most once per LOG_THROTTLE_S for ``key``, saying how many were held back."""
-        held = self._throttle.allow(key)
-        if held is None:
+        text = self._throttle.message(key, text)
+        if text is None:
             return
-        if held:
-            text += f" [{held} more like this in the last {LOG_THROTTLE_S:.0f} s]"
         logger = self.get_logger()
         # one call site per severity: rclpy refuses a severity change at the same call site
         if severity == "error":
