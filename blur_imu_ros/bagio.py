@@ -4,7 +4,8 @@ ROS 2 bags (sqlite3 or mcap) out.
 Bags without embedded message definitions are read with the ROS 2 Jazzy typestore (pinned, never
 ``Stores.LATEST``, so a rosbags upgrade cannot change how old bags decode). Inputs are opened read-only
 (sqlite3 with ``immutable=1``, mcap and ROS 1 files with mode ``rb``). Errors are :class:`BagError` with a
-message that says what to do; read errors name the message at which they happened.
+message that says what to do; read errors name the message at which they happened. A bag that cannot be
+opened is read from the part of it that :mod:`.bag_salvage` recovers.
 """
 
 from __future__ import annotations
@@ -12,8 +13,6 @@ from __future__ import annotations
 import logging
 import math
 import shutil
-import sqlite3
-import struct
 from collections.abc import Iterator, Sequence
 from contextlib import suppress
 from dataclasses import dataclass
@@ -27,6 +26,8 @@ from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Connection
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
+
+from .bag_salvage import Salvage, salvage
 
 LOG = logging.getLogger("blur_imu_ros")
 
@@ -360,106 +361,6 @@ class OutputBag:
         self.close()
 
 
-@dataclass(frozen=True)
-class Salvage:
-    """The readable part of a damaged bag, copied to ``path`` (a bare .db3/.mcap file in a temporary folder)."""
-
-    path: Path
-    last_good_ns: int  # recording time of the last readable message (ns)
-    reason: str | None  # why the rest is unreadable; None when only the index or metadata was damaged
-
-
-def salvage(path: Path, folder: Path, error: str) -> Salvage:
-    """Copy the readable messages of a truncated or corrupt ROS 2 bag (one sqlite3 or mcap file) to ``folder``.
-
-    The input is only read. Raises BagError when nothing can be salvaged (ROS 1 bags, several storage files).
-    """
-    if path.is_dir():
-        files = sorted(p for p in path.iterdir() if p.suffix in (".db3", ".mcap"))
-        if len(files) != 1:
-            raise BagError(f"{len(files)} storage files in {path}: cannot salvage")
-        path = files[0]
-    if path.suffix == ".db3":
-        return _salvage_sqlite(path, folder / path.name, error)
-    if path.suffix == ".mcap":
-        return _salvage_mcap(path, folder / path.name, error)
-    raise BagError(f"no salvage for a {bag_kind(path)}")
-
-
-def _salvage_sqlite(src: Path, dst: Path, error: str) -> Salvage:
-    """Rows of a damaged rosbag2 sqlite3 file in id order up to the first unreadable one."""
-    padded = dst.with_name("padded_" + dst.name)
-    shutil.copyfile(src, padded)
-    header = padded.read_bytes()[:100]
-    if len(header) < 100 or not header.startswith(b"SQLite format 3\0"):
-        raise BagError("no SQLite header")
-    page_size = int.from_bytes(header[16:18], "big")
-    page_size = 65536 if page_size == 1 else page_size
-    pages = int.from_bytes(header[28:32], "big")
-    if padded.stat().st_size < page_size * pages:  # truncated: restore the size so pages before the cut read
-        with padded.open("r+b") as f:
-            f.truncate(page_size * pages)
-    source = sqlite3.connect(f"file:{padded}?mode=ro", uri=True)
-    target = sqlite3.connect(dst)
-    try:
-        tables = source.execute("SELECT name, sql FROM sqlite_master WHERE type = 'table'").fetchall()
-        for name, sql in tables:
-            target.execute(sql)
-            if name != "messages":
-                rows = source.execute(f'SELECT * FROM "{name}"').fetchall()
-                if rows:
-                    marks = ", ".join("?" * len(rows[0]))
-                    target.executemany(f'INSERT INTO "{name}" VALUES ({marks})', rows)
-        count, last_ns, reason = 0, 0, None
-        try:
-            for row in source.execute("SELECT id, topic_id, timestamp, data FROM messages ORDER BY id"):
-                target.execute("INSERT INTO messages (id, topic_id, timestamp, data) VALUES (?, ?, ?, ?)", row)
-                count, last_ns = count + 1, max(last_ns, int(row[2]))
-        except sqlite3.DatabaseError as exc:
-            reason = f"sqlite3: {exc} after {count} readable messages"
-        for (sql,) in source.execute("SELECT sql FROM sqlite_master WHERE type = 'index' AND sql IS NOT NULL"):
-            target.execute(sql)
-        target.commit()
-    except sqlite3.DatabaseError as exc:
-        raise BagError(f"sqlite3: {exc}") from exc
-    finally:
-        source.close()
-        target.close()
-        padded.unlink()
-    return Salvage(dst, last_ns, reason)
-
-
-_MCAP_MAGIC = b"\x89MCAP0\r\n"
-_MCAP_DATA_END, _MCAP_FOOTER, _MCAP_MESSAGE, _MCAP_CHUNK = 0x0F, 0x02, 0x05, 0x06
-
-
-def _salvage_mcap(src: Path, dst: Path, error: str) -> Salvage:
-    """The complete records of a damaged mcap file followed by a fresh DataEnd and Footer (no summary)."""
-    data = src.read_bytes()
-    if not data.startswith(_MCAP_MAGIC):
-        raise BagError("no mcap magic at the start")
-    pos, end, last_ns, records, complete = len(_MCAP_MAGIC), len(data), 0, 0, False
-    while pos + 9 <= end:
-        op, length = data[pos], int.from_bytes(data[pos + 1 : pos + 9], "little")
-        if op == _MCAP_DATA_END:
-            complete = True
-            break
-        if pos + 9 + length > end:
-            break
-        body = data[pos + 9 : pos + 9 + length]
-        if op == _MCAP_MESSAGE and length >= 22:
-            last_ns = max(last_ns, int.from_bytes(body[6:14], "little"))
-        elif op == _MCAP_CHUNK and length >= 28:
-            last_ns = max(last_ns, int(struct.unpack_from("<QQ", body)[1]))
-        pos += 9 + length
-        records += 1
-    footer = bytes([_MCAP_DATA_END]) + (4).to_bytes(8, "little") + b"\0" * 4
-    footer += bytes([_MCAP_FOOTER]) + (20).to_bytes(8, "little") + b"\0" * 20 + _MCAP_MAGIC
-    dst.write_bytes(data[:pos] + footer)
-    reason = None if complete else f"{error} (the data ends after {records} complete mcap records)"
-    return Salvage(dst, last_ns, reason)
-
-
 def check_output_path(path: Path, inputs: Sequence[Path], *, overwrite: bool, what: str, is_bag: bool) -> None:
     """Refuse an output that would overwrite an input, or an existing one without ``overwrite``.
 
@@ -542,10 +443,8 @@ __all__ = [
     "BagReadError",
     "InputBag",
     "OutputBag",
-    "Salvage",
     "TopicError",
     "check_output_path",
     "jazzy_typestore",
-    "salvage",
     "stamp_seconds",
 ]

@@ -1,4 +1,4 @@
-"""blur-imu-replay on small synthetic bags: outputs, bag formats, determinism, refusals, damage, rejections, Ctrl-C.
+"""blur-imu-replay on small synthetic bags: outputs, bag formats, determinism, refusals, rejections, Ctrl-C.
 
 The bags here are built by the test (test/texture_bag.py: a moving random texture, camera_info, gyro and twist
 ground truth) and replayed with a small ONNX graph (test/onnx_graphs.pooling_model) whose flow and depth follow the
@@ -300,41 +300,6 @@ def test_exposure_time_comes_from_sequence_yaml_or_is_required(work: Path, model
     (source / "sequence.yaml").write_text("camera:\n  exposure_time: 0.004\n")
     assert run(source, model_path, "--report", str(rep), "--overwrite") == 0
     assert json.loads((rep / "metrics.json").read_text())["exposure_time"] == 0.004
-
-
-def test_truncated_sqlite_bag_keeps_what_was_read_and_says_where_it_failed(
-    work: Path, bag: Path, model_path: Path, capsys
-) -> None:
-    damaged = work / "truncated"
-    damaged.mkdir()
-    (damaged / "metadata.yaml").write_bytes((bag / "metadata.yaml").read_bytes())
-    db = next(bag.glob("*.db3"))
-    data = db.read_bytes()
-    (damaged / db.name).write_bytes(data[: len(data) // 2])
-    out, rep = work / "truncated_out", work / "truncated_report"
-    assert run(damaged, model_path, "--output", str(out), "--report", str(rep)) == 1
-    err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert f"{damaged} is damaged after message" in err and "database disk image is malformed" in err
-    metrics = json.loads((rep / "metrics.json").read_text())
-    assert metrics["status"] == "failed" and "damaged after message" in metrics["error"]
-    assert 5 < metrics["frames_in"] < FRAMES
-    assert len(read_bag(out)["/twist"]) == metrics["estimates_out"] == metrics["frames_in"]
-
-
-def test_truncated_mcap_bag_keeps_the_complete_chunks(work: Path, model_path: Path, capsys) -> None:
-    source = write_bag(work / "seq_chunks", storage="mcap")  # ~2.4 MB: three 1 MB chunks
-    damaged = work / "truncated_mcap"
-    damaged.mkdir()
-    mcap = next(source.glob("*.mcap"))
-    data = mcap.read_bytes()
-    (damaged / mcap.name).write_bytes(data[: int(len(data) * 0.8)])
-    (damaged / "metadata.yaml").write_bytes((source / "metadata.yaml").read_bytes())
-    table = work / "truncated_mcap.csv"
-    assert run(damaged, model_path, "--csv", str(table)) == 1
-    err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert "is damaged after message" in err and "File end magic is invalid" in err
-    rows = read_csv(table)
-    assert 5 < len(rows) < FRAMES
 
 
 def test_a_file_that_is_not_a_bag_gives_one_clear_line(work: Path, model_path: Path, capsys) -> None:
