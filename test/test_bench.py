@@ -9,9 +9,10 @@ import pytest
 from node_harness import INTRINSICS, KnownMotionModel, texture
 
 from blur_imu_ros.bench.accuracy import SweepPoint, crossover, score, sweep_table
-from blur_imu_ros.bench.cli import build_parser, settings_from
+from blur_imu_ros.bench.cli import build_parser
 from blur_imu_ros.bench.methods import MethodRun, oracle_run, vo_run
 from blur_imu_ros.bench.recordings import BagImage, Recording, load_bag, rendered_recording
+from blur_imu_ros.bench.settings import settings_from
 from blur_imu_ros.bench.stages import BENCH_LENS, STAGES, stage_costs
 from blur_imu_ros.evaluation import GroundTruth, Series
 from blur_imu_ros.synth.sequence import Frame, Sequence

@@ -1,0 +1,71 @@
+"""The estimator and node targets, checked against a benchmark run's figures."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .document import Report
+
+
+def _row(rows: list[dict], prefix: str) -> dict | None:
+    return next((r for r in rows if r["method"].startswith(prefix) and r.get("angular") and r.get("accuracy", True)),
+                None)  # fmt: skip
+
+
+def _axes(values: list[float]) -> str:
+    return " / ".join(f"{v:.3f}" for v in values)
+
+
+def targets_section(report: Report) -> None:
+    """The estimator targets, checked against this run's figures (only where the run measured them).
+
+    Per source: the fused estimator's ω RMSE per axis <= 0.10 x zero velocity where the camera rotates
+    (zero-velocity ω RMSE norm >= 0.1 rad/s) and <= 1.1 x classical VO; v RMSE <= 0.5 x zero velocity where
+    it translates (zero-velocity v RMSE norm >= 0.1 m/s), with the network's depth.
+    """
+    lines = []
+    data = report.data
+    for name, rows in data.get("accuracy", {}).items():
+        if not isinstance(rows, list):
+            continue
+        fused = _row(rows, "this project's model, estimator fused")
+        vo, zero = _row(rows, "classical VO"), _row(rows, "zero velocity")
+        if fused is None or zero is None:
+            continue
+        parts = []
+        if zero["angular"]["rmse_norm"] >= 0.1:
+            ratio = np.array(fused["angular"]["rmse"]) / np.array(zero["angular"]["rmse"])
+            parts.append(f"ω/zero {_axes(ratio)} (<= 0.10: **{'yes' if (ratio <= 0.10).all() else 'no'}**)")
+            if vo is not None:
+                to_vo = np.array(fused["angular"]["rmse"]) / np.array(vo["angular"]["rmse"])
+                parts.append(f"ω/VO {_axes(to_vo)} (<= 1.1: **{'yes' if (to_vo <= 1.1).all() else 'no'}**)")
+        if fused.get("linear") and zero.get("linear") and zero["linear"]["rmse_norm"] >= 0.1:
+            ratio = np.array(fused["linear"]["rmse"]) / np.array(zero["linear"]["rmse"])
+            parts.append(f"v/zero {_axes(ratio)} (<= 0.5: **{'yes' if (ratio <= 0.5).all() else 'no'}**)")
+        if parts:
+            lines.append(f"- {name}, estimator fused: " + "; ".join(parts))
+    dds = data.get("dds")
+    if dds:
+        best = max(
+            (r for r in dds["rates"] if r["output_hz"] == r["output_hz"]), key=lambda r: r["output_hz"], default=None
+        )
+        if best is not None:
+            growing = best["last_quarter_p50_ms"] > 1.5 * best["first_quarter_p50_ms"]
+            lines.append(
+                f"- DDS: best sustained output {best['output_hz']:.1f} Hz (input {best['rate']:g} Hz), "
+                f">= 60 Hz: **{'yes' if best['output_hz'] >= 60 else 'no'}**; latency p50 first -> last "
+                f"quarter {best['first_quarter_p50_ms']:.0f} -> {best['last_quarter_p50_ms']:.0f} ms "
+                f"(growing backlog: **{'yes' if growing else 'no'}**)"
+            )
+        m = dds["memory"]
+        if m["rss_100_mib"] == m["rss_100_mib"]:
+            growth = m["rss_end_mib"] / m["rss_100_mib"] - 1
+            lines.append(
+                f"- memory: RSS after {m['sent']} frames {m['rss_end_mib']:.1f} MiB vs {m['rss_100_mib']:.1f} "
+                f"MiB after 100 ({growth:+.1%}): within 5 %: **{'yes' if abs(growth) <= 0.05 else 'no'}**"
+            )
+    if lines:
+        report.add("## Targets", "\n".join(lines))
+
+
+__all__ = ["targets_section"]
