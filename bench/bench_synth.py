@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from blur_imu_ros.synth.oracle import oracle, rerender
-from blur_imu_ros.synth.render import SynthConfig, render_training_sample
+from blur_imu_ros.synth.render import SynthConfig, render_training_sample, use_one_opencv_thread
 from blur_imu_ros.synth.shards import sample_seed, write_dataset
 from blur_imu_ros.synth.textures import texture_atlas
 
@@ -64,6 +64,7 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=48, help="samples per throughput run (default 48)")
     parser.add_argument("--skip-oracle", action="store_true")
     args = parser.parse_args()
+    use_one_opencv_thread()  # as blur-imu-synth renders: one OpenCV thread per worker process
     texture_atlas()  # built once before forking workers (~1-2 s, not counted)
     print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     cpu, sub = cpu_per_sample(args.samples // 2, seed=1)

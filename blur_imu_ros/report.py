@@ -22,7 +22,8 @@ CDF_FILE = "error_cdf.png"
 SUMMARY_FILE = "summary.md"
 
 
-def _pyplot() -> Any:
+def agg_pyplot() -> Any:
+    """matplotlib.pyplot on the Agg backend (no display), imported and set up when a figure is drawn."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -63,7 +64,7 @@ def plot_timeseries(
     title: str = "",
 ) -> None:
     """Six panels (omega x y z over v x y z) of estimates and ground truth against time since the first estimate."""
-    plt = _pyplot()
+    plt = agg_pyplot()
     t0 = float(stamps[0]) if len(stamps) else 0.0
     fig, axes = plt.subplots(2, 3, figsize=(15, 6.5), sharex=True)
     rows = (
@@ -143,7 +144,7 @@ def _cdf(ax: Any, comp: Comparison | None, unit: str, what: str) -> None:
 
 def plot_error_cdf(path: Path, evaluation: Evaluation | None, title: str = "") -> None:
     """Cumulative distribution of the translational (left) and rotational (right) error norms."""
-    plt = _pyplot()
+    plt = agg_pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     _cdf(axes[0], evaluation.linear if evaluation else None, "m/s", "translational")
     _cdf(axes[1], evaluation.angular if evaluation else None, "rad/s", "rotational")
@@ -229,4 +230,12 @@ def write_report(
     return [*written, folder / SUMMARY_FILE, folder / METRICS_FILE]
 
 
-__all__ = ["error_table", "plot_error_cdf", "plot_timeseries", "summary_markdown", "write_metrics", "write_report"]
+__all__ = [
+    "agg_pyplot",
+    "error_table",
+    "plot_error_cdf",
+    "plot_timeseries",
+    "summary_markdown",
+    "write_metrics",
+    "write_report",
+]

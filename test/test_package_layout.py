@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import ast
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "blur_imu_ros"
@@ -35,3 +38,18 @@ def test_the_core_modules_load_without_ros_packages() -> None:
     core = [p for p in sorted(PACKAGE.rglob("*.py")) if "ros" not in p.relative_to(PACKAGE).parts[:-1]]
     with_ros = [str(p.relative_to(PACKAGE)) for p in core if _needs_ros(_module_level_imports(p))]
     assert not with_ros, f"core modules that import ROS packages at load time: {with_ros}"
+
+
+def test_importing_the_renderer_the_benchmark_and_the_training_curve_changes_no_process_setting() -> None:
+    """OpenCV's threads and matplotlib's backend are set where a process starts (blur-imu-synth, its workers,
+    a plot being drawn), never on import: the benchmark's stage timings must run OpenCV as the node does."""
+    check = (
+        "import cv2, matplotlib; threads, backend = cv2.getNumThreads(), matplotlib.get_backend(); "
+        "import blur_imu_ros.synth.render, blur_imu_ros.synth.shards, blur_imu_ros.bench.recordings, "
+        "blur_imu_ros.bench.stages, blur_imu_ros.training.curve, blur_imu_ros.replay; "
+        "assert (cv2.getNumThreads(), matplotlib.get_backend()) == (threads, backend), "
+        "(threads, cv2.getNumThreads(), backend, matplotlib.get_backend())"
+    )
+    env = {**os.environ, "MPLBACKEND": "svg"}  # a backend other than the Agg that the plots select
+    done = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == 0, done.stderr

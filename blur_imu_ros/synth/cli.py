@@ -26,7 +26,7 @@ from blur_imu_ros.undistort import Distortion, parse_distortion
 
 from .bags import ENCODINGS, write_bag
 from .photo_bank import SPLITS, find_photos, manifest
-from .render import SynthConfig
+from .render import SynthConfig, use_one_opencv_thread
 from .sequence import PRESETS, render_sequence
 from .shards import CODECS, write_dataset
 from .textures import TextureConfig
@@ -276,6 +276,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     args.argv = argv
+    use_one_opencv_thread()
     try:
         return args.func(args)
     except (ValueError, FileExistsError, FileNotFoundError) as exc:

@@ -325,4 +325,7 @@ def sample_from_exposure(
     )
 
 
-cv2.setNumThreads(1)  # workers run one process per core; OpenCV threads would oversubscribe
+def use_one_opencv_thread() -> None:
+    """Set up a rendering process (blur-imu-synth, a shard worker): OpenCV on one thread, since the workers
+    take one core each and OpenCV's own threads would oversubscribe them. Call it where the process starts."""
+    cv2.setNumThreads(1)

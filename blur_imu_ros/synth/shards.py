@@ -30,7 +30,7 @@ import yaml
 from blur_imu_ros.intrinsics import Intrinsics
 
 from .groundtruth import flow_and_validity
-from .render import Sample, SynthConfig, render_training_sample
+from .render import Sample, SynthConfig, render_training_sample, use_one_opencv_thread
 from .rotations import exp_so3
 from .textures import texture_atlas
 
@@ -178,7 +178,7 @@ def write_dataset(
                     progress(*r)
         else:
             ctx = multiprocessing.get_context("fork")
-            with ctx.Pool(workers) as pool:
+            with ctx.Pool(workers, initializer=use_one_opencv_thread) as pool:
                 for r in pool.imap_unordered(render_shard, tasks):
                     if progress:
                         progress(*r)

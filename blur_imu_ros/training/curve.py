@@ -13,10 +13,7 @@ import math
 import sys
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
+from ..report import agg_pyplot
 
 TRAIN_SERIES = (("orientation", "orientation CE"), ("length", "length CE"), ("depth", "log-depth L1"))
 UNIFORM_ORIENTATION_CE = math.log(16)  # a uniform guess over 16 orientation bins
@@ -48,6 +45,7 @@ def step_offsets(steps: list[list[float]]) -> list[float]:
 
 def plot_runs(runs: list[Path], output: Path, title: str = "") -> None:
     """Losses (left) and validation flow EPE against the zero prediction (right) over all runs' steps."""
+    plt = agg_pyplot()
     fig, (ax_loss, ax_val) = plt.subplots(1, 2, figsize=(11, 4))
     logs = [read_log(run / "train_log.csv") for run in runs]
     offsets = step_offsets([log["step"] for log in logs])
