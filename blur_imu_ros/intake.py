@@ -37,7 +37,7 @@ COMPRESSION_RATIO_LIMIT = 3  # bytes per pixel: no jpeg/png of max_image_pixels 
 class Intake:
     """Decode, check and prepare each image; hold the first image until the first camera_info comes.
 
-    ``settings`` is replaced whole by the node on a parameter change.
+    ``settings`` is replaced whole on a parameter change (:meth:`check_settings` validates new values).
     """
 
     def __init__(
@@ -57,14 +57,13 @@ class Intake:
         self.frames_with_depth = 0
         self._told: set[str] = set()
 
-    def reconfigure(self, values: Mapping[str, Any]) -> NodeSettings:
-        """Validate a complete set of parameter values, for this model too, and make it current.
+    def check_settings(self, values: Mapping[str, Any]) -> NodeSettings:
+        """The settings of a complete set of parameter values, validated for this model too; nothing changes.
 
-        ValueError names the parameter; nothing changes then.
+        ValueError names the parameter. The caller makes them current by assigning :attr:`settings`.
         """
         settings = settings_from(values)
         self.vimu.check_config(settings.config)
-        self.settings = settings
         return settings
 
     def image(self, msg: Any) -> Submission | None:

@@ -80,10 +80,11 @@ class SyncRun:
         """A run-time parameter change as the node's callback makes it; the reason when it is refused."""
         values = {**self.values, **changes}
         try:
-            settings = self.intake.reconfigure(values)
+            settings = self.intake.check_settings(values)
         except ValueError as exc:
             return str(exc)
         self.values = values
+        self.intake.settings = settings
         old, new = self.vimu.config, settings.config
         if (new.disambiguation, new.estimator) != (old.disambiguation, old.estimator):  # as worker.apply_config
             self.estimates += self.vimu.finish()

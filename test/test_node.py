@@ -451,6 +451,17 @@ def test_parameter_change_takes_effect_on_the_next_frame_and_bad_values_are_reje
     np.testing.assert_allclose(cov, rot @ before @ rot.T, rtol=1e-6, atol=1e-12)
 
 
+def test_the_on_set_callback_only_validates_and_the_post_set_callback_applies(rig) -> None:
+    r = rig(disambiguation="previous_only")
+    before = r.node.settings
+    change = [Parameter("exposure_time", value=2 * TAU), Parameter("publish_debug", value=True)]
+    assert r.node._on_set_parameters(change).successful
+    assert r.node.settings is before and r.node.intake.settings is before and r.node._flow_pub is None
+    r.node._on_parameters_set(change)
+    assert r.node.settings is r.node.intake.settings and r.node.settings.config.exposure_time == 2 * TAU
+    assert r.node.vimu.config.exposure_time == 2 * TAU and r.node._flow_pub is not None
+
+
 # ------------------------------------------------------------ debug images
 def test_debug_images_show_the_network_flow_and_depth(rig) -> None:
     r = rig(publish_debug=True, disambiguation="previous_only")

@@ -1,9 +1,11 @@
 """The rclpy node ``blur_imu_node``: camera images in, REP 145 IMU / twist estimates out (docs/design.md "Node").
 
-Threads: the executor thread runs the subscriptions (decode, checks and :meth:`VisualImu.prepare`, all
-cheap), the parameter callback and the diagnostics timer; one worker thread (:mod:`.worker`) runs the
-network on the newest frame and publishes. Start it with ``ros2 run blur_imu_ros node`` or
-``blur-imu-node`` (``--ros-args --params-file config/params.yaml``).
+Threads: the executor thread runs the subscriptions (the intake, :mod:`blur_imu_ros.intake`: decode,
+checks and :meth:`VisualImu.prepare`, all cheap), the parameter callbacks (the on-set callback validates a
+change, the post-set callback applies it) and the diagnostics timer; ``inference_workers`` threads
+(:mod:`blur_imu_ros.worker`) run the network on the newest frames, and one of them at a time moves the
+inferred frames into the ring buffer and publishes the estimates. Start it with ``ros2 run blur_imu_ros
+node`` or ``blur-imu-node`` (``--ros-args --params-file config/params.yaml``).
 """
 
 from __future__ import annotations
@@ -154,6 +156,7 @@ class BlurImuNode(Node):
         core_log.setLevel(logging.INFO)
         core_log.propagate = False
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._on_parameters_set)
         self.worker = InferenceWorker(self.vimu, self, workers=s.inference_workers)
         self.worker.start()
         self.create_timer(s.diagnostic_period, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -281,26 +284,39 @@ class BlurImuNode(Node):
         self.log_throttled("stream_end", f"{reason}: published the last estimate of the stream", "info")
 
     # ---------------------------------------------------------- parameters
+    @staticmethod
+    def _changes(params: Sequence[Parameter]) -> dict[str, Any]:
+        """The values of this node's parameters among ``params``, as plain Python."""
+        return {p.name: _plain(p.value) for p in params if p.name in SPECS}
+
     def _on_set_parameters(self, params: Sequence[Parameter]) -> SetParametersResult:
-        changes = {p.name: _plain(p.value) for p in params if p.name in SPECS}
+        """Accept or refuse a change as a whole; validation only (:meth:`_on_parameters_set` applies it)."""
+        changes = self._changes(params)
         if not changes:
             return SetParametersResult(successful=True)
         fixed = sorted(set(changes) & READ_ONLY)
         if fixed:
             return SetParametersResult(successful=False, reason=f"{', '.join(fixed)} can only be set at start-up")
-        values = {**self._values, **changes}
         try:
-            settings = self.intake.reconfigure(values)
+            self.intake.check_settings({**self._values, **changes})
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _on_parameters_set(self, params: Sequence[Parameter]) -> None:
+        """An accepted change takes effect: the intake's settings, the estimator's config, the debug publishers."""
+        changes = self._changes(params)
+        if not changes:
+            return
+        values = {**self._values, **changes}
+        settings = self.intake.check_settings(values)  # accepted by _on_set_parameters: it cannot raise
         self._values = values
-        self.settings = settings
+        self.settings = self.intake.settings = settings
         if settings.config != self.vimu.config:
             self.worker.apply_config(settings.config)
         if settings.publish_debug:
             self._create_debug_publishers()
         self.get_logger().info("parameters set: " + ", ".join(f"{k}={v}" for k, v in changes.items()))
-        return SetParametersResult(successful=True)
 
     # --------------------------------------------------------- diagnostics
     def _publish_diagnostics(self) -> None:
