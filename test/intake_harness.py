@@ -15,11 +15,11 @@ import numpy as np
 from node_harness import INTRINSICS, TAU, KnownMotionModel
 
 from blur_imu_ros.decoding import encode_image
+from blur_imu_ros.inputs import REASONS, InputError, failure_reason
+from blur_imu_ros.intake import Intake
+from blur_imu_ros.parameters import defaults, settings_from
 from blur_imu_ros.pipeline import Estimate, VisualImu
-from blur_imu_ros.ros.inputs import REASONS, InputError, failure_reason
-from blur_imu_ros.ros.intake import Intake
-from blur_imu_ros.ros.parameters import defaults, settings_from
-from blur_imu_ros.ros.worker import Submission
+from blur_imu_ros.worker import Submission
 
 
 def header(stamp_ns: int, frame_id: str = "cam") -> types.SimpleNamespace:
@@ -80,10 +80,11 @@ class SyncRun:
         """A run-time parameter change as the node's callback makes it; the reason when it is refused."""
         values = {**self.values, **changes}
         try:
-            settings = self.intake.reconfigure(values)
+            settings = self.intake.check_settings(values)
         except ValueError as exc:
             return str(exc)
         self.values = values
+        self.intake.settings = settings
         old, new = self.vimu.config, settings.config
         if (new.disambiguation, new.estimator) != (old.disambiguation, old.estimator):  # as worker.apply_config
             self.estimates += self.vimu.finish()
