@@ -168,3 +168,34 @@ def test_interpolating_between_key_subframes_matches_ray_casting_every_subframe(
         assert diff.mean() < 0.75, f"seed {seed}: {diff.mean():.3f} gray levels"
         assert np.percentile(diff, 99) <= 6, f"seed {seed}: {np.percentile(diff, 99)} gray levels"
         assert np.array_equal(exact.first, fast.first) and np.array_equal(exact.last, fast.last)
+
+
+def test_worker_processes_start_after_the_caller_has_run_opencv_on_several_threads(tmp_path):
+    """A caller whose OpenCV threads are at work (the node, a benchmark, earlier tests) can render with worker
+    processes: they are not forked from it (a child forked there deadlocks in OpenCV)."""
+    import subprocess
+    import sys
+
+    script = (
+        "import cv2, numpy as np, sys\n"
+        "from blur_imu_ros.synth.render import SynthConfig\n"
+        "from blur_imu_ros.synth.shards import write_dataset\n"
+        "import threading\n"
+        "cv2.setNumThreads(2)\n"
+        "image = np.zeros((1000, 1000), np.float32)\n"
+        "stop = threading.Event()\n"
+        "def busy():\n"
+        "    while not stop.is_set():\n"
+        "        cv2.resize(image, (1500, 1500))  # OpenCV's threads at work while the workers start\n"
+        "thread = threading.Thread(target=busy)\n"
+        "thread.start()\n"
+        "try:\n"
+        "    write_dataset(sys.argv[1], count=2, seed=3, config=SynthConfig(height=48, width=64), workers=2,\n"
+        "                  shard_size=1, codec='png')\n"
+        "finally:\n"
+        "    stop.set()\n"
+        "    thread.join()\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script, str(tmp_path / "d")], timeout=240, capture_output=True)
+    assert done.returncode == 0, done.stderr.decode()
+    assert len(list((tmp_path / "d").glob("shard_*.npz"))) == 2

@@ -1,6 +1,7 @@
 """blur-imu-validate: splits never share seeds, settings parse as PipelineConfig fields, the oracle is exact."""
 
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -8,7 +9,7 @@ import pytest
 from blur_imu_ros.bench.recordings import BENCH_FIRST_SEED
 from blur_imu_ros.model import default_model_path
 from blur_imu_ros.pipeline import PipelineConfig
-from blur_imu_ros.training.validate import SPLITS, main, pipeline_config, validation_sequences
+from blur_imu_ros.training.validate import SPLITS, flow_depth_errors, main, pipeline_config, validation_sequences
 
 
 def test_development_and_validation_splits_render_different_scenes() -> None:
@@ -68,6 +69,27 @@ def test_validate_writes_model_and_oracle_figures(tmp_path, capsys) -> None:
         assert low <= 1000 * exposure < high
         assert abs(group["angular_magnitude_ratio"] - 1.0) < 0.01
     assert result["long_blur_true_px"] > 4.0 and result["long_blur_predicted_px"] > 0
+    assert result["long_blur_length_ratio"] > 0 and 0 <= result["long_blur_orientation_deg"] <= 90
     out = capsys.readouterr().out
     assert "development split" in out and "covariance_scale that calibrates it" in out
     assert "| exposure (ms) | sequences |" in out
+
+
+def _long_blur_figures(flow: np.ndarray) -> tuple[float, float]:
+    """flow_depth_errors' per-cell length ratio and orientation error for one frame of uniform 6.3 px GT blur."""
+    flow_gt = np.stack([np.full((32, 32), 6.0), np.full((32, 32), 2.0)])
+    sample = SimpleNamespace(valid=np.ones((32, 32), bool), flow_fw=flow_gt, depth=np.full((32, 32), 2.0))
+    recorded = SimpleNamespace(metadata=SimpleNamespace(output_stride=4), outputs=[(flow, np.full((8, 8), 2.0))])
+    errors = flow_depth_errors(recorded, [SimpleNamespace(frames=[SimpleNamespace(sample=sample)])])
+    return errors.long_blur_length_ratio, errors.long_blur_orientation_deg
+
+
+def test_long_blur_length_ratio_and_orientation_error_ignore_each_cells_sign() -> None:
+    """GT flow halved, each cell's sign at random: ratio 0.5 and 0 deg; the GT turned by 30 deg: 1.0, 30 deg."""
+    signs = np.where(np.random.default_rng(2).random((8, 8)) < 0.5, -1.0, 1.0)
+    truth = np.array([6.0, 2.0])[:, None, None] * np.ones((2, 8, 8))
+    ratio, angle = _long_blur_figures(0.5 * signs * truth)
+    assert ratio == pytest.approx(0.5) and angle == pytest.approx(0.0, abs=1e-6)
+    c, s = np.cos(np.radians(30.0)), np.sin(np.radians(30.0))
+    ratio, angle = _long_blur_figures(np.stack([c * truth[0] - s * truth[1], s * truth[0] + c * truth[1]]))
+    assert ratio == pytest.approx(1.0) and angle == pytest.approx(30.0)

@@ -169,7 +169,7 @@ def write_dataset(
         path = out / f"shard_{k:05d}.npz"
         if not path.exists():
             tasks.append((path, seed, first, min(shard_size, count - first), cfg, codec))
-    texture_atlas(cfg.textures)  # built once, shared by fork
+    texture_atlas(cfg.textures)  # the photos' errors show here, before any worker starts
     if tasks:
         if workers == 1:
             results = map(render_shard, tasks)
@@ -177,7 +177,9 @@ def write_dataset(
                 if progress:
                     progress(*r)
         else:
-            ctx = multiprocessing.get_context("fork")
+            # forkserver, not fork: a child forked from a process whose OpenCV thread pool is running (any
+            # caller that used OpenCV before) deadlocks in OpenCV; each worker builds its own texture atlas
+            ctx = multiprocessing.get_context("forkserver")
             with ctx.Pool(workers, initializer=use_one_opencv_thread) as pool:
                 for r in pool.imap_unordered(render_shard, tasks):
                     if progress:

@@ -113,12 +113,14 @@ class FlowDepthErrors:
     depth_absrel: float
     long_blur_true_px: float | None  # median true blur length of the cells with more than LONG_BLUR_PX
     long_blur_predicted_px: float | None  # median predicted length on those cells (None: no such cell)
+    long_blur_length_ratio: float | None  # median over those cells of predicted / true length
+    long_blur_orientation_deg: float | None  # median orientation error there (deg, 0-90: blur has no sign)
 
 
 def flow_depth_errors(recorded: RecordingModel, sequences: list[Sequence]) -> FlowDepthErrors:
     """Network outputs against GT pooled to the output grid (sequences rendered at the model size)."""
     stride = recorded.metadata.output_stride
-    epe, zero, absrel, long_true, long_pred = [], [], [], [], []
+    epe, zero, absrel, long_true, long_pred, long_angle = [], [], [], [], [], []
     outputs = iter(recorded.outputs)
     for seq in sequences:
         for frame in seq.frames:
@@ -135,8 +137,14 @@ def flow_depth_errors(recorded: RecordingModel, sequences: list[Sequence]) -> Fl
             long = valid & (true_len > LONG_BLUR_PX)
             long_true.append(true_len[long])
             long_pred.append(np.linalg.norm(flow, axis=0)[long])
+            between = np.arctan2(flow[1], flow[0]) - np.arctan2(gt[1], gt[0])
+            long_angle.append(np.degrees(np.abs(np.arctan(np.tan(between))))[long])  # folded to 0-90 deg
     means = (float(np.mean(np.concatenate(x))) for x in (epe, zero, absrel))
-    medians = (float(np.median(np.concatenate(x))) if sum(map(len, x)) else None for x in (long_true, long_pred))
+    cells = np.concatenate(long_true)
+    if not len(cells):
+        return FlowDepthErrors(*means, None, None, None, None)
+    predicted, angle = np.concatenate(long_pred), np.concatenate(long_angle)
+    medians = (float(np.median(x)) for x in (cells, predicted, predicted / cells, angle))
     return FlowDepthErrors(*means, *medians)
 
 
@@ -255,6 +263,8 @@ def validate(
         "depth_absrel": fd.depth_absrel,
         "long_blur_true_px": fd.long_blur_true_px,
         "long_blur_predicted_px": fd.long_blur_predicted_px,
+        "long_blur_length_ratio": fd.long_blur_length_ratio,
+        "long_blur_orientation_deg": fd.long_blur_orientation_deg,
     }
     for name, ests in (("model", model_est), ("oracle", oracle_est)):
         v = velocity_errors(ests, sequences)
@@ -317,7 +327,8 @@ def markdown_table(result: dict) -> str:
         if result["long_blur_true_px"] is None
         else (
             f"median true length {result['long_blur_true_px']:.1f} px, "
-            f"predicted {result['long_blur_predicted_px']:.1f} px"
+            f"predicted {result['long_blur_predicted_px']:.1f} px; median predicted / true per cell "
+            f"{result['long_blur_length_ratio']:.2f}, orientation error {result['long_blur_orientation_deg']:.0f} deg"
         )
     )
     zero_w = _axes(result["model_velocity"]["angular"]["rmse_zero_velocity"])
