@@ -39,7 +39,7 @@ from .model import ModelMetadata, ModelRunner, default_model_path
 from .preprocess import crop_resize, crop_to_aspect, normalize
 from .registration import Registration, register
 from .rolling_shutter import network_row_offsets
-from .solver import MotionFit, check_sampling, flow_from_motion, solve_motion_field
+from .solver import MotionFit, check_sampling, check_usable, flow_from_motion, solve_motion_field
 from .undistort import Distortion, Undistorter, output_scale
 
 LOG = logging.getLogger("blur_imu_ros")
@@ -358,10 +358,17 @@ class VisualImu:
         stride = self.model.metadata.output_stride
         grid_intr = frame.intrinsics.scale(1.0 / stride, 1.0 / stride)
         measured = depth if frame.depth is None else self._grid_depth(frame.depth, depth.shape, stride)
-        frame.motion = FrameMotion(self.config.exposure_time, t1 - t0, flow / stride, measured, depth, grid_intr)
-        if self.config.estimator == "blur":
-            self.blur_fit(frame)
-        return frame.motion
+        frame.motion = motion = FrameMotion(self.config.exposure_time, t1 - t0, flow / stride, measured, depth,
+                                            grid_intr)  # fmt: skip
+        try:
+            if self.config.estimator == "blur":
+                self.blur_fit(frame)
+            else:  # the blur it may fall back to must be solvable: the same rejection as for the blur estimator
+                check_usable(motion.flow, motion.depth, self.config.border_crop, self.config.sample_stride)
+        except ValueError:
+            frame.motion = None  # a frame without motion: kept as a neighbour, never resolved
+            raise
+        return motion
 
     def blur_fit(self, frame: Frame) -> MotionFit:
         """The least-squares solve of the frame's blur flow (computed once, kept on frame.motion) and the
@@ -484,7 +491,10 @@ class VisualImu:
         if self.config.estimator != "blur":
             estimate = self._registered_estimate(frame, motion, previous, following)
         if estimate is None and self.config.estimator != "frames":
-            estimate = self._blur_estimate(frame, motion, previous, following)
+            try:
+                estimate = self._blur_estimate(frame, motion, previous, following)
+            except ValueError as err:  # the fallback's blur solve, run only now (estimate_motion checked its input)
+                LOG.warning("blur_imu_ros: frame %d: the blur solve failed: %s", frame.index, err)
         if estimate is None:
             self.stats.frames_without_motion += 1
             return []

@@ -201,6 +201,25 @@ def _grid_points(h: int, w: int, border_crop: float, sample_stride: int) -> int:
     return len(range(h)[rows]) * len(range(w)[cols])
 
 
+def _require_points(n: int, border_crop: float, sample_stride: int) -> None:
+    if n < MIN_POINTS:
+        raise TooFewPointsError(
+            f"only {n} usable flow/depth pixels after masking and border_crop={border_crop}, "
+            f"sample_stride={sample_stride} (need >= {MIN_POINTS}): check that depth is finite and > 0 "
+            "and flow finite, or lower border_crop / sample_stride"
+        )
+
+
+def check_usable(flow: np.ndarray, depth: np.ndarray, border_crop: float, sample_stride: int) -> None:
+    """TooFewPointsError when the flow (2,H,W) and depth (H,W) of a network output leave fewer than MIN_POINTS
+    usable pixels (finite flow, finite depth > 0) to :func:`solve_motion_field` with these settings."""
+    window = sample_window(depth.shape[0], depth.shape[1], border_crop, sample_stride)
+    f, z = flow[:, window[0], window[1]], depth[window]
+    with np.errstate(invalid="ignore"):
+        n = int(np.count_nonzero(np.isfinite(f[0]) & np.isfinite(f[1]) & np.isfinite(z) & (z > 0)))
+    _require_points(n, border_crop, sample_stride)
+
+
 def _samples(flow, depth, valid, weights, border_crop, sample_stride, intrinsics: Intrinsics):
     """Normalised coordinates x, y (N,), flow (2,N) px, depth (N,) m and weights (N,) of the usable pixels."""
     flow = np.asarray(flow)
@@ -231,12 +250,7 @@ def _samples(flow, depth, valid, weights, border_crop, sample_stride, intrinsics
         wts = weights[window]
         keep &= wts > 0
     n = int(np.count_nonzero(keep))
-    if n < MIN_POINTS:
-        raise TooFewPointsError(
-            f"only {n} usable flow/depth pixels after masking and border_crop={border_crop}, "
-            f"sample_stride={sample_stride} (need >= {MIN_POINTS}): check that depth is finite and > 0 "
-            "and flow finite, or lower border_crop / sample_stride"
-        )
+    _require_points(n, border_crop, sample_stride)
     k = intrinsics
     x = np.broadcast_to((cols - k.cx) / k.fx, keep.shape)
     y = np.broadcast_to(((rows - k.cy) / k.fy)[:, None], keep.shape)
@@ -557,6 +571,7 @@ __all__ = [
     "MotionFit",
     "TooFewPointsError",
     "check_sampling",
+    "check_usable",
     "flow_from_motion",
     "motion_field_matrix",
     "sample_window",

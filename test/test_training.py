@@ -230,3 +230,19 @@ def test_warm_start_from_an_exported_model_keeps_its_outputs_and_counts_its_step
     follow.save()
     assert export_main_cli(["--checkpoint", str(follow.checkpoint_path), "--output", str(root / "next.onnx")]) == 0
     assert ModelRunner(root / "next.onnx", num_threads=1).metadata.provenance["training_steps"] == "82"
+
+
+def test_keep_best_writes_the_weights_of_the_best_validation_figure(trained) -> None:
+    trainer, _, _, root = trained
+    cfg = dataclasses.replace(trainer.cfg, out_dir=str(root / "best"), init_from=str(trainer.checkpoint_path), steps=4,
+                              val_every=1, keep_best="val_epe", val_samples=4)  # fmt: skip
+    best_run = Trainer(cfg)
+    best_run.run()
+    rows = (root / "best" / "val_log.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    figures = [float(r.split(",")[header.index("val_epe")]) for r in rows[1:]]
+    state = torch.load(root / "best" / "best.pt", map_location="cpu", weights_only=False)
+    assert len(figures) == 4 and state["step"] == 1 + int(np.argmin(figures))
+    assert state["best"] == pytest.approx(min(figures))
+    with pytest.raises(ValueError, match="not a validation figure"):
+        Trainer(dataclasses.replace(cfg, keep_best="loss"))

@@ -30,6 +30,8 @@ from .losses import blur_losses, pool_to_grid, sign_invariant_epe
 from .network import BlurNet, NetConfig
 from .torch_solver import solve_motion
 
+VALIDATION_FIGURES = ("val_epe", "val_absrel", "val_rot_ratio_gt_sign")  # Trainer.validate's, lower is better
+
 
 @dataclass
 class TrainConfig:
@@ -58,6 +60,10 @@ class TrainConfig:
     weight_pose: float = 0.05
     log_every: int = 50
     val_every: int = 1000
+    val_samples: int = 48  # full frames of val_dir per validation
+    # A validation figure (a val_log.csv column, lower is better, e.g. val_rot_ratio_gt_sign) whose best
+    # value's weights are kept in best.pt beside last.pt; "" keeps none.
+    keep_best: str = ""
     checkpoint_minutes: float = 3.0
     refresh_every: int = 500
     max_pool: int = 8000
@@ -155,6 +161,8 @@ class Trainer:
     """Holds the network, optimiser and data; one call of :meth:`run` trains to ``steps``."""
 
     def __init__(self, cfg: TrainConfig) -> None:
+        if cfg.keep_best not in ("", *VALIDATION_FIGURES):
+            raise ValueError(f"keep_best {cfg.keep_best!r} is not a validation figure; use one of {VALIDATION_FIGURES}")
         self.cfg = cfg
         torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
@@ -166,6 +174,7 @@ class Trainer:
         self.rng = np.random.default_rng(cfg.seed)
         self.started = time.time()
         self.elapsed_before = 0.0
+        self.best = math.inf  # the keep_best figure of best.pt
         self._stop = False
         self.resume()
         self.pool = SamplePool(cfg.train_dir, cfg.max_pool, cfg.blur_sampling)
@@ -190,10 +199,13 @@ class Trainer:
         self.opt.load_state_dict(state["optimizer"])
         self.step = int(state["step"])
         self.elapsed_before = float(state.get("train_seconds", 0.0))
+        self.best = float(state.get("best", math.inf))
         self.rng = np.random.default_rng([self.cfg.seed, self.step])
         print(f"resumed from {self.checkpoint_path} at step {self.step}", flush=True)
 
-    def save(self) -> None:
+    def save(self, path: Path | None = None) -> None:
+        """Write the run's state to ``path`` (default last.pt) through a temporary file."""
+        path = path or self.checkpoint_path
         state = {
             "model": self.net.state_dict(),
             "optimizer": self.opt.state_dict(),
@@ -201,10 +213,11 @@ class Trainer:
             "net_config": self.cfg.net.to_dict(),
             "train_config": dataclasses.asdict(self.cfg),
             "train_seconds": self.train_seconds,
+            "best": self.best,
         }
-        tmp = self.checkpoint_path.with_suffix(".tmp")
+        tmp = path.with_suffix(".tmp")
         torch.save(state, tmp)
-        os.replace(tmp, self.checkpoint_path)
+        os.replace(tmp, path)
 
     @property
     def train_seconds(self) -> float:
@@ -263,7 +276,7 @@ class Trainer:
         assert self.val is not None
         self.net.eval()
         rng = np.random.default_rng(12345)
-        batch = self.val.batch(rng, min(len(self.val), 48), None, augment=False)
+        batch = self.val.batch(rng, min(len(self.val), self.cfg.val_samples), None, augment=False)
         flows, depths = [], []
         for i in range(0, len(batch.image), 8):
             f, d = self.net(batch.image[i : i + 8])
@@ -318,6 +331,9 @@ class Trainer:
                 }
                 self._log("val_log.csv", row)
                 print("VAL", row, flush=True)
+                if cfg.keep_best and row[cfg.keep_best] < self.best:
+                    self.best = row[cfg.keep_best]
+                    self.save(self.out / "best.pt")
             if self.step % cfg.refresh_every == 0:
                 self.pool.refresh()
             if time.time() - last_save > 60 * cfg.checkpoint_minutes:
