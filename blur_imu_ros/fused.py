@@ -67,6 +67,8 @@ class FusedConfig:
     blur_length_weight / blur_orientation_weight: factors on the information of the blur's length (along
         each pixel's blur) and orientation (across it) families; a network's errors are correlated over the
         frame, so its N pixels carry less than N independent measurements would. 0 leaves a family out.
+        The pipeline samples every fourth pixel of the grid in each direction; 0.04 per pixel there is the
+        information of 0.01 per pixel at every other pixel, where the weights were measured.
     covariance_scale: factor on the fit's covariance: the tracks' errors are not independent (a smeared
         corner errs along the blur on both sides of the window). Calibrated with blur-imu-validate on the
         development split (12 x 20 frames, shipped network): with 17.8 the RMS of error / reported stddev is
@@ -84,8 +86,8 @@ class FusedConfig:
     twist_model: str = "linear"
     linear_acceleration_prior: float = 5.0
     angular_acceleration_prior: float = 20.0
-    blur_length_weight: float = 0.01
-    blur_orientation_weight: float = 0.01
+    blur_length_weight: float = 0.04
+    blur_orientation_weight: float = 0.04
     covariance_scale: float = 17.8
 
     def validate(self) -> None:

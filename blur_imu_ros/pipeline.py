@@ -598,13 +598,14 @@ class VisualImu:
         return Correspondences(points, targets, depth, np.broadcast_to(dt, depth.shape).astype(np.float64))
 
     def _blur_samples(self, motion: FrameMotion) -> BlurSamples:
-        """The blur flow's grid pixels for the fused solve: border crop as for the blur solve, every other pixel
-        of its stride (the blur family weighs little against the tracks; a quarter of the pixels keeps its cost
-        below a millisecond)."""
+        """The blur flow's grid pixels for the fused solve: border crop as for the blur solve, every fourth pixel
+        of its stride in each direction (the blur family weighs little against the tracks; its weights are per
+        pixel at this density: a sixteenth of the pixels cost 0.35 ms less per frame than a quarter, with the
+        same estimates on the demo, test and violent recordings)."""
         cfg = self.config
         h, w = motion.depth.shape
         r0, c0 = round(cfg.border_crop * h), round(cfg.border_crop * w)
-        stride = 2 * cfg.sample_stride
+        stride = 4 * cfg.sample_stride
         v, u = np.mgrid[r0 : h - r0 : stride, c0 : w - c0 : stride]
         flow = motion.flow[:, v, u].reshape(2, -1).astype(np.float64)
         depth = motion.depth[v, u].ravel().astype(np.float64)
