@@ -29,7 +29,11 @@ class TrackerConfig:
     bag the frames estimator's w error went down (e.g. 0.145 / 0.072 / 0.065 -> 0.097 / 0.058 / 0.063 of
     the zero-velocity error on the validation sequences) at 2.9 instead of 5.3 ms per registration.
     lk_window / lk_levels / lk_iterations: calcOpticalFlowPyrLK window side, pyramid levels (a motion of
-        up to about lk_window * 2**lk_levels / 2 px is found) and iterations per level.
+        up to about lk_window * 2**lk_levels / 2 px is found) and iterations per level. A 9 px window at
+        half resolution (18 px of the network input) against 15 px: fused w ratio to zero velocity on the
+        development split (blur-imu-validate, 12 x 20 frames) 0.147 / 0.123 / 0.060 against 0.159 / 0.126 /
+        0.059, v 0.95 / 0.75 / 0.73 against 0.99 / 0.81 / 0.76, 0.85 ms less per registration; 200 corners
+        instead of 150 changed neither by more than 0.001.
     max_fb_error: forward-backward round-trip error above which a track is dropped (px).
     min_tracks: fewer good tracks than this make the registration a failure.
     outlier_px: epipolar distance (px) beyond which register() drops a track as no rigid motion's.
@@ -40,7 +44,7 @@ class TrackerConfig:
     corner_quality: float = 0.02
     corner_distance: float = 4.0
     corner_block: int = 7
-    lk_window: int = 15
+    lk_window: int = 9
     lk_levels: int = 4
     lk_iterations: int = 30
     max_fb_error: float = 1.0
