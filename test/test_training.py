@@ -230,6 +230,12 @@ def test_warm_start_from_an_exported_model_keeps_its_outputs_and_counts_its_step
     follow.save()
     assert export_main_cli(["--checkpoint", str(follow.checkpoint_path), "--output", str(root / "next.onnx")]) == 0
     assert ModelRunner(root / "next.onnx", num_threads=1).metadata.provenance["training_steps"] == "82"
+    # a run started from that run's checkpoint holds the statistics too
+    again = Trainer(dataclasses.replace(follow.cfg, out_dir=str(root / "again"), init_from=str(follow.checkpoint_path)))
+    held = next(m for m in again.net.modules() if isinstance(m, torch.nn.BatchNorm2d)).running_var.clone()
+    again.train_step()
+    assert again.frozen_batchnorm
+    assert torch.equal(next(m for m in again.net.modules() if isinstance(m, torch.nn.BatchNorm2d)).running_var, held)
 
 
 def test_keep_best_writes_the_weights_of_the_best_validation_figure(trained) -> None:

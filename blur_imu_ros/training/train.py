@@ -75,7 +75,8 @@ class TrainConfig:
     # so the widened network begins with the old one's outputs. Optimiser and step start afresh.
     # An ONNX model written by blur-imu-export (e.g. models/blur_imu_unet.onnx) works too: its
     # BatchNorm statistics are folded into the convolutions, so they stay frozen for the whole run
-    # (the network starts exactly as the model) and `net` must match the model's architecture.
+    # (the network starts exactly as the model), and for runs started from its checkpoints; `net` must
+    # match the model's architecture.
     init_from: str = ""
     net: NetConfig = field(default_factory=NetConfig)
 
@@ -111,9 +112,20 @@ def pose_loss(motion_pred: torch.Tensor, motion_gt: torch.Tensor, focal: torch.T
     return err.mean()
 
 
-def starts_from_onnx(cfg: TrainConfig) -> bool:
-    """Whether the run starts from an exported ONNX model (frozen BatchNorm statistics)."""
-    return Path(cfg.init_from).suffix.lower() == ".onnx"
+def _start_weights(checkpoint: str | Path) -> dict[str, torch.Tensor]:
+    if Path(checkpoint).suffix.lower() == ".onnx":
+        from .onnx_weights import blurnet_from_onnx
+
+        return blurnet_from_onnx(checkpoint)[0].state_dict()
+    return torch.load(checkpoint, map_location="cpu", weights_only=False)["model"]
+
+
+def frozen_batchnorm(checkpoint: str | Path) -> bool:
+    """Whether weights started from ``checkpoint`` need frozen BatchNorm statistics: an ONNX model (its
+    statistics are folded into the convolutions) or a checkpoint of a run that had them frozen."""
+    if Path(checkpoint).suffix.lower() == ".onnx":
+        return True
+    return bool(torch.load(checkpoint, map_location="cpu", weights_only=False).get("frozen_batchnorm", False))
 
 
 def warm_start(net: torch.nn.Module, checkpoint: str | Path) -> list[str]:
@@ -124,12 +136,7 @@ def warm_start(net: torch.nn.Module, checkpoint: str | Path) -> list[str]:
             f"init_from {checkpoint}: no such checkpoint; point init_from at a blur-imu-train "
             "last.pt or a blur-imu-export ONNX model, or remove it to train from scratch"
         )
-    if Path(checkpoint).suffix.lower() == ".onnx":
-        from .onnx_weights import blurnet_from_onnx
-
-        state = blurnet_from_onnx(checkpoint)[0].state_dict()
-    else:
-        state = torch.load(checkpoint, map_location="cpu", weights_only=False)["model"]
+    state = _start_weights(checkpoint)
     own = net.state_dict()
     widened = []
     for name, old in state.items():
@@ -175,6 +182,7 @@ class Trainer:
         self.started = time.time()
         self.elapsed_before = 0.0
         self.best = math.inf  # the keep_best figure of best.pt
+        self.frozen_batchnorm = False  # BatchNorm statistics held (a run started from an exported model)
         self._stop = False
         self.resume()
         self.pool = SamplePool(cfg.train_dir, cfg.max_pool, cfg.blur_sampling)
@@ -190,6 +198,7 @@ class Trainer:
         if not self.checkpoint_path.exists():
             if self.cfg.init_from:
                 widened = warm_start(self.net, self.cfg.init_from)
+                self.frozen_batchnorm = frozen_batchnorm(self.cfg.init_from)
                 print(
                     f"started from the weights of {self.cfg.init_from}; widened inputs: {widened or 'none'}", flush=True
                 )
@@ -200,6 +209,7 @@ class Trainer:
         self.step = int(state["step"])
         self.elapsed_before = float(state.get("train_seconds", 0.0))
         self.best = float(state.get("best", math.inf))
+        self.frozen_batchnorm = bool(state.get("frozen_batchnorm", False))
         self.rng = np.random.default_rng([self.cfg.seed, self.step])
         print(f"resumed from {self.checkpoint_path} at step {self.step}", flush=True)
 
@@ -214,6 +224,7 @@ class Trainer:
             "train_config": dataclasses.asdict(self.cfg),
             "train_seconds": self.train_seconds,
             "best": self.best,
+            "frozen_batchnorm": self.frozen_batchnorm,
         }
         tmp = path.with_suffix(".tmp")
         torch.save(state, tmp)
@@ -229,7 +240,7 @@ class Trainer:
     def train_step(self) -> dict[str, float]:
         cfg = self.cfg
         self.net.train()
-        if starts_from_onnx(cfg):
+        if self.frozen_batchnorm:
             for module in self.net.modules():
                 if isinstance(module, torch.nn.BatchNorm2d):
                     module.eval()
