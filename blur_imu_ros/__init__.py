@@ -6,6 +6,7 @@ Exports load lazily, so ``blur_imu_ros.synth`` or ``.training`` do not pull in o
 """
 
 from importlib import import_module
+from typing import Any
 
 _EXPORTS = {
     "Estimate": "pipeline",
@@ -19,7 +20,8 @@ __all__ = sorted(_EXPORTS)
 __version__ = "0.1.0"
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> Any:
+    """The lazily imported export ``name`` (its own module's type)."""
     if name in _EXPORTS:
         return getattr(import_module(f".{_EXPORTS[name]}", __name__), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

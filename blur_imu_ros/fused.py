@@ -348,7 +348,8 @@ def _covariance(normal: np.ndarray, prior: np.ndarray, spread: np.ndarray) -> np
     vals, vecs = np.linalg.eigh(full * np.outer(scale, scale))
     if not vals[0] > 1e-12 * vals[-1]:
         raise ValueError("the inter-frame correspondences do not determine the motion (degenerate)")
-    return ((vecs / vals) @ vecs.T * np.outer(scale, scale))[:6, :6]
+    covariance: np.ndarray = ((vecs / vals) @ vecs.T * np.outer(scale, scale))[:6, :6]
+    return covariance
 
 
 def solve_fused(
@@ -396,8 +397,9 @@ def solve_fused(
         xi, prior = xi_rot * np.repeat([0.0, 1.0, 0.0, 1.0], 3), pinned
     blur_sigma = math.nan
     weights = (("along", cfg.blur_length_weight), ("across", cfg.blur_orientation_weight))
-    use_blur = blur is not None and blur.flow.shape[1] >= MIN_TRACKS and any(w for _, w in weights)
-    if use_blur:
+    if blur is not None and not (blur.flow.shape[1] >= MIN_TRACKS and any(w for _, w in weights)):
+        blur = None  # too few blur pixels, or no blur weight: the tracks alone
+    if blur is not None:
         track_sigma = _sigma(term.linearise(xi)[0], cfg.min_track_sigma)
         families: list[tuple[_InterFrame | _Blur, float, float]] = [(term, track_sigma, 1.0)]
         for component, weight in weights:
@@ -418,7 +420,7 @@ def solve_fused(
         track_sigma=track_sigma,
         blur_sigma=blur_sigma,
         tracks=n_tracks,
-        blur_pixels=blur.flow.shape[1] if use_blur else 0,
+        blur_pixels=blur.flow.shape[1] if blur is not None else 0,
         iterations=steps,
         translation_observed=translation,
     )

@@ -68,7 +68,7 @@ def _parse_triple(key: str, value: str) -> tuple[float, float, float]:
         ) from None
     if len(numbers) != 3:
         raise ModelError(f"model metadata {key}={value!r} needs 3 values (R, G, B), got {len(numbers)}")
-    return numbers  # type: ignore[return-value]
+    return numbers
 
 
 @dataclass(frozen=True)

@@ -251,7 +251,8 @@ def _row_offset(frame: Frame, rows: np.ndarray) -> np.ndarray:
     """Mid-exposure time (s) of network-input rows (px, fractional) minus the frame's mid_stamp (rolling shutter)."""
     if frame.row_offsets is None or frame.readout_time == 0:
         return np.zeros(len(rows))  # an array also for a global shutter: Correspondences.dt is indexed per point
-    return np.interp(rows, np.arange(len(frame.row_offsets)), frame.row_offsets)
+    offsets: np.ndarray = np.interp(rows, np.arange(len(frame.row_offsets)), frame.row_offsets)
+    return offsets
 
 
 class VisualImu:
@@ -447,7 +448,8 @@ class VisualImu:
         k = before.intrinsics
         kmat = k.matrix()
         rot = cv2.Rodrigues(self._resolver.last_velocity[3:] * (after.mid_stamp - before.mid_stamp))[0]
-        return kmat @ rot.T @ np.linalg.inv(kmat)
+        homography: np.ndarray = kmat @ rot.T @ np.linalg.inv(kmat)
+        return homography
 
     def finish(self) -> list[Estimate]:
         """End of a stream: resolve the last frame against its previous one; clear the buffer."""
@@ -497,7 +499,8 @@ class VisualImu:
         cfg = self.config
         floor = np.array([cfg.min_linear_stddev] * 3 + [cfg.min_angular_stddev] * 3) ** 2
         covariance = covariance + np.diag(floor)
-        return 0.5 * (covariance + covariance.T)
+        symmetric: np.ndarray = 0.5 * (covariance + covariance.T)
+        return symmetric
 
     def _blur_estimate(
         self, frame: Frame, motion: FrameMotion, previous: Frame | None, following: Frame | None
@@ -546,11 +549,11 @@ class VisualImu:
         self, frame: Frame, motion: FrameMotion, previous: Frame | None, following: Frame | None
     ) -> Estimate | None:
         """The solve over the registrations to the neighbours (and the blur for ``fused``); None without any."""
-        sides = []
-        if previous is not None and self._registration(previous, frame).ok:
-            sides.append((frame.registration.reversed(), previous))
-        if following is not None and self._registration(frame, following).ok:
-            sides.append((following.registration, following))
+        sides: list[tuple[Registration, Frame]] = []
+        if previous is not None and (into_frame := self._registration(previous, frame)).ok:
+            sides.append((into_frame.reversed(), previous))
+        if following is not None and (into_following := self._registration(frame, following)).ok:
+            sides.append((into_following, following))
         if not sides:
             return None
         terms = [self._correspondences(frame, motion, reg, other) for reg, other in sides]

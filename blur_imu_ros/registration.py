@@ -12,9 +12,18 @@ frames relates their mid-exposure poses.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TypedDict
 
 import cv2
 import numpy as np
+
+
+class _LucasKanade(TypedDict):
+    """calcOpticalFlowPyrLK's keyword settings."""
+
+    winSize: tuple[int, int]
+    maxLevel: int
+    criteria: tuple[int, int, float]
 
 
 @dataclass(frozen=True)
@@ -100,7 +109,7 @@ def track_corners(
                                       blockSize=config.corner_block)  # fmt: skip
     if corners is None:
         return empty, empty
-    lk = dict(winSize=(config.lk_window, config.lk_window), maxLevel=config.lk_levels,
+    lk = _LucasKanade(winSize=(config.lk_window, config.lk_window), maxLevel=config.lk_levels,
               criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, config.lk_iterations, 0.01))  # fmt: skip
     if predicted is None:
         p_b, status, _ = cv2.calcOpticalFlowPyrLK(gray_a, gray_b, corners, None, **lk)

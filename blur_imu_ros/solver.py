@@ -24,6 +24,7 @@ from functools import cache
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from .intrinsics import Intrinsics
 
@@ -41,6 +42,9 @@ _ROBUST_ORIENT_STEPS = 2
 _FLIPPED_STEPS = 2
 # Largest condition number of the column-scaled normal matrix accepted as a determined fit.
 MAX_CONDITION = 1e10
+
+# One motion component's flow term: an array broadcast over the pixels, or the scalar 0.0.
+_Term = np.ndarray | float
 
 
 @dataclass(frozen=True)
@@ -73,7 +77,9 @@ class MotionFit:
         return MotionFit(-self.translation, -self.rotation, self.covariance.copy(), self.residual_rms, self.num_points)
 
 
-def _motion_field_terms(x, y, inv_depth, fx: float, fy: float) -> tuple[tuple, ...]:
+def _motion_field_terms(
+    x: np.ndarray, y: np.ndarray, inv_depth: _Term, fx: float, fy: float
+) -> tuple[tuple[_Term, _Term], ...]:
     """The motion-field equations (docs/design.md): per motion component j = t_x .. th_z, the flow
     (du_j, dv_j) in px of a unit motion at normalised coordinates x, y and inverse depth (1/m).
     Inputs broadcast against each other; a zero term is the scalar 0.0."""
@@ -88,7 +94,9 @@ def _motion_field_terms(x, y, inv_depth, fx: float, fy: float) -> tuple[tuple, .
     )
 
 
-def motion_field_design(x: np.ndarray, y: np.ndarray, inv_depth: np.ndarray, fx: float, fy: float) -> np.ndarray:
+def motion_field_design(
+    x: np.ndarray, y: np.ndarray, inv_depth: np.ndarray, fx: float, fy: float
+) -> NDArray[np.float64]:
     """Motion-field matrix at normalised coordinates x, y (N,) and inverse depth (N,), laid out
     (6,2,N): [motion component, flow component (u, v), pixel], so that .reshape(6, 2N) is A^T."""
     a = np.empty((6, 2, x.size))
@@ -97,7 +105,7 @@ def motion_field_design(x: np.ndarray, y: np.ndarray, inv_depth: np.ndarray, fx:
     return a
 
 
-def motion_field_matrix(u, v, inv_depth, intrinsics: Intrinsics) -> np.ndarray:
+def motion_field_matrix(u: ArrayLike, v: ArrayLike, inv_depth: ArrayLike, intrinsics: Intrinsics) -> np.ndarray:
     """(N,2,6) matrix A with flow_i = A_i x (px) at pixels (u_i, v_i) with inverse depth 1/Z_i (1/m).
 
     Inputs of any (equal) shape are flattened; fx != fy is allowed (docs/design.md equations).
@@ -106,10 +114,14 @@ def motion_field_matrix(u, v, inv_depth, intrinsics: Intrinsics) -> np.ndarray:
     if not u.size == v.size == inv_depth.size:
         raise ValueError(f"u, v and inv_depth need equal sizes, got {u.size}, {v.size}, {inv_depth.size}")
     k = intrinsics
-    return motion_field_design((u - k.cx) / k.fx, (v - k.cy) / k.fy, inv_depth, k.fx, k.fy).transpose(2, 1, 0)
+    design = motion_field_design((u - k.cx) / k.fx, (v - k.cy) / k.fy, inv_depth, k.fx, k.fy)
+    matrix: np.ndarray = design.transpose(2, 1, 0)  # (6,2,N) -> (N,2,6)
+    return matrix
 
 
-def flow_from_motion(depth: np.ndarray, intrinsics: Intrinsics, translation, rotation) -> np.ndarray:
+def flow_from_motion(
+    depth: np.ndarray, intrinsics: Intrinsics, translation: ArrayLike, rotation: ArrayLike
+) -> np.ndarray:
     """Linearised flow (2,H,W) in px over the full pixel grid of a depth map (H,W, m) for motion (t, th).
 
     Computed in float32 for a float32 depth map (the direction check's use), float64 otherwise.
@@ -142,7 +154,7 @@ def flow_from_motion(depth: np.ndarray, intrinsics: Intrinsics, translation, rot
     return flow
 
 
-def _prior_precision(prior_stddev) -> np.ndarray | None:
+def _prior_precision(prior_stddev: ArrayLike | None) -> np.ndarray | None:
     """diag(1 / prior_stddev^2) (6,6) of the zero-mean motion prior, or None when there is none."""
     if prior_stddev is None:
         return None
@@ -155,7 +167,16 @@ def _prior_precision(prior_stddev) -> np.ndarray | None:
     return np.diag(1.0 / sd**2)
 
 
-def _check_options(border_crop, sample_stride, robust_loss, robust_scale, irls_iterations, flow_sign, motion_model):
+def _check_options(
+    border_crop: float,
+    sample_stride: int,
+    robust_loss: str,
+    robust_scale: float,
+    irls_iterations: int,
+    flow_sign: str,
+    motion_model: str,
+) -> None:
+    """ValueError naming the first out-of-range solve option."""
     if not (isinstance(border_crop, (int, float)) and 0 <= border_crop < 0.5):
         raise ValueError(f"border_crop={border_crop!r}: give the fraction dropped at each border, 0 <= f < 0.5")
     if isinstance(sample_stride, bool) or not isinstance(sample_stride, (int, np.integer)) or sample_stride < 1:
@@ -201,7 +222,15 @@ def _grid_points(h: int, w: int, border_crop: float, sample_stride: int) -> int:
     return len(range(h)[rows]) * len(range(w)[cols])
 
 
-def _samples(flow, depth, valid, weights, border_crop, sample_stride, intrinsics: Intrinsics):
+def _samples(
+    flow: ArrayLike,
+    depth: ArrayLike,
+    valid: ArrayLike | None,
+    weights: ArrayLike | None,
+    border_crop: float,
+    sample_stride: int,
+    intrinsics: Intrinsics,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Normalised coordinates x, y (N,), flow (2,N) px, depth (N,) m and weights (N,) of the usable pixels."""
     flow = np.asarray(flow)
     depth = np.asarray(depth)
@@ -221,7 +250,7 @@ def _samples(flow, depth, valid, weights, border_crop, sample_stride, intrinsics
         if valid.shape != (h, w):
             raise ValueError(f"valid mask {valid.shape} must match the flow grid {(h, w)}")
         keep &= valid[window].astype(bool)
-    wts = None
+    wts: np.ndarray | None = None
     if weights is not None:
         weights = np.asarray(weights, dtype=np.float64)
         if weights.shape != (h, w):
@@ -258,6 +287,7 @@ def _normal_equations(
     return atw @ a.reshape(6, -1).T, atw @ r.reshape(-1)
 
 
+_NO_NORMAL = "normal0 = A^T W_user A is needed unless a robust loss re-weights every step"
 _DEGENERATE = (
     "the flow/depth samples do not constrain all six motion components (degenerate geometry); "
     "use more pixels (lower border_crop or sample_stride) or check the depth map"
@@ -269,15 +299,17 @@ def _column_scale(m: np.ndarray) -> np.ndarray:
     d = np.diag(m)
     if not (d > 0).all():
         raise ValueError(_DEGENERATE)
-    return 1.0 / np.sqrt(d)
+    scale: np.ndarray = 1.0 / np.sqrt(d)
+    return scale
 
 
 def _solve(m: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """Solution of the 6x6 normal equations m x = rhs (the final covariance checks the conditioning)."""
     try:
-        return np.linalg.solve(m, rhs)
+        x: np.ndarray = np.linalg.solve(m, rhs)
     except np.linalg.LinAlgError:
         raise ValueError(_DEGENERATE) from None
+    return x
 
 
 def _inverse_spd(m: np.ndarray) -> np.ndarray:
@@ -286,15 +318,15 @@ def _inverse_spd(m: np.ndarray) -> np.ndarray:
     vals, vecs = np.linalg.eigh(m * np.outer(s, s))
     if not vals[0] > MAX_CONDITION**-1 * vals[-1]:
         raise ValueError(_DEGENERATE)
-    return (vecs / vals) @ vecs.T * np.outer(s, s)
+    inverse: np.ndarray = (vecs / vals) @ vecs.T * np.outer(s, s)
+    return inverse
 
 
 def _robust_weights(r: np.ndarray, loss: str, scale: float) -> np.ndarray:
     """IRLS weights (N,) of the huber or cauchy loss on the per-pixel residual length |r_i| (px); r (2,N)."""
     q2 = (r[0] * r[0] + r[1] * r[1]) * (1.0 / scale**2)
-    if loss == "huber":
-        return 1.0 / np.sqrt(np.maximum(q2, 1.0))
-    return 1.0 / (1.0 + q2)
+    weights: np.ndarray = 1.0 / np.sqrt(np.maximum(q2, 1.0)) if loss == "huber" else 1.0 / (1.0 + q2)
+    return weights
 
 
 def _agree(flow: np.ndarray, pred: np.ndarray) -> np.ndarray:
@@ -394,18 +426,28 @@ class _Refinement:
     steps converge to the exact solution, gaining about -log10 |th| digits each).
     """
 
-    def __init__(self, a, w_user, rigid, robust_loss, robust_scale, per_pixel, prior) -> None:
+    def __init__(
+        self,
+        a: np.ndarray,
+        w_user: np.ndarray,
+        rigid: _RigidProjection | None,
+        robust_loss: str,
+        robust_scale: float,
+        per_pixel: bool,
+        prior: np.ndarray | None,
+    ) -> None:
         self.a, self.a_t, self.w_user, self.rigid = a, a.reshape(6, -1), w_user, rigid
         self.robust_loss, self.robust_scale, self.per_pixel = robust_loss, robust_scale, per_pixel
         self.prior = prior  # (6,6) prior precision diag(1/sd^2) or None
         self.scratch = np.empty_like(a)
 
-    def _prior_term(self, r: np.ndarray, w: np.ndarray) -> np.ndarray | float:
+    def _prior_term(self, r: np.ndarray, w: np.ndarray) -> _Term:
         """sigma^2 diag(1/sd^2): the prior's share of the normal matrix at the residual noise sigma^2 (px^2)."""
         if self.prior is None:
             return 0.0
         sigma2 = max(float(w @ (r[0] * r[0] + r[1] * r[1])) / (2.0 * max(float(w.sum()), 1e-300)), MIN_SIGMA_PX**2)
-        return sigma2 * self.prior
+        term: np.ndarray = sigma2 * self.prior
+        return term
 
     def _predict(self, m: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Model flow (2,N) of motion m and, for the rigid model, the in-front mask (None: all in front)."""
@@ -414,7 +456,15 @@ class _Refinement:
         pred, front = self.rigid.flow(m)
         return pred, (None if front.all() else front)
 
-    def _flipped(self, f, w, normal, motion, normal0, fit: MotionFit) -> MotionFit:
+    def _flipped(
+        self,
+        f: np.ndarray,
+        w: np.ndarray,
+        normal: np.ndarray,
+        motion: np.ndarray,
+        normal0: np.ndarray | None,
+        fit: MotionFit,
+    ) -> MotionFit:
         """The fit of -f given the fit of f (motion, final weights w and normal matrix).
 
         The fit is odd + even in the flow: the weighted linear fit L (odd) flips, the rest (even,
@@ -457,6 +507,8 @@ class _Refinement:
                 normal, rhs = _normal_equations(self.a, r, w, self.scratch)
             else:
                 rhs = self.a_t @ (r * w).reshape(-1)
+            if normal is None:
+                raise ValueError(_NO_NORMAL)
             prior = self._prior_term(r, w)
             motion = motion + _solve(normal + prior, rhs - prior @ motion if self.prior is not None else rhs)
 
@@ -472,6 +524,8 @@ class _Refinement:
             raise ValueError(f"only {n_used} pixels keep a positive weight after the robust fit; raise robust_scale")
         weighted_sq = float(w @ (r[0] * r[0] + r[1] * r[1]))
         sigma2 = max(weighted_sq / (2 * n_used - 6), MIN_SIGMA_PX**2)
+        if normal is None:
+            raise ValueError(_NO_NORMAL)
         normal = normal + self._prior_term(r, w)
         cov = sigma2 * _inverse_spd(normal)
         rms = math.sqrt(weighted_sq / (2.0 * float(w.sum())))
@@ -481,7 +535,13 @@ class _Refinement:
             # nobody holds is freed at once (a reference cycle would keep its arrays until the
             # garbage collector runs: megabytes per frame in a node).
             known = weakref.ref(flipped) if flipped is not None else None
-            solved = cache(lambda: self._flipped(f, w, normal, motion, normal0, this()))
+
+            @cache
+            def solved() -> MotionFit:
+                fit = this()
+                if fit is None:  # unreachable: flip is called through the fit
+                    raise ReferenceError("the fit of this flow was freed")
+                return self._flipped(f, w, normal, motion, normal0, fit)
 
             def flip() -> MotionFit:
                 other = known() if known is not None else None
