@@ -1,4 +1,4 @@
-# Two entry points (README): `make demo` and `make test`. Both create .venv when
+# Two entry points (README): `make demo` and `make test` (`make lint` before it in CI). Both create .venv when
 # it is missing and install the package non-editable, so the ament layout under
 # .venv (lib/blur_imu_ros/node, share/...) is the real one that `ros2 run` sees.
 VENV ?= .venv
@@ -34,8 +34,12 @@ test: install
 demo: install
 	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-73} $(PY) -m blur_imu_ros.demo --bag samples/demo --report out/demo
 
+# ruff's lint and format check, then mypy (setup.cfg [mypy]: the package, the core strict).
+LINT_PATHS := blur_imu_ros test bench scripts launch setup.py
 lint: install
-	$(VENV)/bin/ruff check blur_imu_ros test bench
+	$(VENV)/bin/ruff check $(LINT_PATHS)
+	$(VENV)/bin/ruff format --check $(LINT_PATHS)
+	$(VENV)/bin/mypy
 
 clean:
 	rm -rf build *.egg-info $(VENV) $(OFFICIAL_VENV)

@@ -34,7 +34,14 @@ setup(
         "pyyaml>=6,<7",
     ],
     extras_require={
-        "test": ["pytest>=8,<10", "hypothesis>=6.100,<7", "ruff>=0.5", "mypy>=2,<3", "onnx>=1.15,<2", "scikit-image>=0.22,<1"],
+        "test": [
+            "pytest>=8,<10",
+            "hypothesis>=6.100,<7",
+            "ruff>=0.5",
+            "mypy>=2,<3",
+            "onnx>=1.15,<2",
+            "scikit-image>=0.22,<1",
+        ],
         "train": ["torch==2.13.0", "onnx>=1.15,<2", "scikit-image>=0.22,<1"],
     },
     entry_points={

@@ -288,7 +288,8 @@ class InputBag:
     def deserialize(self, message: BagMessage) -> Any:
         """The message object; BagReadError naming the message when its bytes do not decode."""
         try:
-            return self.reader.deserialize(message.raw, message.msgtype)
+            # rosbags decodes a memoryview as well as bytes; its annotation names bytes only
+            return self.reader.deserialize(message.raw, message.msgtype)  # type: ignore[arg-type]
         except Exception as exc:  # rosbags SerdeError/AnyReaderError, struct.error, IndexError on short data
             raise BagReadError(
                 f"{message.describe()} of {self.path} does not decode as {message.msgtype}: {_describe(exc)}; "

@@ -121,7 +121,8 @@ def decode_image(msg: Any) -> np.ndarray:
     # rosbags-image picks the OpenCV conversion (bayer pattern, YUV order) but ignores step padding:
     # hand it unpadded rows (a view when there is no padding, one copy otherwise). Byte order is moot for 8-bit data.
     unpadded = _Unpadded(height, width, encoding, 0, np.ascontiguousarray(rows).reshape(-1))
-    return np.ascontiguousarray(image_to_cvimage(unpadded, "rgb8"))
+    # rosbags-image reads only the Image fields that _Unpadded has; its annotation names the message class
+    return np.ascontiguousarray(image_to_cvimage(unpadded, "rgb8"))  # type: ignore[arg-type]
 
 
 def decode_depth(msg: Any) -> np.ndarray:

@@ -131,8 +131,9 @@ class NodeMonitor:
             now = self._clock()
             span = max(now - self._period_start, 1e-9)
             period, self._period, self._period_start = self._period, _Period(), now
-            never = self.last_image is None
-            since_image = now - (self._started if never else self.last_image)
+            last_image = self.last_image
+            never = last_image is None
+            since_image = now - (self._started if last_image is None else last_image)
             totals = (
                 self.images,
                 self.estimates,

@@ -91,7 +91,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"blur-imu-flow: error: {exc}", file=sys.stderr)
         return 2
-    flow, _ = tap.last()  # (2,h,w) px of the network input
+    outputs = tap.last()
+    if outputs is None:  # estimate_motion ran the network through the tap
+        raise RuntimeError("the network's outputs were not recorded")
+    flow, _ = outputs  # (2,h,w) px of the network input
     small, _ = crop_resize(rgb, intrinsics, *vimu.input_shape)
     out = args.out or args.image.with_name(f"{args.image.stem}.flow.png")
     cv2.imwrite(str(out), cv2.cvtColor(flow_picture(small, flow), cv2.COLOR_RGB2BGR))

@@ -16,7 +16,7 @@ Models (the ones ROS drivers and camera_calibration publish):
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import cv2
@@ -48,7 +48,7 @@ class Distortion:
         return f"{self.model} ({', '.join(f'{c:.6g}' for c in self.coefficients)})"
 
 
-def parse_distortion(model: str, d: Sequence[float]) -> Distortion | None:
+def parse_distortion(model: str, d: Iterable[float]) -> Distortion | None:
     """The Distortion of a camera_info's ``distortion_model`` and ``d``; None when there is none (D empty or 0).
 
     A plumb_bob D of 4 values (k3 omitted) is accepted, and any model's D may carry trailing zeros.

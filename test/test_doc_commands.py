@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from blur_imu_ros.ros.parameters import SPECS
+from blur_imu_ros.parameters import SPECS
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCUMENTS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]

@@ -33,12 +33,16 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, TypedDict
 
 import cv2
 import numpy as np
 
 from ..intrinsics import Intrinsics
 from ..registration import TrackerConfig, track_corners
+
+if TYPE_CHECKING:
+    from typing_extensions import Unpack
 
 ESSENTIAL = "essential"
 ROTATION = "rotation"
@@ -132,7 +136,17 @@ class PairMotion:
         return self.model != FAILED
 
 
-def _failed(tracks: int, reason: str, **info: float) -> PairMotion:
+class _Evidence(TypedDict, total=False):
+    """PairMotion's model-selection fields."""
+
+    rotation_inliers: int
+    essential_inliers: int
+    gric_rotation: float
+    gric_essential: float
+    parallax_px: float
+
+
+def _failed(tracks: int, reason: str, **info: Unpack[_Evidence]) -> PairMotion:
     return PairMotion(np.zeros(3), np.zeros(3), FAILED, tracks, reason=reason, **info)
 
 
@@ -248,7 +262,7 @@ def pair_motion(
         if essential is None
         else gric(sampson_distance(essential[0], p_a, p_b, intrinsics), cfg.track_noise_px, 3, 5)
     )
-    info = dict(
+    info = _Evidence(
         rotation_inliers=n_rot,
         essential_inliers=n_ess,
         gric_rotation=g_rot,
@@ -338,7 +352,7 @@ def finite_difference_velocities(
 
 def visual_odometry(
     images: Sequence[np.ndarray],
-    stamps: Sequence[float],
+    stamps: Sequence[float] | np.ndarray,
     intrinsics: Intrinsics,
     distance: Callable[[float, float], float],
     config: VoConfig | None = None,

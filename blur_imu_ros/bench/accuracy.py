@@ -87,8 +87,8 @@ def score(recordings: list[Recording], runs: list[MethodRun]) -> Score:
     first = runs[0]
     detail = ""
     if first.pair_models is not None:
-        n = {key: sum(r.pair_models[key] for r in runs) for key in first.pair_models}
-        detail = f"pairs: {n['essential']} essential, {n['rotation']} rotation-only, {n['failed']} failed"
+        pairs = {key: sum(r.pair_models[key] for r in runs if r.pair_models is not None) for key in first.pair_models}
+        detail = f"pairs: {pairs['essential']} essential, {pairs['rotation']} rotation-only, {pairs['failed']} failed"
     return Score(
         first.method,
         metrics["angular"],

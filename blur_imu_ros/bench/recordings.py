@@ -150,6 +150,8 @@ def load_bag(path: Path) -> Recording:
         compressed = image_conns[0].msgtype.endswith("CompressedImage")
         decode = decode_compressed if compressed else decode_image
         camera = bag.first_message(bag.connections(info_topic, CAMERA_INFO_TYPES, "camera_info"))
+        if camera is None:
+            raise BagError(f"{path}: the camera_info topic {info_topic} holds no message")
         k = camera.k if hasattr(camera, "k") else camera.K
         intrinsics = Intrinsics.from_k([float(v) for v in np.asarray(k).reshape(-1)])
         d = camera.d if hasattr(camera, "d") else camera.D
@@ -176,7 +178,8 @@ def load_bag(path: Path) -> Recording:
         raise BagError(f"{path} has no ground truth (sensor_msgs/Imu or geometry_msgs/Twist*Stamped topics)")
     images.sort(key=lambda item: item[0])
     h, w = images[0][1].shape[:2]
-    frames = [Frame(ns, BagImage(rgb)) for ns, rgb in images]
+    # a bag frame carries its image only (no ground truth to render); nothing reads more of it
+    frames = [Frame(ns, BagImage(rgb)) for ns, rgb in images]  # type: ignore[arg-type]
     oracle = False
     note = "no sequence.yaml: no oracle"
     try:

@@ -47,6 +47,8 @@ def load_script(name: str) -> ModuleType:
     """Import bench/<name> as a module (its main() is not run)."""
     path = script_path(name)
     spec = importlib.util.spec_from_file_location(f"blur_imu_bench_{path.stem}", path)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"{path} cannot be imported as a Python module")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module

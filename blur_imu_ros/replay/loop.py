@@ -219,9 +219,9 @@ class ReplayLoop:
             LOG.warning("%s: skipping %s", PROG, self.first_rejection)
 
     def _warn(self, key: str, text: str) -> None:
-        text = self._throttle.message(key, text)
-        if text is not None:
-            LOG.warning("%s: %s", PROG, text)
+        message = self._throttle.message(key, text)
+        if message is not None:
+            LOG.warning("%s: %s", PROG, message)
 
     def _emit(self, estimates: list[Estimate]) -> None:
         settings = self.intake.settings

@@ -31,6 +31,7 @@ from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
@@ -100,7 +101,7 @@ class BlurImuNode(Node):
     def __init__(self, *, model: FlowDepthModel | None = None, **node_kwargs: Any) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
         self._throttle = Throttle(LOG_THROTTLE_S)
-        self.worker: InferenceWorker | None = None
+        self._worker: InferenceWorker | None = None  # started last in __init__, stopped by destroy_node
         self._bridge: _LogBridge | None = None
         try:
             self._values = self._declare_parameters()
@@ -127,7 +128,8 @@ class BlurImuNode(Node):
         self._twist_pub = self.create_publisher(TwistStamped, "twist", OUTPUT_QOS)
         self._twist_cov_pub = self.create_publisher(TwistWithCovarianceStamped, "twist_with_covariance", OUTPUT_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", OUTPUT_QOS)
-        self._flow_pub = self._depth_pub = None
+        self._flow_pub: Publisher | None = None
+        self._depth_pub: Publisher | None = None
         if s.publish_debug:
             self._create_debug_publishers()
 
@@ -157,8 +159,8 @@ class BlurImuNode(Node):
         core_log.propagate = False
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._on_parameters_set)
-        self.worker = InferenceWorker(self.vimu, self, workers=s.inference_workers)
-        self.worker.start()
+        self._worker = InferenceWorker(self.vimu, self, workers=s.inference_workers)
+        self._worker.start()
         self.create_timer(s.diagnostic_period, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
         meta = model.metadata
         self.get_logger().info(
@@ -192,6 +194,13 @@ class BlurImuNode(Node):
             hint = f"; did you mean {close[0]}?" if close else "; see config/params.yaml for the parameters"
             self.get_logger().warning(f"{name} is not a parameter of {NODE_NAME}: its value is ignored{hint}")
 
+    @property
+    def worker(self) -> InferenceWorker:
+        """The inference worker (running from the end of __init__ until destroy_node)."""
+        if self._worker is None:
+            raise RuntimeError("the node's inference worker has not been started")
+        return self._worker
+
     def _load_model(self, s: NodeSettings) -> FlowDepthModel:
         path = s.model_path or str(default_model_path())
         try:
@@ -209,17 +218,17 @@ class BlurImuNode(Node):
     # ------------------------------------------------------------- logging
     def log_throttled(self, key: str, text: str, severity: str = "warn") -> None:
         """Log ``text`` at most once per LOG_THROTTLE_S for ``key``, saying how many were held back."""
-        text = self._throttle.message(key, text)
-        if text is None:
+        message = self._throttle.message(key, text)
+        if message is None:
             return
         logger = self.get_logger()
         # one call site per severity: rclpy refuses a severity change at the same call site
         if severity == "error":
-            logger.error(text)
+            logger.error(message)
         elif severity == "warn":
-            logger.warning(text)
+            logger.warning(message)
         else:
-            logger.info(text)
+            logger.info(message)
 
     def _reject(self, error: InputError) -> None:
         self.monitor.rejected_frame(error.reason, str(error))
@@ -266,7 +275,7 @@ class BlurImuNode(Node):
     def inferred(self, submission: Submission) -> None:
         self.monitor.inference(submission.inference_s)
         outputs = self.tap.last()
-        if not self.settings.publish_debug or outputs is None or self._flow_pub is None:
+        if not self.settings.publish_debug or outputs is None or self._flow_pub is None or self._depth_pub is None:
             return
         flow, depth = outputs
         sec, nanosec = stamp_parts(submission.frame.stamp)
@@ -366,8 +375,8 @@ class BlurImuNode(Node):
         self._diag_pub.publish(DiagnosticArray(header=Header(stamp=now), status=[status]))
 
     def destroy_node(self) -> None:
-        if self.worker is not None:
-            self.worker.stop()
+        if self._worker is not None:
+            self._worker.stop()
         if self._bridge is not None:
             core_log = logging.getLogger("blur_imu_ros")
             core_log.removeHandler(self._bridge)

@@ -121,7 +121,7 @@ class _Messages:
         twist = self.t["geometry_msgs/msg/Twist"](linear=self.vector3(linear), angular=self.vector3(angular))
         return self.t["geometry_msgs/msg/TwistStamped"](header=self.header(stamp_ns), twist=twist)
 
-    def serialize(self, msg: Any) -> bytes:
+    def serialize(self, msg: Any) -> memoryview:
         if self.ros1:
             return self.store.serialize_ros1(msg, msg.__msgtype__)
         return self.store.serialize_cdr(msg, msg.__msgtype__)
@@ -201,8 +201,11 @@ def write_bag(
         shutil.rmtree(path) if path.is_dir() else path.unlink()
     info = sequence_info(seq, encoding=encoding, compressed=compressed, storage=storage, command=command, depth=depth)
     m = _Messages(ros1)
-    writer = Ros1Writer(path) if ros1 else Ros2Writer(path, version=9, storage_plugin=STORAGES[storage])
-    if not ros1:
+    writer: Ros1Writer | Ros2Writer
+    if ros1:
+        writer = Ros1Writer(path)
+    else:
+        writer = Ros2Writer(path, version=9, storage_plugin=STORAGES[storage])
         writer.set_custom_data(EXPOSURE_TIME_KEY, repr(float(seq.exposure_time)))
         writer.set_custom_data(EXPOSURE_STAMP_KEY, "start")
     writer.open()

@@ -7,6 +7,7 @@ over the whole exposure (see object_pixels), so each costs only its image area.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -83,15 +84,13 @@ def _local_rays(box: Box, r_wc: np.ndarray, p: np.ndarray, x: np.ndarray, y: np.
     return o, d
 
 
-def cast(scene: Scene, r_wc: np.ndarray, p: np.ndarray, rays: RayGrid, subsets: list[np.ndarray | None]) -> Hits:
+def cast(scene: Scene, r_wc: np.ndarray, p: np.ndarray, rays: RayGrid, subsets: Sequence[np.ndarray | None]) -> Hits:
     """Nearest surface along every pixel's ray from camera pose (r_wc, p)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         room = scene.boxes[0]
         o, d = _local_rays(room, r_wc, p, rays.x, rays.y)
-        depth = None
-        for i in range(3):
-            ti = (np.copysign(room.half[i], d[i]).astype(np.float32) - o[i]) / d[i]
-            depth = ti if depth is None else np.minimum(depth, ti)
+        ts = [(np.copysign(room.half[i], d[i]).astype(np.float32) - o[i]) / d[i] for i in range(3)]
+        depth = np.minimum(np.minimum(ts[0], ts[1]), ts[2])
         obj = np.zeros(depth.shape, np.int32)
         for k, (body, idx) in enumerate(zip(scene.objects[1:], subsets, strict=True), start=1):
             if idx is None:
@@ -99,13 +98,11 @@ def cast(scene: Scene, r_wc: np.ndarray, p: np.ndarray, rays: RayGrid, subsets: 
             xs, ys = rays.x[idx], rays.y[idx]
             if isinstance(body, Box):
                 o, d = _local_rays(body, r_wc, p, xs, ys)
-                near = far = None
-                for i in range(3):
-                    h = np.copysign(body.half[i], d[i]).astype(np.float32)
-                    t_in = (-h - o[i]) / d[i]
-                    t_out = (h - o[i]) / d[i]
-                    near = t_in if near is None else np.maximum(near, t_in)
-                    far = t_out if far is None else np.minimum(far, t_out)
+                h = [np.copysign(body.half[i], d[i]).astype(np.float32) for i in range(3)]
+                t_in = [(-h[i] - o[i]) / d[i] for i in range(3)]
+                t_out = [(h[i] - o[i]) / d[i] for i in range(3)]
+                near = np.maximum(np.maximum(t_in[0], t_in[1]), t_in[2])
+                far = np.minimum(np.minimum(t_out[0], t_out[1]), t_out[2])
                 t = np.where(near <= far, near, np.inf)
             else:
                 dw = [r_wc[i, 0] * xs + r_wc[i, 1] * ys + r_wc[i, 2] for i in range(3)]
@@ -140,9 +137,8 @@ class MaterialTables:
 
 def material_tables(scene: Scene) -> MaterialTables:
     """Flattened material tables of a scene (cached on the scene)."""
-    cached = getattr(scene, "_tables", None)
-    if cached is not None:
-        return cached
+    if scene._tables is not None:
+        return scene._tables
     m = scene.materials
     tpm, ang = m.texels_per_m.ravel(), m.angle.ravel()
     normal = np.zeros((len(scene.objects), 6, 3))
@@ -152,13 +148,15 @@ def material_tables(scene: Scene) -> MaterialTables:
                 n = body.rot[:, axis] * (1.0 if positive else -1.0)
                 normal[k, 2 * axis + positive] = -n if body.inside else n
     f32 = np.float32
+    normals = normal.reshape(-1, 3)
     tables = MaterialTables(
         (tpm * np.cos(ang)).astype(f32), (-tpm * np.sin(ang)).astype(f32),
         (tpm * np.sin(ang)).astype(f32), (tpm * np.cos(ang)).astype(f32),
         m.offset[..., 0].ravel().astype(f32), m.offset[..., 1].ravel().astype(f32),
         tpm.astype(f32), m.tile.ravel().astype(np.int64),
         m.gain.reshape(-1, 3).astype(f32),
-        tuple(np.ascontiguousarray(normal.reshape(-1, 3)[:, i], f32) for i in range(3)),
+        (np.ascontiguousarray(normals[:, 0], f32), np.ascontiguousarray(normals[:, 1], f32),
+         np.ascontiguousarray(normals[:, 2], f32)),
     )  # fmt: skip
     scene._tables = tables
     return tables

@@ -174,6 +174,8 @@ def render_exposure(
         if previous is not None and i - previous[0] > 1:
             total += _between_keys(scene, previous, (i, surf), rot, pos, rays, atlas, shape)
         previous = (i, surf)
+    if first is None or last is None or depth_first is None or depth_last is None:
+        raise RuntimeError("the key sub-frames must include the first and the last")  # keys hold 0 and n - 1
     return Exposure(
         (total / n).reshape(*shape, 3),
         first.reshape(*shape, 3),

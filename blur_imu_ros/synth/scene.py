@@ -8,10 +8,14 @@ Lighting is Lambertian and specular-free: ambient + a directional light + an opt
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .rotations import exp_so3, random_rotation
+
+if TYPE_CHECKING:
+    from .raycast import MaterialTables
 
 
 @dataclass
@@ -76,6 +80,8 @@ class Scene:
     materials: Materials
     lighting: Lighting
     objects: list = field(init=False)
+    # raycast.material_tables' cache
+    _tables: MaterialTables | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self.objects = [*self.boxes, *self.spheres]

@@ -52,11 +52,12 @@ class Sensor:
         response = str(rng.choice(["srgb", "gamma", "filmic"], p=[0.5, 0.3, 0.2]))
         use_jpeg = rng.random() < cfg.jpeg_probability
         jpeg = int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1)) if use_jpeg else 0
+        wb = 1 + rng.uniform(-cfg.white_balance, cfg.white_balance, 3)
         return cls(
             brightness=log_uniform(*cfg.brightness),
             full_well=log_uniform(*cfg.full_well),
             read_noise=log_uniform(*cfg.read_noise),
-            wb_gain=tuple(float(g) for g in 1 + rng.uniform(-cfg.white_balance, cfg.white_balance, 3)),
+            wb_gain=(float(wb[0]), float(wb[1]), float(wb[2])),
             optical_blur=float(rng.uniform(*cfg.optical_blur)) if rng.random() < 0.6 else 0.0,
             vignetting=float(rng.uniform(*cfg.vignetting)),
             response=response,
@@ -99,5 +100,8 @@ class Sensor:
         img = np.round(self.respond(np.clip(x, 0, 1)) * 255).astype(np.uint8)
         if self.jpeg_quality:
             _, buf = cv2.imencode(".jpg", img[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
-            img = cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1].copy()
+            decoded = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+            if decoded is None:
+                raise RuntimeError("OpenCV could not decode the JPEG it encoded")
+            img = decoded[..., ::-1].copy()
         return img

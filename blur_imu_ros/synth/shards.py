@@ -70,8 +70,16 @@ def encode_depth(depth: np.ndarray) -> np.ndarray:
     return _encode(q, "png")
 
 
+def _imdecode(buf: np.ndarray, flags: int) -> np.ndarray:
+    """cv2.imdecode, raising ValueError for bytes that do not decode (a corrupt shard)."""
+    image = cv2.imdecode(buf, flags)
+    if image is None:
+        raise ValueError("a shard's image bytes do not decode: the shard is corrupt, render it again")
+    return image
+
+
 def decode_depth(buf: np.ndarray) -> np.ndarray:
-    q = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+    q = _imdecode(buf, cv2.IMREAD_UNCHANGED)
     return (DEPTH_Q / q.astype(np.float32)).astype(np.float32)
 
 
@@ -79,7 +87,11 @@ def samples_to_arrays(samples: list[Sample], seeds: list[int], codec: str) -> di
     """Arrays of one shard (see module docstring)."""
     images = [_encode(np.ascontiguousarray(s.image[..., ::-1]), codec) for s in samples]
     d0 = [encode_depth(s.depth) for s in samples]
-    d1 = [encode_depth(s.depth_last) for s in samples]
+    d1 = []
+    for s in samples:
+        if s.depth_last is None:
+            raise ValueError("a shard sample needs depth_last, the depth at the exposure's last sub-frame")
+        d1.append(encode_depth(s.depth_last))
     out: dict[str, np.ndarray] = {}
     out["image_bytes"], out["image_offsets"] = _pack(images)
     out["depth_first_bytes"], out["depth_first_offsets"] = _pack(d0)
@@ -115,7 +127,7 @@ class Shard:
         if not 0 <= i < len(self):
             raise IndexError(f"sample {i} out of range: {self.path} holds {len(self)}")
         d = self._data
-        image = cv2.imdecode(self._blob("image", i), cv2.IMREAD_COLOR)[..., ::-1].copy()
+        image = _imdecode(self._blob("image", i), cv2.IMREAD_COLOR)[..., ::-1].copy()
         depth0 = decode_depth(self._blob("depth_first", i))
         depth1 = decode_depth(self._blob("depth_last", i))
         intr = Intrinsics(*(float(v) for v in d["intrinsics"][i]))

@@ -248,9 +248,9 @@ def make_tiles(seed: int, num_procedural: int = 48, photos: bool = True) -> list
         tiles.append(np.ascontiguousarray(tile, dtype=np.float32))
     if photos:
         for name in SKIMAGE_PHOTOS:
-            tile = _photo(rng, name, TILE)
-            if tile is not None:
-                tiles.append(tile)
+            photo = _photo(rng, name, TILE)
+            if photo is not None:
+                tiles.append(photo)
     return tiles
 
 

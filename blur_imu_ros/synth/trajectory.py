@@ -17,6 +17,7 @@ import numpy as np
 from .rotations import exp_so3_batch, log_so3
 
 VectorFn = Callable[[np.ndarray], np.ndarray]  # times (N,) -> (N,3)
+_ONE_MOTION = "give either body_velocity or world_position (+ world_velocity)"
 
 
 class Trajectory:
@@ -35,7 +36,7 @@ class Trajectory:
         world_velocity: VectorFn | None = None,
     ) -> None:
         if (body_velocity is None) == (world_position is None):
-            raise ValueError("give either body_velocity or world_position (+ world_velocity)")
+            raise ValueError(_ONE_MOTION)
         if world_position is not None and world_velocity is None:
             raise ValueError("world_position needs its derivative world_velocity")
         self.dt = float(dt)
@@ -69,9 +70,11 @@ class Trajectory:
         r = self._grid_r[k] @ exp_so3_batch(self._omega(t0 + 0.5 * h) * h[:, None])
         if self._world_p is not None:
             p = self._world_p(t)
-        else:
+        elif self._body_v is not None:
             r_mid = self._grid_r[k] @ exp_so3_batch(self._omega(t0 + 0.25 * h) * (0.5 * h)[:, None])
             p = self._grid_p[k] + np.einsum("nij,nj->ni", r_mid, self._body_v(t0 + 0.5 * h)) * h[:, None]
+        else:
+            raise ValueError(_ONE_MOTION)
         return r, p
 
     def velocities(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -80,6 +83,8 @@ class Trajectory:
         omega = self._omega(t)
         if self._body_v is not None:
             return omega, self._body_v(t)
+        if self._world_v is None:
+            raise ValueError(_ONE_MOTION)
         r, _ = self.poses(t)
         return omega, np.einsum("nji,nj->ni", r, self._world_v(t))
 
