@@ -14,6 +14,11 @@ import numpy as np
 from .textures import linear_to_srgb
 
 
+def _rgb(values: np.ndarray) -> tuple[float, float, float]:
+    """An (3,) array as an (R, G, B) tuple of floats."""
+    return float(values[0]), float(values[1]), float(values[2])
+
+
 @dataclass(frozen=True)
 class SensorConfig:
     """Ranges that random sensors are drawn from."""
@@ -52,12 +57,11 @@ class Sensor:
         response = str(rng.choice(["srgb", "gamma", "filmic"], p=[0.5, 0.3, 0.2]))
         use_jpeg = rng.random() < cfg.jpeg_probability
         jpeg = int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1)) if use_jpeg else 0
-        wb = 1 + rng.uniform(-cfg.white_balance, cfg.white_balance, 3)
         return cls(
             brightness=log_uniform(*cfg.brightness),
             full_well=log_uniform(*cfg.full_well),
             read_noise=log_uniform(*cfg.read_noise),
-            wb_gain=(float(wb[0]), float(wb[1]), float(wb[2])),
+            wb_gain=_rgb(1 + rng.uniform(-cfg.white_balance, cfg.white_balance, 3)),
             optical_blur=float(rng.uniform(*cfg.optical_blur)) if rng.random() < 0.6 else 0.0,
             vignetting=float(rng.uniform(*cfg.vignetting)),
             response=response,
