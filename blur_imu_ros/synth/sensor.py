@@ -14,6 +14,11 @@ import numpy as np
 from .textures import linear_to_srgb
 
 
+def _rgb(values: np.ndarray) -> tuple[float, float, float]:
+    """An (3,) array as an (R, G, B) tuple of floats."""
+    return float(values[0]), float(values[1]), float(values[2])
+
+
 @dataclass(frozen=True)
 class SensorConfig:
     """Ranges that random sensors are drawn from."""
@@ -56,7 +61,7 @@ class Sensor:
             brightness=log_uniform(*cfg.brightness),
             full_well=log_uniform(*cfg.full_well),
             read_noise=log_uniform(*cfg.read_noise),
-            wb_gain=tuple(float(g) for g in 1 + rng.uniform(-cfg.white_balance, cfg.white_balance, 3)),
+            wb_gain=_rgb(1 + rng.uniform(-cfg.white_balance, cfg.white_balance, 3)),
             optical_blur=float(rng.uniform(*cfg.optical_blur)) if rng.random() < 0.6 else 0.0,
             vignetting=float(rng.uniform(*cfg.vignetting)),
             response=response,
@@ -99,5 +104,8 @@ class Sensor:
         img = np.round(self.respond(np.clip(x, 0, 1)) * 255).astype(np.uint8)
         if self.jpeg_quality:
             _, buf = cv2.imencode(".jpg", img[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
-            img = cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1].copy()
+            decoded = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+            if decoded is None:
+                raise RuntimeError("OpenCV could not decode the JPEG it encoded")
+            img = decoded[..., ::-1].copy()
         return img
