@@ -25,6 +25,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -181,7 +182,8 @@ def load_or_collect_labels(
     labels, summary = collect_labels(options, base, metadata)
     options.folder.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, key=json.dumps(key), summary=json.dumps(summary), **labels)
+    arrays: dict[str, Any] = {"key": json.dumps(key), "summary": json.dumps(summary), **labels}
+    np.savez(tmp, **arrays)
     os.replace(tmp, path)
     return labels, summary
 
@@ -311,7 +313,7 @@ class Adapter:
             grid = np.s_[y0 // s : (y0 + ch) // s, x0 // s : (x0 + cw) // s]
             sample = augment(
                 self.labels["image"][i, y0 : y0 + ch, x0 : x0 + cw],
-                self.labels["flow"][i][(slice(None), *grid)],
+                self.labels["flow"][i][:, grid[0], grid[1]],
                 self.labels["depth"][i][grid],
                 self.labels["motion"][i],
                 self.labels["intrinsics"][i] - np.array([0, 0, x0, y0], np.float32),

@@ -82,7 +82,7 @@ def export_onnx(
 def load_checkpoint(path: str | Path) -> tuple[BlurNet, dict]:
     """BlurNet with the weights of a training checkpoint, and the checkpoint's state dict."""
     state = torch.load(path, map_location="cpu", weights_only=False)
-    net = BlurNet(NetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in state["net_config"].items()}))
+    net = BlurNet(NetConfig.from_dict(state["net_config"]))
     net.load_state_dict(state["model"])
     return net.eval(), state
 

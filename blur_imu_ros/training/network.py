@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import torch
 from torch import nn
@@ -46,8 +47,14 @@ class NetConfig:
         """Orientation bin centres in rad, in [0, pi)."""
         return (torch.arange(self.orientation_bins) + 0.5) * (math.pi / self.orientation_bins)
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    @classmethod
+    def from_dict(cls, raw: dict[str, Any]) -> NetConfig:
+        """The config of a YAML or checkpoint dict (lists become the tuples the fields hold)."""
+        fields: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
+        return cls(**fields)
 
 
 def _block(cin: int, cout: int, stride: int) -> nn.Sequential:
@@ -75,6 +82,9 @@ class StructureTensor(nn.Module):
     orientation (doubled-angle components (Jxx - Jyy, 2 Jxy) / trace) and, through the energy
     across scales (log trace), its length. Three channels per scale; nothing here is learned.
     """
+
+    kernels: torch.Tensor  # buffers (register_buffer)
+    luma: torch.Tensor
 
     def __init__(self, scales: tuple[int, ...]) -> None:
         super().__init__()
@@ -163,6 +173,9 @@ def _softmax_means(logits: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
 
 class BlurNet(nn.Module):
     """Shared encoder, a blur-class head and a log-depth head, all at stride 4."""
+
+    orientation_values: torch.Tensor  # buffers (register_buffer)
+    length_values: torch.Tensor
 
     output_stride = 4
 

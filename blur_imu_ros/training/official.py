@@ -109,7 +109,7 @@ def build_official_network() -> nn.Module:
 
 def _fixed_bases(module: nn.Module, batch: int, s: int, d: int, r: int, device: object = None) -> torch.Tensor:
     """Stand-in for NMF2D._build_bases: the stored seeded (S, D, R) bases as (batch*S, D, R), batch-major."""
-    return module.fixed_bases.repeat(batch, 1, 1)
+    return module.get_buffer("fixed_bases").repeat(batch, 1, 1)
 
 
 def fix_nmf_bases(network: nn.Module, seed: int = DEFAULT_SEED) -> int:

@@ -91,8 +91,12 @@ def blurnet_from_onnx(path: str | Path, tolerance: float = 1e-3) -> tuple[BlurNe
         for (conv, norm), (weight, bias) in zip(convs, weights, strict=True):
             conv.weight.copy_(torch.tensor(weight))
             if norm is None:
+                if conv.bias is None:
+                    raise ModelError(f"{path}: a convolution without BatchNorm has no bias in this BlurNet")
                 conv.bias.copy_(torch.tensor(bias))
                 continue
+            if norm.running_mean is None or norm.running_var is None:
+                raise ModelError(f"{path}: this BlurNet's BatchNorm keeps no running statistics")
             norm.weight.fill_(1.0)
             norm.bias.copy_(torch.tensor(bias))
             norm.running_mean.zero_()

@@ -83,7 +83,7 @@ class TrainConfig:
     @classmethod
     def from_yaml(cls, path: str | Path) -> TrainConfig:
         raw = yaml.safe_load(Path(path).read_text()) or {}
-        net = NetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.pop("net", {}).items()})
+        net = NetConfig.from_dict(raw.pop("net", {}))
         unknown = set(raw) - {f.name for f in dataclasses.fields(cls)}
         if unknown:
             raise ValueError(f"unknown training settings {sorted(unknown)} in {path}")
@@ -248,7 +248,7 @@ class Trainer:
             group["lr"] = learning_rate(cfg, self.step)
         n_boot = round(cfg.batch_size * cfg.bootstrap_fraction) if self.bootstrap else 0
         batch = self.pool.batch(self.rng, cfg.batch_size - n_boot, cfg.crop, augment=True)
-        if n_boot:
+        if n_boot and self.bootstrap is not None:
             batch = batch.cat(linear_blur_batch(self.bootstrap, self.rng, n_boot, cfg.crop))
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
             orientation, length, log_depth = self.net.forward_logits(batch.image)

@@ -139,13 +139,15 @@ def flow_depth_errors(recorded: RecordingModel, sequences: list[Sequence]) -> Fl
             long_pred.append(np.linalg.norm(flow, axis=0)[long])
             between = np.arctan2(flow[1], flow[0]) - np.arctan2(gt[1], gt[0])
             long_angle.append(np.degrees(np.abs(np.arctan(np.tan(between))))[long])  # folded to 0-90 deg
-    means = (float(np.mean(np.concatenate(x))) for x in (epe, zero, absrel))
+    epe_mean, zero_mean, absrel_mean = (float(np.mean(np.concatenate(x))) for x in (epe, zero, absrel))
     cells = np.concatenate(long_true)
     if not len(cells):
-        return FlowDepthErrors(*means, None, None, None, None)
+        return FlowDepthErrors(epe_mean, zero_mean, absrel_mean, None, None, None, None)
     predicted, angle = np.concatenate(long_pred), np.concatenate(long_angle)
-    medians = (float(np.median(x)) for x in (cells, predicted, predicted / cells, angle))
-    return FlowDepthErrors(*means, *medians)
+    true_px, predicted_px, ratio, angle_deg = (
+        float(np.median(x)) for x in (cells, predicted, predicted / cells, angle)
+    )
+    return FlowDepthErrors(epe_mean, zero_mean, absrel_mean, true_px, predicted_px, ratio, angle_deg)
 
 
 @dataclass
