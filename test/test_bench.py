@@ -110,3 +110,29 @@ def test_quick_settings_and_bad_options():
         settings_from(parser.parse_args(["--sequences", "0"]))
     with pytest.raises(SystemExit):
         parser.parse_args(["--size", "12"])
+
+
+class _FarDepthModel:
+    """No blur and every surface at 40 m: translation through its depth comes out far too large."""
+
+    def __init__(self) -> None:
+        from blur_imu_ros.model import ModelMetadata
+
+        self.metadata = ModelMetadata(input_height=64, input_width=96, mean=(0.5, 0.5, 0.5), std=(0.25, 0.25, 0.25),
+                                      output_stride=4)  # fmt: skip
+
+    def run(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return np.zeros((2, 16, 24), np.float32), np.full((16, 24), 40.0, np.float32)
+
+
+def test_the_ground_truth_depth_row_feeds_the_rendered_depth_to_the_default_estimator():
+    """The benchmark's "GT depth" row: the fused solve with the rendered depth as its depth input, so a
+    network depth that is wrong shows as the difference between the two rows."""
+    from blur_imu_ros.bench.methods import pipeline_run
+
+    rec = rendered_recording(800_010, "translation", 6, 120, 160, exposure_time=0.004)
+    network = score([rec], [pipeline_run("network depth", rec, _FarDepthModel())])
+    measured = score([rec], [pipeline_run("GT depth", rec, _FarDepthModel(), true_depth=True)])
+    truth = np.sqrt(np.mean([f.sample.linear_velocity**2 for f in rec.sequence.frames], axis=0))
+    assert np.linalg.norm(measured.linear.rmse) < 0.5 * np.linalg.norm(network.linear.rmse)
+    assert np.linalg.norm(measured.linear.rmse) < np.linalg.norm(truth)

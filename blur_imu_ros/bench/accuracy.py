@@ -147,6 +147,15 @@ def compare_methods(
             s = score(recordings, [pipeline_run(name, r, entry.model, cfg, entry.accuracy) for r in recordings])
             s.detail = entry.status
             out.append(s)
+        if entry.accuracy and all(r.oracle for r in recordings):
+            # the default estimator with the rendered depth as a measured depth: does the depth or the solve
+            # limit its translation?
+            name = f"{entry.name}, estimator {ESTIMATORS[0]}, GT depth"
+            progress(name)
+            cfg = dataclasses.replace(config or PipelineConfig(), estimator=ESTIMATORS[0])
+            s = score(recordings, [pipeline_run(name, r, entry.model, cfg, true_depth=True) for r in recordings])
+            s.detail = "the rendered depth as the depth input"
+            out.append(s)
     progress("classical VO")
     out.append(score(recordings, [vo_run(r) for r in recordings]))
     out.append(score(recordings, [zero_run(r) for r in recordings]))

@@ -73,10 +73,12 @@ def pipeline_run(
     model: FlowDepthModel,
     config: PipelineConfig | None = None,
     accuracy: bool = True,
+    true_depth: bool = False,
 ) -> MethodRun:
-    """A flow + depth model through VisualImu over the recording's frames (timed: prepare to estimate)."""
+    """A flow + depth model through VisualImu over the recording's frames (timed: prepare to estimate);
+    true_depth: the rendered depth as the frames' measured depth (recordings that re-render only)."""
     start = time.perf_counter()
-    estimates = run_pipeline(recording.sequence, model, config)
+    estimates = run_pipeline(recording.sequence, model, config, true_depth)
     seconds = time.perf_counter() - start
     return MethodRun(method, *per_frame(estimates, recording.num_frames), seconds, accuracy)
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..evaluation import AxisMetrics, axis_metrics
 from ..model import ModelMetadata, ModelRunner, default_model_path
-from ..pipeline import Estimate, PipelineConfig, VisualImu
+from ..pipeline import Estimate, FlowDepthModel, PipelineConfig, VisualImu
 from ..synth.render import SynthConfig
 from ..synth.sequence import Sequence, render_sequence
 from ..synth.textures import TextureConfig
@@ -83,11 +83,14 @@ def validation_sequences(
     ]
 
 
-def run_pipeline(sequence: Sequence, model, config: PipelineConfig | None = None) -> list[Estimate]:
+def run_pipeline(
+    sequence: Sequence, model: FlowDepthModel, config: PipelineConfig | None = None, true_depth: bool = False
+) -> list[Estimate]:
     """All estimates of one sequence through VisualImu (push every frame, then finish).
 
     config: the estimator settings (default PipelineConfig()); the exposure time is the sequence's own,
-    set on a copy, so one config serves many sequences.
+    set on a copy, so one config serves many sequences. true_depth: each frame's rendered depth goes in as
+    a measured depth (the node's ``depth`` input), in place of the network's.
     """
     cfg = dataclasses.replace(config or PipelineConfig(), exposure_time=sequence.exposure_time)
     vimu = VisualImu(config=cfg, model=model)
@@ -95,7 +98,8 @@ def run_pipeline(sequence: Sequence, model, config: PipelineConfig | None = None
     for frame in sequence.frames:
         if isinstance(model, OracleModel):
             model.queue.append((frame.sample.flow_fw, frame.sample.depth))
-        out += vimu.push(frame.sample.image, frame.stamp_ns * 1e-9, sequence.intrinsics)
+        depth = frame.sample.depth if true_depth else None
+        out += vimu.push(frame.sample.image, frame.stamp_ns * 1e-9, sequence.intrinsics, depth=depth)
     return out + vimu.finish()
 
 
