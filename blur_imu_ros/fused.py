@@ -59,7 +59,9 @@ class FusedConfig:
         the rendered validation sequences and the demo bag, better with "linear" on 20 ms violent sequences
         (0.04-0.08 vs 0.05-0.16), worse on 30 ms rotation sequences (0.03-0.04 vs 0.01-0.04); and with one
         neighbour "linear" hands the velocity at the frame to the blur alone (the tracks only see its
-        average over the interval), which a network that misreads blur length gets wrong. Default constant.
+        average over the interval), which a network that misreads blur length gets wrong. Default "linear",
+        with the rate solved only where neighbours on both sides measure it (one neighbour: constant); on
+        violent 5 ms sequences it gave w 0.022 / 0.04 / 0.045 rad/s against 0.044 / 0.066 / 0.19 constant.
     linear_acceleration_prior / angular_acceleration_prior: standard deviations (m/s^2, rad/s^2) of a
         zero-mean prior on the twist's rate, which one neighbour alone cannot measure; the covariance always
         includes it (so a one-neighbour estimate, the average over its interval, reports the spread of the
