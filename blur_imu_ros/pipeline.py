@@ -358,8 +358,8 @@ class VisualImu:
             raise ValueError("the model returned no finite flow/depth (NaN or Inf): check the model file")
         stride = self.model.metadata.output_stride
         grid_intr = frame.intrinsics.scale(1.0 / stride, 1.0 / stride)
-        measured = depth if frame.depth is None else self._grid_depth(frame.depth, depth.shape, stride)
-        frame.motion = motion = FrameMotion(self.config.exposure_time, t1 - t0, flow / stride, measured, depth,
+        used_depth = depth if frame.depth is None else self._grid_depth(frame.depth, depth.shape, stride)
+        frame.motion = motion = FrameMotion(self.config.exposure_time, t1 - t0, flow / stride, used_depth, depth,
                                             grid_intr)  # fmt: skip
         try:
             if self.config.estimator == "blur":

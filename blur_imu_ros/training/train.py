@@ -112,31 +112,26 @@ def pose_loss(motion_pred: torch.Tensor, motion_gt: torch.Tensor, focal: torch.T
     return err.mean()
 
 
-def _start_weights(checkpoint: str | Path) -> dict[str, torch.Tensor]:
+def _start_weights(checkpoint: str | Path) -> tuple[dict[str, torch.Tensor], bool]:
+    """The weights in ``checkpoint`` and whether they need frozen BatchNorm statistics: an ONNX model (its
+    statistics are folded into the convolutions) or a checkpoint of a run that had them frozen."""
     if Path(checkpoint).suffix.lower() == ".onnx":
         from .onnx_weights import blurnet_from_onnx
 
-        return blurnet_from_onnx(checkpoint)[0].state_dict()
-    return torch.load(checkpoint, map_location="cpu", weights_only=False)["model"]
+        return blurnet_from_onnx(checkpoint)[0].state_dict(), True
+    state = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    return state["model"], bool(state.get("frozen_batchnorm", False))
 
 
-def frozen_batchnorm(checkpoint: str | Path) -> bool:
-    """Whether weights started from ``checkpoint`` need frozen BatchNorm statistics: an ONNX model (its
-    statistics are folded into the convolutions) or a checkpoint of a run that had them frozen."""
-    if Path(checkpoint).suffix.lower() == ".onnx":
-        return True
-    return bool(torch.load(checkpoint, map_location="cpu", weights_only=False).get("frozen_batchnorm", False))
-
-
-def warm_start(net: torch.nn.Module, checkpoint: str | Path) -> list[str]:
+def warm_start(net: torch.nn.Module, checkpoint: str | Path) -> tuple[list[str], bool]:
     """Load a checkpoint's or ONNX model's weights into ``net`` (see TrainConfig.init_from); returns the
-    widened tensors."""
+    widened tensors and whether the BatchNorm statistics must stay frozen (_start_weights)."""
     if not Path(checkpoint).is_file():
         raise FileNotFoundError(
             f"init_from {checkpoint}: no such checkpoint; point init_from at a blur-imu-train "
             "last.pt or a blur-imu-export ONNX model, or remove it to train from scratch"
         )
-    state = _start_weights(checkpoint)
+    state, frozen = _start_weights(checkpoint)
     own = net.state_dict()
     widened = []
     for name, old in state.items():
@@ -161,7 +156,7 @@ def warm_start(net: torch.nn.Module, checkpoint: str | Path) -> list[str]:
                 f"{tuple(new.shape)}; only added input channels can be started from another network"
             )
     net.load_state_dict(own)
-    return widened
+    return widened, frozen
 
 
 class Trainer:
@@ -197,8 +192,7 @@ class Trainer:
     def resume(self) -> None:
         if not self.checkpoint_path.exists():
             if self.cfg.init_from:
-                widened = warm_start(self.net, self.cfg.init_from)
-                self.frozen_batchnorm = frozen_batchnorm(self.cfg.init_from)
+                widened, self.frozen_batchnorm = warm_start(self.net, self.cfg.init_from)
                 print(
                     f"started from the weights of {self.cfg.init_from}; widened inputs: {widened or 'none'}", flush=True
                 )
