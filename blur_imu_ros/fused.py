@@ -180,29 +180,34 @@ def bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return out.reshape(-1).astype(np.float64)
 
 
-def se3_exp(linear: np.ndarray, angular: np.ndarray, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Poses exp(dt xi^) of a constant body twist after times dt (N,): rotations (N,3,3), translations (N,3) m."""
-    return se3_exp_motion(np.outer(dt, linear), np.outer(dt, angular))
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Column-wise cross products a x b of (3,N) vectors."""
+    out = np.empty_like(b)
+    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        np.multiply(a[j], b[k], out=out[i])
+        out[i] -= a[k] * b[j]
+    return out
 
 
-def se3_exp_motion(rho: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Poses exp([rho, phi]^) of per-point motions rho (N,3) m, phi (N,3) rad: rotations (N,3,3), translations (N,3)."""
-    dt = phi[:, 0]
-    theta2 = np.einsum("ij,ij->i", phi, phi)
-    theta = np.sqrt(theta2)
-    small = theta < 1e-6
-    safe = np.where(small, 1.0, theta)
-    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)  # sin t / t
-    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / safe**2)  # (1 - cos t) / t^2
-    c = np.where(small, 1.0 / 6.0 - theta2 / 120.0, (safe - np.sin(safe)) / safe**3)  # (t - sin t) / t^3
-    k = np.zeros((len(dt), 3, 3))
-    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -phi[:, 2], phi[:, 1], -phi[:, 0]
-    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = phi[:, 2], -phi[:, 1], phi[:, 0]
-    k2 = k @ k
-    eye = np.eye(3)[None]
-    rot = eye + a[:, None, None] * k + b[:, None, None] * k2
-    jac = eye + b[:, None, None] * k + c[:, None, None] * k2
-    return rot, np.einsum("nij,nj->ni", jac, rho)
+def se3_inverse_apply(rho: np.ndarray, phi: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """R^T (X - t) for the poses (R, t) = exp([rho, phi]^) of per-point motions rho (3,N) m, phi (3,N) rad and
+    points X (3,N) m: where each point is seen from the moved camera (3,N) m.
+
+    Rodrigues' formula applied with cross products: R = I + a [phi]x + b [phi]x^2, t = J rho with SE(3)'s left
+    Jacobian J = I + b [phi]x + c [phi]x^2 (a = sin t / t, b = (1 - cos t) / t^2, c = (t - sin t) / t^3).
+    """
+    theta2 = (phi * phi).sum(axis=0)
+    small = theta2 < 1e-12
+    theta = np.sqrt(np.where(small, 1.0, theta2))
+    sin, cos = np.sin(theta), np.cos(theta)
+    a = np.where(small, 1.0 - theta2 / 6.0, sin / theta)
+    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - cos) / theta**2)
+    c = np.where(small, 1.0 / 6.0 - theta2 / 120.0, (theta - sin) / theta**3)
+    phi_rho = _cross(phi, rho)
+    y = points - (rho + b * phi_rho + c * _cross(phi, phi_rho))
+    phi_y = _cross(phi, y)
+    moved: np.ndarray = y - a * phi_y + b * _cross(phi, phi_y)
+    return moved
 
 
 class _InterFrame:
@@ -212,11 +217,12 @@ class _InterFrame:
         k = intrinsics
         self.k = k
         self.dt = c.dt
-        self.half_dt2 = 0.5 * c.dt**2
+        self.times = np.stack([c.dt, 0.5 * c.dt**2])  # (2,N): the twist's and its rate's factors in the motion
         self.targets = c.targets.T  # (2,N)
-        x = (c.points[:, 0] - k.cx) / k.fx
-        y = (c.points[:, 1] - k.cy) / k.fy
-        self.points = np.column_stack([x, y, np.ones_like(x)]) * c.depth[:, None]  # (N,3) m in frame k
+        self.focal = np.array([[k.fx], [k.fy]])
+        self.centre = np.array([[k.cx], [k.cy]])
+        self.points = np.stack([(c.points[:, 0] - k.cx) / k.fx, (c.points[:, 1] - k.cy) / k.fy,
+                                np.ones(len(c.dt))]) * c.depth  # fmt: skip  # (3,N) m in frame k
 
     def linearise(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Residual targets - prediction (2,N) px (NaN behind the camera) and d prediction / d [xi, xi'] (12,2,N).
@@ -225,16 +231,24 @@ class _InterFrame:
         neighbour's pose): exact to first order in the rotation over dt, enough for the steps to converge to
         the exact residual's solution.
         """
-        k, s, h = self.k, self.dt, self.half_dt2
-        rot, t = se3_exp_motion(np.outer(s, xi[0:3]) + np.outer(h, xi[6:9]),
-                                np.outer(s, xi[3:6]) + np.outer(h, xi[9:12]))  # fmt: skip
-        moved = np.einsum("nji,nj->ni", rot, self.points - t)  # R^T (X - t)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv_z = np.where(moved[:, 2] > 1e-6, 1.0 / moved[:, 2], np.nan)
-        xp, yp = moved[:, 0] * inv_z, moved[:, 1] * inv_z
-        pred = np.stack([k.fx * xp + k.cx, k.fy * yp + k.cy])
-        field = motion_field_design(xp, yp, inv_z, k.fx, k.fy)
-        return self.targets - pred, np.concatenate([field * s, field * h])
+        projected, inv_z = self._project(xi)
+        field = motion_field_design(projected[0], projected[1], inv_z, self.k.fx, self.k.fy)
+        jac = (field[None] * self.times[:, None, None, :]).reshape(12, 2, -1)
+        return self.targets - (projected * self.focal + self.centre), jac
+
+    def residual(self, xi: np.ndarray) -> np.ndarray:
+        """Residual targets - prediction (2,N) px (NaN behind the camera)."""
+        projected, _ = self._project(xi)
+        residual: np.ndarray = self.targets - (projected * self.focal + self.centre)
+        return residual
+
+    def _project(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Normalised coordinates (2,N) of the points seen from the neighbours' poses, and their 1/z (N,)."""
+        motion = xi.reshape(2, 6).T @ self.times  # (6,N): s xi + s^2/2 xi' per point
+        moved = se3_inverse_apply(motion[:3], motion[3:], self.points)
+        z = moved[2]
+        inv_z = np.divide(1.0, z, out=np.full_like(z, np.nan), where=z > 1e-6)
+        return moved[:2] * inv_z, inv_z
 
 
 class _Blur:
@@ -247,31 +261,34 @@ class _Blur:
 
     def __init__(self, b: BlurSamples, component: str) -> None:
         a = motion_field_matrix(b.u, b.v, 1.0 / b.depth, b.intrinsics)  # (N,2,6)
-        self.jac = a.transpose(2, 1, 0) * b.exposure_time  # (6,2,N) d flow / d xi (xi' integrates to 0)
-        self.flow = b.flow
+        jac = a.transpose(2, 1, 0) * b.exposure_time  # (6,2,N) d flow / d xi (xi' integrates to 0)
         length = np.hypot(b.flow[0], b.flow[1])
-        self.unit = b.flow / np.maximum(length, 1e-12)
+        unit = b.flow / np.maximum(length, 1e-12)
         if component == "across":
-            self.unit = np.stack([-self.unit[1], self.unit[0]])
+            unit = np.stack([-unit[1], unit[0]])
+        self.along = jac[:, 0] * b.flow[0] + jac[:, 1] * b.flow[1]  # (6,N): d (flow . predicted flow) / d xi
+        self.component = jac[:, 0] * unit[0] + jac[:, 1] * unit[1]  # (6,N): d (unit . predicted flow) / d xi
         self.length = length if component == "along" else np.zeros_like(length)
         self.per_pixel = b.per_pixel
 
     def linearise(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Residual (1,N) px of the flow oriented to agree with the prediction and its Jacobian (12,1,N)."""
-        pred = np.tensordot(xi[:6], self.jac, axes=1)
-        dot = self.flow[0] * pred[0] + self.flow[1] * pred[1]
+        dot = xi[:6] @ self.along
         sign = np.where(dot < 0, -1.0, 1.0) if self.per_pixel else (-1.0 if dot.sum() < 0 else 1.0)
-        unit = self.unit * sign
         jac = np.zeros((12, 1, len(dot)))
-        jac[:6, 0] = self.jac[:, 0] * unit[0] + self.jac[:, 1] * unit[1]
-        return (self.length - (pred[0] * unit[0] + pred[1] * unit[1]))[None], jac
+        jac[:6, 0] = self.component * sign
+        return (self.length - sign * (xi[:6] @ self.component))[None], jac
 
 
 def _sigma(r: np.ndarray, floor: float) -> float:
     """Robust per-component noise (px) from the residual lengths of (c,N) residuals, c = 1 or 2."""
-    r = r[:, np.isfinite(r).all(axis=0)]
-    to_sigma = _MEDIAN_TO_SIGMA if r.shape[0] == 2 else 1.0 / 0.6745
-    return max(floor, float(np.median(np.sqrt((r * r).sum(axis=0)))) * to_sigma) if r.size else floor
+    lengths = np.sqrt((r * r).sum(axis=0))
+    lengths = np.sort(lengths[np.isfinite(lengths)])
+    n = len(lengths)
+    if not n:
+        return floor
+    median = float(lengths[n // 2] if n % 2 else 0.5 * (lengths[n // 2 - 1] + lengths[n // 2]))
+    return max(floor, median * (_MEDIAN_TO_SIGMA if r.shape[0] == 2 else 1.0 / 0.6745))
 
 
 def _kabsch_rotation(term: _InterFrame) -> np.ndarray:
@@ -279,7 +296,7 @@ def _kabsch_rotation(term: _InterFrame) -> np.ndarray:
     num = np.zeros(3)
     den = 0.0
     k = term.k
-    src_all = term.points / np.linalg.norm(term.points, axis=1, keepdims=True)
+    src_all = (term.points / np.linalg.norm(term.points, axis=0)).T
     dst_all = np.column_stack([(term.targets[0] - k.cx) / k.fx, (term.targets[1] - k.cy) / k.fy,
                                np.ones(term.targets.shape[1])])  # fmt: skip
     dst_all /= np.linalg.norm(dst_all, axis=1, keepdims=True)
@@ -319,7 +336,7 @@ def _gauss_newton(
             r, jac = term.linearise(xi)
             if sigma_floor is not None:
                 sigmas[k] = _sigma(r, sigma_floor)
-            finite = np.isfinite(r).all(axis=0) & np.isfinite(jac).all(axis=(0, 1))
+            finite = np.isfinite(r).all(axis=0)  # the Jacobian is NaN exactly where the residual is
             if not finite.all():
                 r, jac = r[:, finite], jac[:, :, finite]
             w = weight / (1.0 + (r * r).sum(axis=0) / (cfg.robust_scale * sigmas[k]) ** 2) / sigmas[k] ** 2
@@ -338,7 +355,7 @@ def _gauss_newton(
 
 def _robust_cost(term: _InterFrame, xi: np.ndarray, sigma: float, cfg: FusedConfig) -> float:
     """The Cauchy cost of the term's residuals at xi in chi-square units (about sum |r/sigma|^2 when small)."""
-    r, _ = term.linearise(xi)
+    r = term.residual(xi)
     u2 = (r * r).sum(axis=0) / sigma**2
     c2 = cfg.robust_scale**2
     return float(np.sum(c2 * np.log1p(np.where(np.isfinite(u2), u2, 1e6) / c2)))
@@ -404,7 +421,7 @@ def solve_fused(
     if blur is not None and not (blur.flow.shape[1] >= MIN_TRACKS and any(w for _, w in weights)):
         blur = None  # too few blur pixels, or no blur weight: the tracks alone
     if blur is not None:
-        track_sigma = _sigma(term.linearise(xi)[0], cfg.min_track_sigma)
+        track_sigma = _sigma(term.residual(xi), cfg.min_track_sigma)
         families: list[tuple[_InterFrame | _Blur, float, float]] = [(term, track_sigma, 1.0)]
         for component, weight in weights:
             if weight:
@@ -430,4 +447,4 @@ def solve_fused(
     )
 
 
-__all__ = ["BlurSamples", "Correspondences", "FusedConfig", "FusedFit", "bilinear", "se3_exp", "solve_fused"]
+__all__ = ["BlurSamples", "Correspondences", "FusedConfig", "FusedFit", "bilinear", "se3_inverse_apply", "solve_fused"]

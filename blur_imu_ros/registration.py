@@ -45,7 +45,6 @@ class TrackerConfig:
         instead of 150 changed neither by more than 0.001.
     max_fb_error: forward-backward round-trip error above which a track is dropped (px).
     min_tracks: fewer good tracks than this make the registration a failure.
-    outlier_px: epipolar distance (px) beyond which register() drops a track as no rigid motion's.
     half_resolution: register() tracks in half-size images (window and distances in their pixels).
     """
 
@@ -58,7 +57,6 @@ class TrackerConfig:
     lk_iterations: int = 30
     max_fb_error: float = 1.0
     min_tracks: int = 12
-    outlier_px: float = 1.5
     half_resolution: bool = True
 
     def validate(self) -> None:
@@ -68,7 +66,7 @@ class TrackerConfig:
             (0 < self.corner_quality < 1, "corner_quality must be in (0, 1)"),
             (self.corner_distance > 0 and self.corner_block >= 3, "corner_distance must be > 0, corner_block >= 3"),
             (self.lk_window >= 5 and self.lk_levels >= 0, "lk_window must be >= 5 px and lk_levels >= 0"),
-            (self.max_fb_error > 0 and self.outlier_px > 0, "max_fb_error and outlier_px must be > 0 px"),
+            (self.max_fb_error > 0, "max_fb_error must be > 0 px"),
             (self.min_tracks >= 3, "min_tracks must be >= 3"),
         ]
         for ok, message in checks:
@@ -136,8 +134,11 @@ def register(
 ) -> Registration:
     """Register frame a to frame b (uint8 gray, one size): their corresponding pixels, or a failure and why.
 
-    predicted: optional 3x3 homography a -> b that LK starts from (track_corners). Tracks that no rigid motion
-    explains (the epipolar geometry of MAGSAC++, ``outlier_px``) are dropped.
+    predicted: optional 3x3 homography a -> b that LK starts from (track_corners). No epipolar check drops
+    tracks here: the fused solve's robust loss weighs down those that no rigid motion explains, and a
+    MAGSAC++ fundamental-matrix check (0.9 ms of 2.2 per registration) measured no better without it
+    (development split, fused: w ratio 0.149 / 0.124 / 0.057 either way; violent 20 ms sequences 4.67 vs
+    4.67 rad/s, 30 ms 5.21 vs 5.14; the benchmark's violent 30 ms cells 0.336 vs 0.382).
     """
     cfg = config or TrackerConfig()
     if cfg.half_resolution:
@@ -149,14 +150,6 @@ def register(
         p_a, p_b = (p_a + 0.5) * 2.0 - 0.5, (p_b + 0.5) * 2.0 - 0.5
     else:
         p_a, p_b = track_corners(gray_a, gray_b, cfg, predicted)
-    if len(p_a) >= 8:
-        try:
-            _, mask = cv2.findFundamentalMat(p_a, p_b, cv2.USAC_MAGSAC, cfg.outlier_px, 0.999)
-        except cv2.error:  # degenerate tracks (a camera at rest: every point where it was): nothing to reject
-            mask = None
-        if mask is not None:
-            keep = mask.ravel().astype(bool)
-            p_a, p_b = p_a[keep], p_b[keep]
     n = len(p_a)
     ok = n >= cfg.min_tracks
     reason = "" if ok else f"{n} good tracks < {cfg.min_tracks} (texture-poor or heavily blurred frames)"

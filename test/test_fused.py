@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from blur_imu_ros.fused import BlurSamples, Correspondences, FusedConfig, se3_exp, solve_fused
+from blur_imu_ros.fused import BlurSamples, Correspondences, FusedConfig, se3_inverse_apply, solve_fused
 from blur_imu_ros.intrinsics import Intrinsics
 from blur_imu_ros.pipeline import MODE_BLUR, MODE_ONE_NEIGHBOUR, MODE_TWO_NEIGHBOURS, PipelineConfig, VisualImu
 from blur_imu_ros.registration import TrackerConfig, register
@@ -50,13 +50,13 @@ def correspondences(v, w, dt, n=150, seed=0, noise=0.0) -> Correspondences:
     return Correspondences(points, targets, depth, dts)
 
 
-def test_se3_exp_matches_the_matrix_exponential():
-    v, w, dt = np.array([0.4, -0.2, 0.9]), np.array([3.0, -6.0, 2.0]), np.array([0.033, -0.05])
-    rot, t = se3_exp(v, w, dt)
-    for k in range(2):
+def test_se3_inverse_apply_matches_the_matrix_exponential():
+    v, w, dt = np.array([0.4, -0.2, 0.9]), np.array([3.0, -6.0, 2.0]), np.array([0.033, -0.05, 1e-9, 0.0])
+    points = np.array([[0.3, -0.2, 2.0], [-1.0, 0.5, 4.0], [0.1, 0.1, 1.0], [0.2, -0.4, 3.0]]).T
+    moved = se3_inverse_apply(np.outer(v, dt), np.outer(w, dt), points)
+    for k in range(len(dt)):
         pose = expm(_twist_matrix(v * dt[k], w * dt[k]))
-        np.testing.assert_allclose(rot[k], pose[:3, :3], atol=1e-12)
-        np.testing.assert_allclose(t[k], pose[:3, 3], atol=1e-12)
+        np.testing.assert_allclose(moved[:, k], pose[:3, :3].T @ (points[:, k] - pose[:3, 3]), atol=1e-12)
 
 
 @pytest.mark.parametrize(
@@ -85,6 +85,25 @@ def test_a_rotating_camera_reports_no_translation_from_noisy_tracks():
     np.testing.assert_array_equal(fit.linear, 0.0)
     np.testing.assert_allclose(fit.angular, w, atol=0.05)
     assert 0.3 < fit.track_sigma < 0.8  # the 0.5 px noise, estimated from the residuals
+
+
+def test_tracks_that_no_rigid_motion_explains_are_weighed_down_by_the_robust_loss():
+    # registration applies no epipolar check: a fifth of the tracks 5-30 px off (a moving object, a
+    # wrong LK match) must not pull the solve away from the motion the others show
+    v, w = np.array([0.2, -0.1, 0.4]), np.array([1.0, -3.0, 0.5])
+    rng = np.random.default_rng(7)
+    terms = []
+    for dt, seed in ((-0.033, 8), (0.033, 9)):
+        c = correspondences(v, w, dt, seed=seed, noise=0.3)
+        bad = rng.random(len(c.dt)) < 0.2
+        angle = rng.uniform(0, 2 * np.pi, int(bad.sum()))
+        targets = c.targets.copy()
+        targets[bad] += rng.uniform(5, 30, (len(angle), 1)) * np.column_stack([np.cos(angle), np.sin(angle)])
+        terms.append(Correspondences(c.points, targets, c.depth, c.dt))
+    fit = solve_fused(terms, K)
+    np.testing.assert_allclose(fit.angular, w, atol=0.03)  # without the robust loss: errors up to 0.14 rad/s
+    np.testing.assert_allclose(fit.linear, v, atol=0.05)  # and 0.32 m/s
+    assert fit.track_sigma < 0.45  # the 0.3 px of the good tracks, not the outliers' spread (1.2 px)
 
 
 def test_per_pixel_times_of_a_rolling_shutter_enter_the_inter_frame_terms():
