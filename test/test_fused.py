@@ -235,6 +235,24 @@ def test_a_failed_registration_falls_back_to_one_neighbour_then_to_the_blur(sequ
     assert 4 not in [e.frame_index for e in frames_only] and vimu.stats.frames_without_motion == 1
 
 
+def test_a_blur_fallback_reports_the_spread_about_what_the_tracks_last_measured(sequence):
+    # frame 4 is flat: fused falls back to its blur, whose covariance must span the gap d to frame 3's
+    # registered estimate and that estimate's own covariance P (the network reads long blur short)
+    fused = {e.frame_index: e for e in run(sequence, flat=(4,))[0]}
+    blur = {e.frame_index: e for e in run(sequence, flat=(4,), estimator="blur")[0]}
+    assert fused[4].mode == MODE_BLUR and fused[3].mode == MODE_ONE_NEIGHBOUR
+    d = np.concatenate([fused[4].linear_velocity - fused[3].linear_velocity,
+                        fused[4].angular_velocity - fused[3].angular_velocity])  # fmt: skip
+    np.testing.assert_allclose(fused[4].angular_velocity, blur[4].angular_velocity)
+    np.testing.assert_allclose(fused[4].covariance, blur[4].covariance + np.outer(d, d) + fused[3].covariance)
+    # before any registration held (a flat first frame): the velocity priors' variances are added
+    first = run(sequence, flat=(0,))[0][0]
+    first_blur = run(sequence, flat=(0,), estimator="blur")[0][0]
+    cfg = PipelineConfig()
+    prior = np.square([cfg.linear_velocity_prior] * 3 + [cfg.angular_velocity_prior] * 3)
+    np.testing.assert_allclose(np.diag(first.covariance - first_blur.covariance), prior)
+
+
 def test_a_gap_over_max_frame_gap_ends_the_stream_and_its_last_frame_has_one_neighbour(sequence):
     gapped = dataclasses.replace(sequence, frames=[
         dataclasses.replace(f, stamp_ns=f.stamp_ns + (10**9 if i >= 4 else 0)) for i, f in enumerate(sequence.frames)
