@@ -53,6 +53,8 @@ class FusedConfig:
     min_track_sigma / min_blur_sigma: floors of the families' sigmas (px of their images).
     max_iterations / tolerance: Gauss-Newton steps of the first solve and the step size (m/s, rad/s) that
         ends them; refine_iterations: steps of the rotation-only and the blur stages, which start close.
+        0.01 against 0.001: 6.6 instead of 8.9 steps per solve, w and v ratios on the development split, the
+        benchmark's recordings and violent sequences within 0.003 of each other (steps below the noise).
     linear_prior / angular_prior: standard deviations (m/s, rad/s) of a zero-mean prior on v and w; 0 = none.
     twist_model: "constant" (the twist's rate held at zero in the solve) or "linear" (solved with the rate
         priors). Measured with the shipped network (w RMSE / zero velocity, frames estimator): similar on
@@ -82,7 +84,7 @@ class FusedConfig:
     min_blur_sigma: float = 0.2
     max_iterations: int = 8
     refine_iterations: int = 2
-    tolerance: float = 1e-3
+    tolerance: float = 1e-2
     linear_prior: float = 0.0
     angular_prior: float = 0.0
     twist_model: str = "linear"

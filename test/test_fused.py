@@ -71,7 +71,8 @@ def test_se3_inverse_apply_matches_the_matrix_exponential():
 def test_inter_frame_equations_give_back_a_known_motion_from_exact_displacements(v, w):
     # unequal intervals: the previous frame 40 ms before, the next one 30 ms after
     terms = [correspondences(v, w, -0.040, seed=1), correspondences(v, w, 0.030, seed=2)]
-    fit = solve_fused(terms, K)
+    # run to convergence: the default tolerance stops at steps of 0.01 (below real data's noise)
+    fit = solve_fused(terms, K, config=FusedConfig(tolerance=1e-7))
     np.testing.assert_allclose(fit.angular, w, atol=1e-4)
     np.testing.assert_allclose(fit.linear, v, atol=1e-4)
     assert fit.translation_observed == bool(np.any(v))
