@@ -136,3 +136,30 @@ def test_the_ground_truth_depth_row_feeds_the_rendered_depth_to_the_default_esti
     truth = np.sqrt(np.mean([f.sample.linear_velocity**2 for f in rec.sequence.frames], axis=0))
     assert np.linalg.norm(measured.linear.rmse) < 0.5 * np.linalg.norm(network.linear.rmse)
     assert np.linalg.norm(measured.linear.rmse) < np.linalg.norm(truth)
+
+
+def test_dds_runs_alternate_the_two_estimators_and_compare_their_means(monkeypatch):
+    import blur_imu_ros.bench.scripts as scripts
+    from blur_imu_ros.bench.document import Report
+    from blur_imu_ros.bench.sections import dds_section
+    from blur_imu_ros.bench.settings import Settings
+
+    calls = []
+    hz = {"fused": iter([50.0, 54.0]), "blur": iter([60.0, 56.0])}
+
+    def fake(model, rates, frames, threads, workers, estimator="fused"):
+        calls.append((rates[0], estimator))
+        out = next(hz[estimator]) if rates[0] == 120.0 else 30.0
+        row = dict(rate=rates[0], sent=frames[rates[0]], estimates=10, output_hz=out, dropped=0, received_by_node=10,
+                   p50_ms=1.0, p99_ms=2.0, first_quarter_p50_ms=1.0, last_quarter_p50_ms=1.0, inference_ms=9.0,
+                   cpu_cores=1.0, rss_100_mib=100.0, rss_end_mib=101.0)  # fmt: skip
+        return [row]
+
+    monkeypatch.setattr(scripts, "node_over_dds", fake)
+    report = Report(quick_run=True)
+    dds_section(report, Settings(dds_rates=(30.0, 120.0), dds_seconds=1.0, dds_repeats=2, dds_memory_frames=0),
+                None, Path("model.onnx"))  # fmt: skip
+    assert calls == [(30.0, "fused"), (30.0, "blur")] * 2 + [(120.0, "fused"), (120.0, "blur")] * 2
+    text = report.markdown()
+    assert "120 Hz in: 50.0 / 54.0 vs 60.0 / 56.0 Hz (mean -10.3%)" in text  # 52 vs 58 Hz
+    assert len(report.data["dds"]["rates"]) == len(report.data["dds"]["blur_rates"]) == 4

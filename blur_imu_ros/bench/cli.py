@@ -93,6 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sweep-seeds", type=int, help="sequences per sweep exposure (default 2; quick 1)")
     p.add_argument("--stage-frames", type=int, help="frames timed per stage measurement (default 200; quick 10)")
     p.add_argument("--dds-seconds", type=float, help="seconds per DDS rate (default 20; quick 1.5)")
+    p.add_argument("--dds-repeats", type=int,
+                   help="DDS runs per estimator and rate, the default estimator and blur alternating (default 2; "
+                        "quick 1)")  # fmt: skip
     p.add_argument(
         "--dds-memory-frames",
         type=int,

@@ -162,15 +162,16 @@ def dds_section(report: Report, s: Settings, args: argparse.Namespace, model_pat
     node = defaults()  # the node runs with its own defaults: num_threads onnxruntime threads per worker
     threads, workers = node["num_threads"], node["inference_workers"]
     frames = {r: max(2, round(r * s.dds_seconds)) for r in s.dds_rates}
-    log(f"DDS: {', '.join(f'{frames[r]} frames at {r:g} Hz' for r in s.dds_rates)}, estimator {node['estimator']}")
-    results = node_over_dds(model_path, s.dds_rates, frames, threads, workers, estimator=node["estimator"])
-    log("DDS: the same rates with estimator blur")
-    blur = node_over_dds(model_path, s.dds_rates, frames, threads, workers, estimator="blur")
-    ratios = ", ".join(
-        f"{a['rate']:g} Hz in: {a['output_hz']:.1f} vs {b['output_hz']:.1f} Hz "
-        f"({a['output_hz'] / b['output_hz'] - 1:+.1%})"
-        for a, b in zip(results, blur, strict=True)
-    )
+    default = node["estimator"]
+    log(f"DDS: {', '.join(f'{frames[r]} frames at {r:g} Hz' for r in s.dds_rates)}, estimators {default} and blur "
+        f"alternating, {s.dds_repeats} run(s) each")  # fmt: skip
+    runs: dict[str, list[dict]] = {default: [], "blur": []}
+    for rate in s.dds_rates:
+        for _ in range(s.dds_repeats):  # alternating, so that the machine's drift hits both alike
+            for estimator in runs:
+                runs[estimator] += node_over_dds(model_path, (rate,), frames, threads, workers, estimator=estimator)
+    results, blur = runs[default], runs["blur"]
+    ratios = "; ".join(_rate_ratio(rate, results, blur) for rate in s.dds_rates)
     if s.dds_memory_frames > 0:
         log(f"DDS memory run: {s.dds_memory_frames} frames at {s.dds_memory_rate:g} Hz")
         memory = node_over_dds(
@@ -196,15 +197,23 @@ def dds_section(report: Report, s: Settings, args: argparse.Namespace, model_pat
         "process; this process listens to twist_with_covariance. Latency: image stamp (publication time) "
         "to estimate received (three_frame estimates wait for the next frame). Frames without estimate: "
         "skipped while inference was busy, or lost in transport. CPU: node process, in cores.",
-        f"Estimator {node['estimator']} (the default):",
+        f"Estimator {default} (the default), {s.dds_repeats} run(s) per rate:",
         node_table(results),
-        "Estimator blur, measured in the same run:",
+        f"Estimator blur, measured in the same run, each run right after the {default} run before it:",
         node_table(blur),
-        f"Output rate, {node['estimator']} vs blur: {ratios}.",
+        f"Output rate, {default} vs blur (run by run, and the means): {ratios}.",
         memory_text,
         *([node_table(memory)] if s.dds_memory_frames > 0 else []),
     )
     report.data["dds"] = {"rates": results, "blur_rates": blur, "memory": memory[0]}
+
+
+def _rate_ratio(rate: float, results: list[dict], blur: list[dict]) -> str:
+    """'R Hz in: a1 / a2 vs b1 / b2 Hz (mean +x%)' for the runs (of equal length) at one input rate."""
+    mine = [r["output_hz"] for r in results if r["rate"] == rate]
+    theirs = [r["output_hz"] for r in blur if r["rate"] == rate]
+    listed = " / ".join(f"{x:.1f}" for x in mine), " / ".join(f"{x:.1f}" for x in theirs)
+    return f"{rate:g} Hz in: {listed[0]} vs {listed[1]} Hz (mean {np.mean(mine) / np.mean(theirs) - 1:+.1%})"
 
 
 def scripts_section(report: Report, s: Settings, model_path: Path | None) -> None:

@@ -27,6 +27,7 @@ class Settings:
     strides: tuple[int, ...] = STRIDES
     dds_rates: tuple[float, ...] = (30.0, 60.0, 120.0)
     dds_seconds: float = 20.0
+    dds_repeats: int = 2  # runs per estimator and rate, the two estimators alternating
     dds_memory_frames: int = 10_000
     dds_memory_rate: float = 120.0
     script_args: dict[str, list[str]] = field(
@@ -39,7 +40,7 @@ def quick() -> Settings:
     return Settings(sequences=2, frames=4, size=(96, 128), bags=QUICK_BAGS, exposures=(0.005, 0.020), sweep_seeds=1,
                     sweep_presets=("rotation",),
                     stage_frames=10, resolutions=((120, 160), (240, 320)), strides=(1, 4), dds_rates=(120.0,),
-                    dds_seconds=1.5, dds_memory_frames=0,
+                    dds_seconds=1.5, dds_repeats=1, dds_memory_frames=0,
                     script_args={"bench_solver.py": ["--frames", "20"], "bench_replay.py": ["--frames", "5"],
                                  "bench_synth.py": ["--samples", "2", "--skip-oracle"]})  # fmt: skip
 
@@ -47,7 +48,16 @@ def quick() -> Settings:
 def settings_from(args: argparse.Namespace) -> Settings:
     """The settings of parsed arguments; ValueError names an option out of range."""
     s = quick() if args.quick else Settings()
-    for name in ("sequences", "frames", "size", "sweep_seeds", "stage_frames", "dds_seconds", "dds_memory_frames"):
+    for name in (
+        "sequences",
+        "frames",
+        "size",
+        "sweep_seeds",
+        "stage_frames",
+        "dds_seconds",
+        "dds_repeats",
+        "dds_memory_frames",
+    ):
         value = getattr(args, name)
         if value is None:
             continue
