@@ -43,6 +43,14 @@ class TrackerConfig:
         development split (blur-imu-validate, 12 x 20 frames) 0.147 / 0.123 / 0.060 against 0.159 / 0.126 /
         0.059, v 0.95 / 0.75 / 0.73 against 0.99 / 0.81 / 0.76, 0.85 ms less per registration; 200 corners
         instead of 150 changed neither by more than 0.001.
+    predicted_lk_levels: pyramid levels where LK starts from a predicted motion (the last estimate's
+        rotation): the prediction brings the tracks within reach, and the coarse levels, where blur leaves
+        little and a periodic texture aliases, can only pull them away (a dot lattice under 20-30 ms of
+        blur: LK locked on one period off). 2 against the full pyramid, fused: violent development
+        sequences (36 px median blur) w ratio 0.57 / 0.59 / 0.73 against 0.62 / 0.63 / 0.77 at 20 ms and
+        0.45 / 0.65 / 0.67 against 0.66 / 0.77 / 0.84 at 30 ms, the development split 0.150 / 0.125 / 0.057
+        against 0.150 / 0.124 / 0.057, more tracks through the forward-backward check (130 against 111 on
+        the rotation bag).
     max_fb_error: forward-backward round-trip error above which a track is dropped (px).
     min_tracks: fewer good tracks than this make the registration a failure.
     half_resolution: register() tracks in half-size images (window and distances in their pixels).
@@ -55,6 +63,7 @@ class TrackerConfig:
     lk_window: int = 9
     lk_levels: int = 4
     lk_iterations: int = 30
+    predicted_lk_levels: int = 2
     max_fb_error: float = 1.0
     min_tracks: int = 12
     half_resolution: bool = True
@@ -65,7 +74,10 @@ class TrackerConfig:
             (self.max_corners >= 8, "max_corners must be >= 8"),
             (0 < self.corner_quality < 1, "corner_quality must be in (0, 1)"),
             (self.corner_distance > 0 and self.corner_block >= 3, "corner_distance must be > 0, corner_block >= 3"),
-            (self.lk_window >= 5 and self.lk_levels >= 0, "lk_window must be >= 5 px and lk_levels >= 0"),
+            (
+                self.lk_window >= 5 and min(self.lk_levels, self.predicted_lk_levels) >= 0,
+                "lk_window must be >= 5 px, lk_levels and predicted_lk_levels >= 0",
+            ),
             (self.max_fb_error > 0, "max_fb_error must be > 0 px"),
             (self.min_tracks >= 3, "min_tracks must be >= 3"),
         ]
@@ -111,7 +123,8 @@ def track_corners(
                                       blockSize=config.corner_block)  # fmt: skip
     if corners is None:
         return empty, empty
-    lk = _LucasKanade(winSize=(config.lk_window, config.lk_window), maxLevel=config.lk_levels,
+    levels = config.lk_levels if predicted is None else config.predicted_lk_levels
+    lk = _LucasKanade(winSize=(config.lk_window, config.lk_window), maxLevel=levels,
               criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, config.lk_iterations, 0.01))  # fmt: skip
     if predicted is None:
         p_b, status, _ = cv2.calcOpticalFlowPyrLK(gray_a, gray_b, corners, None, **lk)
