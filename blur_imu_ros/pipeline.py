@@ -520,7 +520,7 @@ class VisualImu:
         The fallback runs where tracking fails, which is where blur is longest, and the network reads long
         blur short (models/MODEL_CARD.md): on violent development sequences (20-45 ms, 36 px median blur) its
         estimates there were 38-112 of their reported standard deviations off (RMS per axis), an EKF's worst
-        input; with the widening 0.99-1.64. Where blur and tracks agree (slow motion over a flat wall) the
+        input; with the widening 0.9-1.7. Where blur and tracks agree (slow motion over a flat wall) the
         covariance grows by P alone.
         """
         cfg = self.config
