@@ -20,6 +20,17 @@ def test_development_and_validation_splits_render_different_scenes() -> None:
     assert SPLITS["development"] - BENCH_FIRST_SEED >= 10_000  # nor the benchmark's rendered sequences
 
 
+def test_one_preset_exposure_and_frame_rate_for_every_sequence() -> None:
+    seqs = validation_sequences(2, 2, 48, 64, first_seed=SPLITS["development"], preset="violent",
+                                exposure_time=0.03, fps=15.0)  # fmt: skip
+    assert [s.preset for s in seqs] == ["violent", "violent"]
+    assert [s.exposure_time for s in seqs] == [0.03, 0.03]
+    interval = np.diff([f.stamp_ns for f in seqs[0].frames]) * 1e-9
+    np.testing.assert_allclose(interval, 1 / 15.0)
+    with pytest.raises(SystemExit):  # 40 ms does not fit a 30 Hz frame interval
+        main(["--exposure-ms", "40", "--sequences", "1", "--frames", "1"])
+
+
 def test_settings_override_pipeline_defaults_with_the_field_types() -> None:
     cfg = pipeline_config(["linear_velocity_prior=0.5", "sample_stride=2", "robust_loss=huber"])
     assert cfg == PipelineConfig(linear_velocity_prior=0.5, sample_stride=2, robust_loss="huber")

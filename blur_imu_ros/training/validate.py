@@ -25,7 +25,7 @@ from ..evaluation import AxisMetrics, axis_metrics
 from ..model import ModelMetadata, ModelRunner, default_model_path
 from ..pipeline import Estimate, FlowDepthModel, PipelineConfig, VisualImu
 from ..synth.render import SynthConfig
-from ..synth.sequence import Sequence, render_sequence
+from ..synth.sequence import PRESETS, Sequence, render_sequence
 from ..synth.textures import TextureConfig
 
 VALIDATION_FIRST_SEED = 700_000
@@ -74,13 +74,16 @@ def validation_sequences(
     width: int = 320,
     first_seed: int = VALIDATION_FIRST_SEED,
     textures: TextureConfig | None = None,
+    preset: str | None = None,
+    exposure_time: float | None = None,
+    fps: float = 30.0,
 ) -> list[Sequence]:
-    """``count`` sequences of ``frames`` frames at 30 Hz, presets cycling through PRESET_CYCLE, their
-    surfaces textured as ``textures`` says (default: the renderer's default textures)."""
+    """``count`` sequences of ``frames`` frames at ``fps``, presets cycling through PRESET_CYCLE (or all
+    ``preset``), exposures drawn per sequence (or all ``exposure_time`` s), surfaces textured as ``textures``
+    says (default: the renderer's default textures)."""
     cfg = SynthConfig(height=height, width=width, textures=textures or TextureConfig())
-    return [
-        render_sequence(first_seed + k, cfg, frames, 30.0, PRESET_CYCLE[k % len(PRESET_CYCLE)]) for k in range(count)
-    ]
+    presets = [preset or PRESET_CYCLE[k % len(PRESET_CYCLE)] for k in range(count)]
+    return [render_sequence(first_seed + k, cfg, frames, fps, presets[k], exposure_time) for k in range(count)]
 
 
 def run_pipeline(
@@ -235,16 +238,22 @@ def validate(
     split: str = "validation",
     config: PipelineConfig | None = None,
     texture_dirs: tuple[str, ...] = (),
+    preset: str | None = None,
+    exposure_time: float | None = None,
+    fps: float = 30.0,
 ) -> dict:
     """Model and oracle figures on ``count`` sequences of a split; a JSON-ready dict.
 
     config: the estimator settings (default: PipelineConfig(), the node's defaults); the
     exposure time is each sequence's own. texture_dirs: photo folders whose photos of this split
     (never seen by training renders) texture the surfaces; none: the renderer's default textures.
+    preset / exposure_time (s) / fps: one motion preset, exposure and frame rate for every sequence
+    (default: presets cycling, exposures drawn, 30 Hz), e.g. to measure heavy blur.
     """
     t0 = time.perf_counter()
     textures = TextureConfig(photo_dirs=texture_dirs, split=split) if texture_dirs else TextureConfig()
-    sequences = validation_sequences(count, frames, first_seed=SPLITS[split], textures=textures)
+    sequences = validation_sequences(count, frames, first_seed=SPLITS[split], textures=textures, preset=preset,
+                                     exposure_time=exposure_time, fps=fps)  # fmt: skip
     render_s = time.perf_counter() - t0
     recorded = RecordingModel(ModelRunner(model_path, num_threads=threads))
     base = config or PipelineConfig()
@@ -260,6 +269,7 @@ def validate(
         "first_seed": SPLITS[split],
         "config": dataclasses.asdict(base),
         "presets": [s.preset for s in sequences],
+        "fps": fps,
         "texture_dirs": list(texture_dirs),
         "exposures_s": [round(s.exposure_time, 4) for s in sequences],
         "render_seconds": round(render_s, 1),
@@ -340,7 +350,8 @@ def markdown_table(result: dict) -> str:
     zero_w = _axes(result["model_velocity"]["angular"]["rmse_zero_velocity"])
     zero_v = _axes(result["model_velocity"]["linear"]["rmse_zero_velocity"])
     lines = [
-        f"Validation: {result['sequences']} sequences x {result['frames_per_sequence']} frames at 30 Hz, "
+        f"Validation: {result['sequences']} sequences x {result['frames_per_sequence']} frames at "
+        f"{result.get('fps', 30.0):g} Hz, "
         f"{result.get('split', 'validation')} split, seeds {result['first_seed']}.., "
         f"presets {', '.join(result['presets'])}.",
         "",
@@ -410,13 +421,31 @@ def main(argv: list[str] | None = None) -> int:
         metavar="DIR",
         help="photo folder whose photos of the split texture the surfaces (docs/textures.md)",
     )
+    parser.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default=None,
+        help="one motion preset for every sequence (default: mixed, rotation, translation cycling)",
+    )
+    parser.add_argument(
+        "--exposure-ms",
+        type=float,
+        default=None,
+        help="one exposure time (ms) for every sequence (default: drawn per sequence)",
+    )
+    parser.add_argument("--fps", type=float, default=30.0, help="frame rate (Hz, default 30)")  # fmt: skip
     args = parser.parse_args(argv)
     try:
         config = pipeline_config(args.set)
     except ValueError as exc:
         parser.error(str(exc))
+    exposure = None if args.exposure_ms is None else args.exposure_ms * 1e-3
+    if not 1.0 <= args.fps <= 1000.0 or (exposure is not None and not 0 < exposure < 1.0 / args.fps):
+        parser.error(f"--fps must be in [1, 1000] Hz and --exposure-ms in (0, {1e3 / args.fps:.1f}) ms (the frame "
+                     "interval)")  # fmt: skip
     dirs = tuple(str(Path(d).resolve()) for d in args.texture_dir)
-    result = validate(args.model, args.sequences, args.frames, args.threads, args.split, config, dirs)
+    result = validate(args.model, args.sequences, args.frames, args.threads, args.split, config, dirs, args.preset,
+                      exposure, args.fps)  # fmt: skip
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
     print(markdown_table(result))
