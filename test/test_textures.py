@@ -234,7 +234,7 @@ def test_blur_imu_validate_renders_with_the_photos_of_its_split(monkeypatch, pho
     assert validate.validation_sequences(1, 1, 24, 32, textures=cfg)[0].textures == cfg
     seen = {}
 
-    def capture(count, frames, first_seed, textures):
+    def capture(count, frames, first_seed, textures, **_):
         seen["textures"] = textures
         raise RuntimeError("rendering")
 
