@@ -150,7 +150,7 @@ def register(
     predicted: optional 3x3 homography a -> b that LK starts from (track_corners). No epipolar check drops
     tracks here: the fused solve's robust loss weighs down those that no rigid motion explains, and a
     MAGSAC++ fundamental-matrix check (0.9 ms of 2.2 per registration) measured no better than none
-    (development split, fused: w ratio 0.149 / 0.124 / 0.057 either way; violent 20 ms sequences 4.67 vs
+    (without vs with, fused: development split w ratio 0.149 / 0.124 / 0.057 either way; violent 20 ms 4.67 vs
     4.67 rad/s, 30 ms 5.21 vs 5.14; the benchmark's violent 30 ms cells 0.336 vs 0.382).
     """
     cfg = config or TrackerConfig()
