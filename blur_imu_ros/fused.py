@@ -73,6 +73,23 @@ class FusedConfig:
         frame, so its N pixels carry less than N independent measurements would. 0 leaves a family out.
         The pipeline samples every fourth pixel of the grid in each direction; 0.04 per pixel there is the
         information of 0.01 per pixel at every other pixel, where the weights were measured.
+    free_depth_share: where the translation solved with the given depths moves the tracks at least this share
+        of what the rotation moves them (median over the tracks), the solve is repeated with every point's
+        log-depth an unknown within the prior of its Correspondences.depth_sigma, so that wrong depths do not
+        turn translation into rotation. Below it the translation's part of the displacement is too small
+        for the depths to matter, and freeing them only lets the rotation's large displacements trade into
+        translation along the rotation-translation ambiguity (per-point depths absorb the residuals; with
+        every solve freed, violent photographic sequences' w ratio went from 0.065 / 0.045 to 0.16 / 0.09).
+        Measured with the shipped network and its depth at depth_sigma 1.0 (w and v ratio to zero velocity,
+        fused): development split 0.150 / 0.125 / 0.057 and 0.96 / 0.76 / 0.73 with the depths held against
+        0.114 / 0.090 / 0.046 and 0.92 / 0.59 / 0.34 (share 0.15; 0.125 / 0.086 / 0.048 and 0.88 / 0.63 / 0.34
+        at 0.3), development photographic sequences 0.078 / 0.069 / 0.032 and 0.49 / 0.48 / 0.41 against
+        0.075 / 0.067 / 0.022 and 0.42 / 0.39 / 0.34, the violent ones unchanged.
+    network_depth_sigma: the log-depth standard deviation the pipeline gives a network's depths (measured
+        depth is held exact): the shipped network's depth is off by a factor of 0.46-2.5 in scale and 0.2-1.0
+        in the standard deviation of log(predicted / true) on the development sequences. 1.0 against 0.5 and
+        2.0 (share 0.15): development split w 0.114 / 0.090 / 0.046 against 0.107 / 0.119 / 0.046 and
+        0.121 / 0.086 / 0.048.
     covariance_scale: factor on the fit's covariance: the tracks' errors are not independent (a smeared
         corner errs along the blur on both sides of the window). Calibrated with blur-imu-validate on the
         development split (12 x 20 frames, shipped network): with 17.8 the RMS of error / reported stddev is
@@ -92,6 +109,8 @@ class FusedConfig:
     angular_acceleration_prior: float = 20.0
     blur_length_weight: float = 0.04
     blur_orientation_weight: float = 0.04
+    free_depth_share: float = 0.15
+    network_depth_sigma: float = 1.0
     covariance_scale: float = 17.8
 
     def validate(self) -> None:
@@ -102,6 +121,10 @@ class FusedConfig:
             (self.max_iterations >= 1 and self.tolerance > 0, "max_iterations must be >= 1, tolerance > 0"),
             (self.linear_prior >= 0 and self.angular_prior >= 0, "priors must be >= 0 (0 = no prior)"),
             (self.covariance_scale > 0, "covariance_scale must be > 0"),
+            (
+                self.free_depth_share >= 0 and self.network_depth_sigma >= 0,
+                "free_depth_share and network_depth_sigma must be >= 0",
+            ),
             (self.refine_iterations >= 1, "refine_iterations must be >= 1"),
             (self.twist_model in TWIST_MODELS, f"twist_model must be one of {TWIST_MODELS}"),
         ]
@@ -116,20 +139,24 @@ class Correspondences:
 
     points (N,2) px in frame k's image (intrinsics of that image); targets (N,2) px in the neighbour's image
     (same camera); depth (N,) m of the points in frame k; dt (N,) s from the instant frame k saw each point
-    to the instant the neighbour saw it (negative for the previous frame).
+    to the instant the neighbour saw it (negative for the previous frame). depth_sigma: standard deviation
+    of the depths' natural logarithm (0: exact): each point's log-depth is then solved with it as a
+    zero-mean prior about log(depth).
     """
 
     points: np.ndarray
     targets: np.ndarray
     depth: np.ndarray
     dt: np.ndarray
+    depth_sigma: float = 0.0
 
     def usable(self) -> Correspondences:
         """The correspondences with finite, positive depth and finite coordinates."""
         with np.errstate(invalid="ignore"):
             keep = (np.isfinite(self.depth) & (self.depth > 0) & np.isfinite(self.points).all(axis=1)
                     & np.isfinite(self.targets).all(axis=1) & np.isfinite(self.dt) & (self.dt != 0))  # fmt: skip
-        return Correspondences(self.points[keep], self.targets[keep], self.depth[keep], self.dt[keep])
+        return Correspondences(self.points[keep], self.targets[keep], self.depth[keep], self.dt[keep],
+                               self.depth_sigma)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -213,9 +240,10 @@ def se3_inverse_apply(rho: np.ndarray, phi: np.ndarray, points: np.ndarray) -> n
 
 
 class _InterFrame:
-    """All neighbours' correspondences: predicted pixels under a twist and its rate, and their linearisation."""
+    """All neighbours' correspondences: predicted pixels under a twist, its rate and the points' log-depth
+    offsets delta (N,) (depth = depth * exp(delta)), and their linearisation."""
 
-    def __init__(self, c: Correspondences, intrinsics: Intrinsics) -> None:
+    def __init__(self, c: Correspondences, intrinsics: Intrinsics, depth_sigma: np.ndarray) -> None:
         k = intrinsics
         self.k = k
         self.dt = c.dt
@@ -225,29 +253,39 @@ class _InterFrame:
         self.centre = np.array([[k.cx], [k.cy]])
         self.points = np.stack([(c.points[:, 0] - k.cx) / k.fx, (c.points[:, 1] - k.cy) / k.fy,
                                 np.ones(len(c.dt))]) * c.depth  # fmt: skip  # (3,N) m in frame k
+        # precision of each point's log-depth prior; 0 where the depth is exact (delta then stays 0)
+        self.depth_precision = np.divide(1.0, depth_sigma**2, out=np.zeros(len(c.dt)), where=depth_sigma > 0)
+        self.free_depth = bool((self.depth_precision > 0).any())
 
-    def linearise(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Residual targets - prediction (2,N) px (NaN behind the camera) and d prediction / d [xi, xi'] (12,2,N).
+    def linearise(self, xi: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Residual targets - prediction (2,N) px (NaN behind the camera), d prediction / d [xi, xi'] (12,2,N)
+        and d prediction / d delta (2,N).
 
         d / d xi is the motion field at the predicted point times dt (a small extra motion at the
         neighbour's pose): exact to first order in the rotation over dt, enough for the steps to converge to
-        the exact residual's solution.
+        the exact residual's solution. d / d delta is exact: the point moves along its ray, which only the
+        translation turns into a displacement.
         """
-        projected, inv_z = self._project(xi)
+        motion = xi.reshape(2, 6).T @ self.times  # (6,N): s xi + s^2/2 xi' per point
+        points = self.points * np.exp(delta)
+        moved = se3_inverse_apply(motion[:3], motion[3:], points)
+        projected, inv_z = self._normalised(moved)
         field = motion_field_design(projected[0], projected[1], inv_z, self.k.fx, self.k.fy)
         jac = (field[None] * self.times[:, None, None, :]).reshape(12, 2, -1)
-        return self.targets - (projected * self.focal + self.centre), jac
+        ray = se3_inverse_apply(np.zeros_like(motion[:3]), motion[3:], points)  # d moved / d delta = R^T X
+        along = (ray[:2] - projected * ray[2]) * inv_z * self.focal
+        return self.targets - (projected * self.focal + self.centre), jac, along
 
-    def residual(self, xi: np.ndarray) -> np.ndarray:
+    def residual(self, xi: np.ndarray, delta: np.ndarray) -> np.ndarray:
         """Residual targets - prediction (2,N) px (NaN behind the camera)."""
-        projected, _ = self._project(xi)
+        motion = xi.reshape(2, 6).T @ self.times
+        projected, _ = self._normalised(se3_inverse_apply(motion[:3], motion[3:], self.points * np.exp(delta)))
         residual: np.ndarray = self.targets - (projected * self.focal + self.centre)
         return residual
 
-    def _project(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Normalised coordinates (2,N) of the points seen from the neighbours' poses, and their 1/z (N,)."""
-        motion = xi.reshape(2, 6).T @ self.times  # (6,N): s xi + s^2/2 xi' per point
-        moved = se3_inverse_apply(motion[:3], motion[3:], self.points)
+    @staticmethod
+    def _normalised(moved: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Normalised coordinates (2,N) of points (3,N) m seen from the neighbours' poses, and their 1/z (N,)."""
         z = moved[2]
         inv_z = np.divide(1.0, z, out=np.full_like(z, np.nan), where=z > 1e-6)
         return moved[:2] * inv_z, inv_z
@@ -273,13 +311,14 @@ class _Blur:
         self.length = length if component == "along" else np.zeros_like(length)
         self.per_pixel = b.per_pixel
 
-    def linearise(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Residual (1,N) px of the flow oriented to agree with the prediction and its Jacobian (12,1,N)."""
+    def linearise(self, xi: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray, None]:
+        """Residual (1,N) px of the flow oriented to agree with the prediction and its Jacobian (12,1,N); the
+        tracked points' log-depths (delta) do not enter."""
         dot = xi[:6] @ self.along
         sign = np.where(dot < 0, -1.0, 1.0) if self.per_pixel else (-1.0 if dot.sum() < 0 else 1.0)
         jac = np.zeros((12, 1, len(dot)))
         jac[:6, 0] = self.component * sign
-        return (self.length - sign * (xi[:6] @ self.component))[None], jac
+        return (self.length - sign * (xi[:6] @ self.component))[None], jac, None
 
 
 def _sigma(r: np.ndarray, floor: float) -> float:
@@ -316,16 +355,20 @@ def _kabsch_rotation(term: _InterFrame) -> np.ndarray:
 def _gauss_newton(
     families: list[tuple[_InterFrame | _Blur, float, float]],
     xi: np.ndarray,
+    delta: np.ndarray,
     prior: np.ndarray,
     cfg: FusedConfig,
     sigma_floor: float | None,
     max_steps: int,
-) -> tuple[np.ndarray, np.ndarray, list[float], int]:
-    """Robust Gauss-Newton over the families [(term, sigma, weight)] from xi (weight: information factor).
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[float], int]:
+    """Robust Gauss-Newton over the families [(term, sigma, weight)] from xi and the tracked points' log-depth
+    offsets delta (weight: information factor).
 
-    sigma_floor None: every family's sigma stays as given; otherwise each family's sigma is re-estimated
-    from its residuals at every step, floored there. Returns xi, the normal matrix (the inverse covariance),
-    the sigmas and the steps taken.
+    The log-depths, one unknown per point with its prior, are eliminated point by point (Schur complement),
+    so the normal matrix returned is that of the twist with the depths solved for. sigma_floor None: every
+    family's sigma stays as given; otherwise each family's sigma is re-estimated from its residuals at every
+    step, floored there. Returns xi, delta, the normal matrix (the inverse covariance), the sigmas and the
+    steps taken.
     """
     sigmas = [sigma for _, sigma, _ in families]
     normal = np.diag(prior)
@@ -334,33 +377,57 @@ def _gauss_newton(
         steps += 1
         normal = np.diag(prior)
         rhs = -prior * xi
+        depth_terms = None
         for k, (term, _, weight) in enumerate(families):
-            r, jac = term.linearise(xi)
+            r, jac, along = term.linearise(xi, delta)
             if sigma_floor is not None:
                 sigmas[k] = _sigma(r, sigma_floor)
             finite = np.isfinite(r).all(axis=0)  # the Jacobian is NaN exactly where the residual is
-            if not finite.all():
-                r, jac = r[:, finite], jac[:, :, finite]
-            w = weight / (1.0 + (r * r).sum(axis=0) / (cfg.robust_scale * sigmas[k]) ** 2) / sigmas[k] ** 2
+            if not finite.all():  # zero weight there, so that the points keep their places in delta
+                r, jac = np.where(finite, r, 0.0), np.where(finite, jac, 0.0)
+                along = None if along is None else np.where(finite, along, 0.0)
+            w = finite * weight / (1.0 + (r * r).sum(axis=0) / (cfg.robust_scale * sigmas[k]) ** 2) / sigmas[k] ** 2
             jw = (jac * w).reshape(12, -1)
             normal = normal + jw @ jac.reshape(12, -1).T
             rhs = rhs + jw @ r.reshape(-1)
+            if along is not None and isinstance(term, _InterFrame) and term.free_depth:
+                precision = term.depth_precision
+                free = precision > 0
+                h = np.where(free, w * (along * along).sum(axis=0) + precision, 1.0)
+                cross = np.where(free, (jac * (w * along)).sum(axis=1), 0.0)  # (12,N): J^T W d pred / d delta
+                e = np.where(free, w * (along * r).sum(axis=0) - precision * delta, 0.0)
+                normal = normal - (cross / h) @ cross.T
+                rhs = rhs - cross @ (e / h)
+                depth_terms = (cross, h, e)
         try:
             step = np.linalg.solve(normal, rhs)
         except np.linalg.LinAlgError:
             raise ValueError("the inter-frame correspondences do not determine the motion (degenerate)") from None
         xi = xi + step
+        if depth_terms is not None:
+            cross, h, e = depth_terms
+            delta = delta + (e - step @ cross) / h
         if float(np.max(np.abs(step[:6]))) < cfg.tolerance:
             break
-    return xi, normal, sigmas, steps
+    return xi, delta, normal, sigmas, steps
 
 
-def _robust_cost(term: _InterFrame, xi: np.ndarray, sigma: float, cfg: FusedConfig) -> float:
-    """The Cauchy cost of the term's residuals at xi in chi-square units (about sum |r/sigma|^2 when small)."""
-    r = term.residual(xi)
+def _robust_cost(term: _InterFrame, xi: np.ndarray, delta: np.ndarray, sigma: float, cfg: FusedConfig) -> float:
+    """The Cauchy cost of the term's residuals at xi and log-depths delta, with the log-depths' prior, in
+    chi-square units (about sum |r/sigma|^2 when small)."""
+    r = term.residual(xi, delta)
     u2 = (r * r).sum(axis=0) / sigma**2
     c2 = cfg.robust_scale**2
-    return float(np.sum(c2 * np.log1p(np.where(np.isfinite(u2), u2, 1e6) / c2)))
+    return float(np.sum(c2 * np.log1p(np.where(np.isfinite(u2), u2, 1e6) / c2)) + term.depth_precision @ delta**2)
+
+
+def _translation_share(term: _InterFrame, xi: np.ndarray) -> float:
+    """Median over the tracks of |translation's displacement| / |rotation's| under twist xi (first order)."""
+    x, y = term.points[0] / term.points[2], term.points[1] / term.points[2]
+    field = motion_field_design(x, y, 1.0 / term.points[2], term.k.fx, term.k.fy)  # (6,2,N)
+    trans = np.einsum("j,jcn->cn", xi[:3], field[:3])
+    rot = np.einsum("j,jcn->cn", xi[3:6], field[3:])
+    return float(np.median(np.linalg.norm(trans, axis=0) / np.maximum(np.linalg.norm(rot, axis=0), 1e-9)))
 
 
 def _covariance(normal: np.ndarray, prior: np.ndarray, spread: np.ndarray) -> np.ndarray:
@@ -399,7 +466,8 @@ def solve_fused(
         raise ValueError(f"only {n_tracks} inter-frame correspondences with a valid depth (need >= {MIN_TRACKS})")
     fields = ("points", "targets", "depth", "dt")
     merged = Correspondences(*(np.concatenate([getattr(c, f) for c in usable]) for f in fields))
-    term = _InterFrame(merged, intrinsics)
+    depth_sigma = np.concatenate([np.full(len(c.dt), c.depth_sigma) for c in usable])
+    term = _InterFrame(merged, intrinsics, depth_sigma)
     velocity = [1.0 / sd**2 if sd else 0.0 for sd in (cfg.linear_prior, cfg.angular_prior)]
     rate = [1.0 / sd**2 if sd else _PINNED for sd in (cfg.linear_acceleration_prior, cfg.angular_acceleration_prior)]
     spread = np.repeat(velocity + rate, 3)  # the covariance's prior: the rate free within its prior
@@ -407,30 +475,41 @@ def solve_fused(
     both_sides = bool((term.dt < 0).any() and (term.dt > 0).any())
     prior = spread if cfg.twist_model == "linear" and both_sides else np.repeat([*velocity, _PINNED, _PINNED], 3)
     start = np.concatenate([np.zeros(3), _kabsch_rotation(term), np.zeros(6)])
-    xi, normal, (track_sigma,), steps = _gauss_newton([(term, cfg.min_track_sigma, 1.0)], start, prior, cfg,
-                                                      cfg.min_track_sigma, cfg.max_iterations)  # fmt: skip
+    at_prior = np.zeros(n_tracks)  # the log-depth offsets: the given depths
+    free_depth, term.free_depth = term.free_depth, False
+    tracks_alone = [(term, cfg.min_track_sigma, 1.0)]
+    xi, delta, normal, (track_sigma,), steps = _gauss_newton(tracks_alone, start, at_prior, prior, cfg,
+                                                             cfg.min_track_sigma, cfg.max_iterations)  # fmt: skip
     covariance = _covariance(normal, prior, spread)
     pinned = prior + np.repeat([_PINNED, 0.0, _PINNED, 0.0], 3)
     still = xi * np.repeat([0.0, 1.0, 0.0, 1.0], 3)
-    xi_rot, _, _, more = _gauss_newton([(term, track_sigma, 1.0)], still, pinned, cfg, None, cfg.refine_iterations)
+    # a rotation leaves the log-depths at their prior (they do not move a pixel without translation)
+    xi_rot, _, _, _, more = _gauss_newton([(term, track_sigma, 1.0)], still, at_prior, pinned, cfg, None,
+                                          cfg.refine_iterations)  # fmt: skip
     steps += more
-    gain = _robust_cost(term, xi_rot, track_sigma, cfg) - _robust_cost(term, xi, track_sigma, cfg)
+    gain = _robust_cost(term, xi_rot, at_prior, track_sigma, cfg) - _robust_cost(term, xi, delta, track_sigma, cfg)
     translation = gain > 3.0 * math.log(2.0 * n_tracks)
     if not translation:
-        xi, prior = xi_rot * np.repeat([0.0, 1.0, 0.0, 1.0], 3), pinned
+        xi, delta, prior = xi_rot * np.repeat([0.0, 1.0, 0.0, 1.0], 3), at_prior, pinned
+    elif free_depth and _translation_share(term, xi) >= cfg.free_depth_share:
+        term.free_depth = True  # the same solve with each tracked point's log-depth an unknown within its prior
+        xi, delta, normal, (track_sigma,), more = _gauss_newton(tracks_alone, xi, at_prior, prior, cfg,
+                                                                cfg.min_track_sigma, cfg.max_iterations)  # fmt: skip
+        steps += more
+        covariance = _covariance(normal, prior, spread)
     blur_sigma = math.nan
     weights = (("along", cfg.blur_length_weight), ("across", cfg.blur_orientation_weight))
     if blur is not None and not (blur.flow.shape[1] >= MIN_TRACKS and any(w for _, w in weights)):
         blur = None  # too few blur pixels, or no blur weight: the tracks alone
     if blur is not None:
-        track_sigma = _sigma(term.residual(xi), cfg.min_track_sigma)
+        track_sigma = _sigma(term.residual(xi, delta), cfg.min_track_sigma)
         families: list[tuple[_InterFrame | _Blur, float, float]] = [(term, track_sigma, 1.0)]
         for component, weight in weights:
             if weight:
                 part = _Blur(blur, component)
-                families.append((part, _sigma(part.linearise(xi)[0], cfg.min_blur_sigma), weight))
+                families.append((part, _sigma(part.linearise(xi, delta)[0], cfg.min_blur_sigma), weight))
         blur_sigma = families[1][1]
-        xi, normal, _, more = _gauss_newton(families, xi, prior, cfg, None, cfg.refine_iterations)
+        xi, delta, normal, _, more = _gauss_newton(families, xi, delta, prior, cfg, None, cfg.refine_iterations)
         steps += more
         if translation:
             covariance = _covariance(normal, prior, spread)

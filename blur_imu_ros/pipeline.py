@@ -616,15 +616,17 @@ class VisualImu:
         return after.registration
 
     def _correspondences(self, frame: Frame, motion: FrameMotion, reg: Registration, other: Frame) -> Correspondences:
-        """Frame's tracked pixels (network input px), their depth and the time to the other frame's view of them."""
+        """Frame's tracked pixels (network input px), their depth (the network's with its log-depth sigma, or
+        the measured, held exact) and the time to the other frame's view of them."""
         points, targets = reg.points_a, reg.points_b
-        if frame.depth is not None:
-            depth = bilinear(frame.depth, points[:, 0], points[:, 1])
+        if frame.depth is not None:  # measured: held exact
+            depth, depth_sigma = bilinear(frame.depth, points[:, 0], points[:, 1]), 0.0
         else:
             stride = self.model.metadata.output_stride
             depth = bilinear(motion.depth, (points[:, 0] + 0.5) / stride - 0.5, (points[:, 1] + 0.5) / stride - 0.5)
+            depth_sigma = self.config.fused.network_depth_sigma
         dt = (other.mid_stamp - frame.mid_stamp) + _row_offset(other, targets[:, 1]) - _row_offset(frame, points[:, 1])
-        return Correspondences(points, targets, depth, np.broadcast_to(dt, depth.shape).astype(np.float64))
+        return Correspondences(points, targets, depth, np.broadcast_to(dt, depth.shape).astype(np.float64), depth_sigma)
 
     def _blur_samples(self, motion: FrameMotion) -> BlurSamples:
         """The blur flow's grid pixels for the fused solve: border crop as for the blur solve, every fourth pixel

@@ -107,6 +107,34 @@ def test_tracks_that_no_rigid_motion_explains_are_weighed_down_by_the_robust_los
     assert fit.track_sigma < 0.45  # the 0.3 px of the good tracks, not the outliers' spread (1.2 px)
 
 
+def _with_wrong_depth(c: Correspondences, seed: int, depth_sigma: float) -> Correspondences:
+    """The same tracks with their depths off by a factor exp(N(0, 0.5)) each, as a network's can be."""
+    factor = np.exp(np.random.default_rng(seed).normal(0.0, 0.5, len(c.dt)))
+    return dataclasses.replace(c, depth=c.depth * factor, depth_sigma=depth_sigma)
+
+
+def test_wrong_depths_solved_for_do_not_turn_translation_into_rotation():
+    v, w = np.array([0.6, -0.2, 0.3]), np.array([0.1, 0.2, 0.0])
+    exact = [correspondences(v, w, -0.033, seed=11, noise=0.2), correspondences(v, w, 0.033, seed=12, noise=0.2)]
+    held = solve_fused([_with_wrong_depth(c, k, 0.0) for k, c in enumerate(exact)], K)
+    solved = solve_fused([_with_wrong_depth(c, k, 1.0) for k, c in enumerate(exact)], K)
+    # wrong depths held: part of the translation comes out as rotation (0.10 rad/s, 0.34 m/s off)
+    assert np.abs(held.angular - w).max() > 0.08 and np.abs(held.linear - v).max() > 0.25
+    np.testing.assert_allclose(solved.angular, w, atol=0.02)  # 0.005 off
+    np.testing.assert_allclose(solved.linear, v, atol=0.05)  # 0.018 off
+
+
+def test_depths_stay_as_given_where_the_rotation_moves_the_tracks_far_more_than_the_translation():
+    # 6 rad/s and 0.1 m/s: the translation's share of the displacement is below free_depth_share
+    v, w = np.array([0.1, 0.0, 0.05]), np.array([2.0, -5.0, 1.0])
+    exact = [correspondences(v, w, -0.033, seed=13, noise=0.3), correspondences(v, w, 0.033, seed=14, noise=0.3)]
+    held = solve_fused([_with_wrong_depth(c, k, 0.0) for k, c in enumerate(exact)], K)
+    free = solve_fused([_with_wrong_depth(c, k, 1.0) for k, c in enumerate(exact)], K)
+    assert held.translation_observed
+    np.testing.assert_array_equal(free.angular, held.angular)
+    np.testing.assert_array_equal(free.linear, held.linear)
+
+
 def test_per_pixel_times_of_a_rolling_shutter_enter_the_inter_frame_terms():
     v, w = np.array([0.1, 0.0, 0.3]), np.array([1.0, 5.0, -1.0])
     base = correspondences(v, w, 0.033, seed=5)

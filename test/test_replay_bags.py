@@ -98,7 +98,9 @@ SHIPPED_BOUNDS: dict[str, Bounds] = {
 # ratio 0.68; sign accuracy 1.0 everywhere. Bounds were set at the first measurement (rotation 0.035,
 # rolling shutter 0.058, rgbd 0.089 / v 0.50, translation 2.70 / v 0.87) x 1.5 + 0.02 (ratios), 0.9
 # (sign). v is not bounded on the rotating bags (the truth is 0.01 m/s: a few cm/s of spurious
-# translation, up to 0.29 m/s with the rolling shutter, make ratios of 2-22).
+# translation, up to 0.29 m/s with the rolling shutter, make ratios of 2-22). The translation bag's bounds
+# were set again when the solve began to solve for the network's depths where translation moves the tracks
+# (measured 2026-12-18: omega ratio 0.160, v ratio 0.170, were 1.98 and 0.68), with the same rule.
 _FUSED_ROTATION = Bounds(omega_ratio_max=0.075, sign_accuracy_min=0.9)
 FUSED_BOUNDS: dict[str, Bounds] = {
     "rotation": _FUSED_ROTATION,
@@ -109,7 +111,7 @@ FUSED_BOUNDS: dict[str, Bounds] = {
     "distorted": _FUSED_ROTATION,
     "rolling_shutter": Bounds(omega_ratio_max=0.11, sign_accuracy_min=0.9),
     "rgbd": Bounds(omega_ratio_max=0.15, sign_accuracy_min=0.9, linear_ratio_max=0.76),
-    "translation": Bounds(omega_ratio_max=4.07, sign_accuracy_min=0.9, linear_ratio_max=1.33),
+    "translation": Bounds(omega_ratio_max=0.26, sign_accuracy_min=0.9, linear_ratio_max=0.28),
     "static": Bounds(omega_ratio_max=None, sign_accuracy_min=None),
 }
 # Blur estimator bounds not measured on a bag yet, by motion preset: clearly better than standing still and
