@@ -465,7 +465,8 @@ def solve_fused(
     if n_tracks < MIN_TRACKS:
         raise ValueError(f"only {n_tracks} inter-frame correspondences with a valid depth (need >= {MIN_TRACKS})")
     fields = ("points", "targets", "depth", "dt")
-    merged = Correspondences(*(np.concatenate([getattr(c, f) for c in usable]) for f in fields))
+    points, targets, depth, dt = (np.concatenate([getattr(c, f) for c in usable]) for f in fields)
+    merged = Correspondences(points, targets, depth, dt)
     depth_sigma = np.concatenate([np.full(len(c.dt), c.depth_sigma) for c in usable])
     term = _InterFrame(merged, intrinsics, depth_sigma)
     velocity = [1.0 / sd**2 if sd else 0.0 for sd in (cfg.linear_prior, cfg.angular_prior)]
@@ -477,7 +478,7 @@ def solve_fused(
     start = np.concatenate([np.zeros(3), _kabsch_rotation(term), np.zeros(6)])
     at_prior = np.zeros(n_tracks)  # the log-depth offsets: the given depths
     free_depth, term.free_depth = term.free_depth, False
-    tracks_alone = [(term, cfg.min_track_sigma, 1.0)]
+    tracks_alone: list[tuple[_InterFrame | _Blur, float, float]] = [(term, cfg.min_track_sigma, 1.0)]
     xi, delta, normal, (track_sigma,), steps = _gauss_newton(tracks_alone, start, at_prior, prior, cfg,
                                                              cfg.min_track_sigma, cfg.max_iterations)  # fmt: skip
     covariance = _covariance(normal, prior, spread)
