@@ -257,9 +257,9 @@ class _InterFrame:
         self.depth_precision = np.divide(1.0, depth_sigma**2, out=np.zeros(len(c.dt)), where=depth_sigma > 0)
         self.free_depth = bool((self.depth_precision > 0).any())
 
-    def linearise(self, xi: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def linearise(self, xi: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Residual targets - prediction (2,N) px (NaN behind the camera), d prediction / d [xi, xi'] (12,2,N)
-        and d prediction / d delta (2,N).
+        and d prediction / d delta (2,N), None while the depths are held (free_depth False).
 
         d / d xi is the motion field at the predicted point times dt (a small extra motion at the
         neighbour's pose): exact to first order in the rotation over dt, enough for the steps to converge to
@@ -272,8 +272,10 @@ class _InterFrame:
         projected, inv_z = self._normalised(moved)
         field = motion_field_design(projected[0], projected[1], inv_z, self.k.fx, self.k.fy)
         jac = (field[None] * self.times[:, None, None, :]).reshape(12, 2, -1)
-        ray = se3_inverse_apply(np.zeros_like(motion[:3]), motion[3:], points)  # d moved / d delta = R^T X
-        along = (ray[:2] - projected * ray[2]) * inv_z * self.focal
+        along = None
+        if self.free_depth:
+            ray = se3_inverse_apply(np.zeros_like(motion[:3]), motion[3:], points)  # d moved / d delta = R^T X
+            along = (ray[:2] - projected * ray[2]) * inv_z * self.focal
         return self.targets - (projected * self.focal + self.centre), jac, along
 
     def residual(self, xi: np.ndarray, delta: np.ndarray) -> np.ndarray:
@@ -390,7 +392,7 @@ def _gauss_newton(
             jw = (jac * w).reshape(12, -1)
             normal = normal + jw @ jac.reshape(12, -1).T
             rhs = rhs + jw @ r.reshape(-1)
-            if along is not None and isinstance(term, _InterFrame) and term.free_depth:
+            if along is not None and isinstance(term, _InterFrame):
                 precision = term.depth_precision
                 free = precision > 0
                 h = np.where(free, w * (along * along).sum(axis=0) + precision, 1.0)

@@ -137,7 +137,8 @@ class PipelineConfig:
         if not (self.linear_velocity_prior or self.angular_velocity_prior):
             return None
         sd = [self.linear_velocity_prior or math.inf] * 3 + [self.angular_velocity_prior or math.inf] * 3
-        return np.array(sd) * (self.exposure_time / math.sqrt(self.covariance_scale))
+        stddev: np.ndarray = np.array(sd) * (self.exposure_time / math.sqrt(self.covariance_scale))
+        return stddev
 
     @property
     def stamp_to_middle(self) -> float:
