@@ -9,7 +9,11 @@ a small machine busy where one thread with two onnxruntime threads leaves one id
 (numpy, mostly single-threaded): more frames per second, each a little slower.
 
 One thread at a time pushes frames into the ring buffer (:meth:`VisualImu.push_frame`), strictly in
-arrival order, each once every earlier frame is settled (inferred, failed or skipped). In
+arrival order, each once every earlier frame is settled (inferred, failed or skipped). Pushing resolves
+the estimates, which for ``fused`` costs about as much as an inference; a thread starts no new inference
+while as many inferred frames as there are threads wait to be pushed, so that on a machine too slow for
+the input the skipped frames grow instead of a backlog of unresolved ones (on two slow cores at 60 Hz in,
+the backlog grew to seconds of latency and +38 % RSS in 40 s). In
 ``three_frame`` mode a frame is pushed as soon as its predecessors are settled, before its own
 inference ends: pushing it resolves the previous frame, whose direction check needs only this frame's
 gray copy, so that estimate leaves one frame interval after its image instead of one interval plus an
@@ -222,7 +226,7 @@ class InferenceWorker:
         while not self._stop:
             three_frame = self.vimu.config.disambiguation == "three_frame"
             push = not self._pushing and self._head_pushable(three_frame)
-            job = self._take_pending()
+            job = self._take_pending() if self._unresolved() < len(self.threads) else None
             if push or job is not None:
                 self._pushing = self._pushing or push
                 return push, job, False
@@ -237,6 +241,11 @@ class InferenceWorker:
                 return True, None, True
             self._cond.wait(gap - idle_for)
         return None
+
+    def _unresolved(self) -> int:
+        """Inferred frames still waiting to enter the ring buffer, whose estimates the pushing thread owes
+        (condition held)."""
+        return sum(1 for s in self._arrivals if s.settled and s.frame.motion is not None)
 
     def _take_pending(self) -> Submission | None:
         """The frame waiting for inference, now this thread's job (condition held); None if there is none."""

@@ -245,6 +245,43 @@ def test_two_workers_under_load_push_every_frame_once_in_order_one_thread_at_a_t
     assert all(_matches_known_motion(e) for e in r.sink.received)
 
 
+class SlowResolveImu(RecordingImu):
+    """RecordingImu whose resolve of a frame with motion takes ``resolve_s`` (as the fused solve does on a
+    slow machine), and which counts the inferred frames waiting to be resolved."""
+
+    resolve_s = 0.02
+
+    def push_frame(self, frame):
+        if self._buffer and self._buffer[-1].motion is not None:  # this push resolves that frame
+            time.sleep(self.resolve_s)
+        return super().push_frame(frame)
+
+
+def test_inference_waits_while_resolves_fall_behind_so_the_backlog_stays_bounded() -> None:
+    # Inference (2 ms) far faster than resolving (20 ms), frames every 4 ms: without holding inference back
+    # the second thread infers frame after frame and the pushing thread's debt of resolves grows with the
+    # stream (about 100 frames waiting after 150); held back, the backlog stays within a few resolves.
+    model = KnownMotionModel(delay=0.002)
+    vimu = SlowResolveImu(config=PipelineConfig(exposure_time=TAU, max_frame_gap=0.3, estimator="blur"), model=model)
+    sink = Sink()
+    worker = InferenceWorker(vimu, sink, workers=2)
+    worker.start()
+    try:
+        frames = 150
+        for i in range(frames):
+            worker.submit(Submission(vimu.prepare(texture(i), 100.0 + 0.033 * i, INTRINSICS), "cam"))
+            time.sleep(0.004)
+        assert worker.wait_idle(20)
+        assert wait_until(lambda: sink.ended, 5)
+    finally:
+        worker.stop()
+    assert worker.stats.peak_backlog <= 25, worker.stats
+    assert vimu.pushed == list(range(frames))
+    published = sink.of("estimate")
+    assert published == sorted(r for r in sink.of("inferred")) and len(published) >= 10
+    assert worker.stats.inferred + worker.stats.dropped == frames
+
+
 def test_a_camera_paced_by_the_estimates_loses_no_frame_with_two_workers(rig) -> None:
     # Like a bag player that keeps two frames ahead: frame k + 2 is sent from the callback that publishes
     # frame k's estimate, i.e. while a thread is still pushing frames into the ring buffer.
