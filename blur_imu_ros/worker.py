@@ -11,10 +11,10 @@ a small machine busy where one thread with two onnxruntime threads leaves one id
 One thread at a time pushes frames into the ring buffer (:meth:`VisualImu.push_frame`), strictly in
 arrival order, each once every earlier frame is settled (inferred, failed or skipped). Pushing resolves
 the estimates, which for ``fused`` costs about as much as an inference; a thread starts no new inference
-while as many inferred frames as there are threads wait to be pushed, so that on a machine too slow for
-the input the skipped frames grow instead of a backlog of unresolved ones (on two slow cores at 60 Hz in,
-the backlog grew to seconds of latency and +38 % RSS in 40 s). In
-``three_frame`` mode a frame is pushed as soon as its predecessors are settled, before its own
+while as many inferred frames as there are threads wait to be pushed (those of the batch being pushed no
+longer count), so that on a machine too slow for the input the skipped frames grow instead of a backlog
+of unresolved ones (on two slow cores at 60 Hz in, the backlog grew to seconds of latency and +38 % RSS
+in 40 s). In ``three_frame`` mode a frame is pushed as soon as its predecessors are settled, before its own
 inference ends: pushing it resolves the previous frame, whose direction check needs only this frame's
 gray copy, so that estimate leaves one frame interval after its image instead of one interval plus an
 inference. After ``max_frame_gap`` without a new frame the stream ends (:meth:`VisualImu.finish`), so
@@ -290,6 +290,7 @@ class InferenceWorker:
                     return job
                 if job is None and any(submission is self._pending for submission in batch):
                     job = self._take_pending()
+                self._cond.notify_all()  # the batch's inferred frames no longer hold back the other threads
             for submission in batch:
                 self._push(submission)
 
