@@ -14,7 +14,7 @@ the estimates, which for ``fused`` costs about as much as an inference; a thread
 while as many inferred frames as there are threads wait to be pushed (those of the batch being pushed no
 longer count), so that on a machine too slow for the input the skipped frames grow instead of a backlog
 of unresolved ones (on two slow cores at 60 Hz in, the backlog grew to seconds of latency and +38 % RSS
-in 40 s). In ``three_frame`` mode a frame is pushed as soon as its predecessors are settled, before its own
+in 20 s). In ``three_frame`` mode a frame is pushed as soon as its predecessors are settled, before its own
 inference ends: pushing it resolves the previous frame, whose direction check needs only this frame's
 gray copy, so that estimate leaves one frame interval after its image instead of one interval plus an
 inference. After ``max_frame_gap`` without a new frame the stream ends (:meth:`VisualImu.finish`), so

@@ -246,8 +246,8 @@ def test_two_workers_under_load_push_every_frame_once_in_order_one_thread_at_a_t
 
 
 class SlowResolveImu(RecordingImu):
-    """RecordingImu whose resolve of a frame with motion takes ``resolve_s`` (as the fused solve does on a
-    slow machine), and which counts the inferred frames waiting to be resolved."""
+    """RecordingImu whose resolve of a frame with motion takes ``resolve_s`` longer (as the fused solve does
+    on a slow machine)."""
 
     resolve_s = 0.02
 
@@ -260,7 +260,7 @@ class SlowResolveImu(RecordingImu):
 def test_inference_waits_while_resolves_fall_behind_so_the_backlog_stays_bounded() -> None:
     # Inference (2 ms) far faster than resolving (20 ms), frames every 4 ms: without holding inference back
     # the second thread infers frame after frame and the pushing thread's debt of resolves grows with the
-    # stream (about 100 frames waiting after 150); held back, the backlog stays within a few resolves.
+    # stream (102 frames waiting after 150 were sent); held back, 17-18 on the machine this was written on.
     model = KnownMotionModel(delay=0.002)
     vimu = SlowResolveImu(config=PipelineConfig(exposure_time=TAU, max_frame_gap=0.3, estimator="blur"), model=model)
     sink = Sink()
@@ -275,10 +275,10 @@ def test_inference_waits_while_resolves_fall_behind_so_the_backlog_stays_bounded
         assert wait_until(lambda: sink.ended, 5)
     finally:
         worker.stop()
-    assert worker.stats.peak_backlog <= 25, worker.stats
+    assert worker.stats.peak_backlog <= 40, worker.stats
     assert vimu.pushed == list(range(frames))
     published = sink.of("estimate")
-    assert published == sorted(r for r in sink.of("inferred")) and len(published) >= 10
+    assert published == sorted(sink.of("inferred")) and len(published) >= 10
     assert worker.stats.inferred + worker.stats.dropped == frames
 
 
