@@ -119,13 +119,13 @@ NO_PRIOR = dict(linear_velocity_prior=0.0, angular_velocity_prior=0.0)
 class Rig:
     """A worker around a RecordingImu with a KnownMotionModel."""
 
-    def __init__(self, workers: int = 1, model: KnownMotionModel | None = None, **config) -> None:
+    def __init__(
+        self, workers: int = 1, model: KnownMotionModel | None = None, imu: type[RecordingImu] = RecordingImu, **config
+    ) -> None:
         self.model = model or KnownMotionModel()
         # estimator "blur": the test textures do not move with the known motion
         config = {"estimator": "blur", **config}
-        self.vimu = RecordingImu(
-            config=PipelineConfig(exposure_time=TAU, max_frame_gap=0.3, **config), model=self.model
-        )
+        self.vimu = imu(config=PipelineConfig(exposure_time=TAU, max_frame_gap=0.3, **config), model=self.model)
         self.sink = Sink()
         self.worker = InferenceWorker(self.vimu, self.sink, workers=workers)
         self.worker.start()
@@ -142,8 +142,10 @@ class Rig:
 def rig():
     made: list[Rig] = []
 
-    def build(workers: int = 1, model: KnownMotionModel | None = None, **config) -> Rig:
-        made.append(Rig(workers, model, **config))
+    def build(
+        workers: int = 1, model: KnownMotionModel | None = None, imu: type[RecordingImu] = RecordingImu, **config
+    ) -> Rig:
+        made.append(Rig(workers, model, imu, **config))
         return made[-1]
 
     yield build
@@ -257,29 +259,22 @@ class SlowResolveImu(RecordingImu):
         return super().push_frame(frame)
 
 
-def test_inference_waits_while_resolves_fall_behind_so_the_backlog_stays_bounded() -> None:
+def test_inference_waits_while_resolves_fall_behind_so_the_backlog_stays_bounded(rig) -> None:
     # Inference (2 ms) far faster than resolving (20 ms), frames every 4 ms: without holding inference back
     # the second thread infers frame after frame and the pushing thread's debt of resolves grows with the
     # stream (102 frames waiting after 150 were sent); held back, 17-18 on the machine this was written on.
-    model = KnownMotionModel(delay=0.002)
-    vimu = SlowResolveImu(config=PipelineConfig(exposure_time=TAU, max_frame_gap=0.3, estimator="blur"), model=model)
-    sink = Sink()
-    worker = InferenceWorker(vimu, sink, workers=2)
-    worker.start()
-    try:
-        frames = 150
-        for i in range(frames):
-            worker.submit(Submission(vimu.prepare(texture(i), 100.0 + 0.033 * i, INTRINSICS), "cam"))
-            time.sleep(0.004)
-        assert worker.wait_idle(20)
-        assert wait_until(lambda: sink.ended, 5)
-    finally:
-        worker.stop()
-    assert worker.stats.peak_backlog <= 40, worker.stats
-    assert vimu.pushed == list(range(frames))
-    published = sink.of("estimate")
-    assert published == sorted(sink.of("inferred")) and len(published) >= 10
-    assert worker.stats.inferred + worker.stats.dropped == frames
+    r = rig(workers=2, model=KnownMotionModel(delay=0.002), imu=SlowResolveImu)
+    frames = 150
+    for i in range(frames):
+        r.submit(i)
+        time.sleep(0.004)
+    assert r.worker.wait_idle(20)
+    assert wait_until(lambda: r.sink.ended, 5)
+    assert r.worker.stats.peak_backlog <= 40, r.worker.stats
+    assert r.vimu.pushed == list(range(frames))
+    published = r.sink.of("estimate")
+    assert published == sorted(r.sink.of("inferred")) and len(published) >= 10
+    assert r.worker.stats.inferred + r.worker.stats.dropped == frames
 
 
 def test_a_camera_paced_by_the_estimates_loses_no_frame_with_two_workers(rig) -> None:
