@@ -11,6 +11,7 @@ frames relates their mid-exposure poses.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import TypedDict
 
@@ -33,10 +34,19 @@ class TrackerConfig:
     max_corners / corner_quality / corner_distance / corner_block: goodFeaturesToTrack. Few strong corners
         track blurred frames better than many weak ones, which smear along the blur (on rendered sequences
         with 30 ms exposures: w error 0.014-0.037 vs 0.04-0.07 rad/s for 300 corners at quality 0.005).
-    The defaults track at half resolution (the network input's 320x224 halved): blurred frames carry little
-    detail at full size, and on the rendered validation, 30 ms rotation and violent sequences and the demo
-    bag the frames estimator's w error went down (e.g. 0.145 / 0.072 / 0.065 -> 0.097 / 0.058 / 0.063 of
-    the zero-velocity error on the validation sequences) at 2.9 instead of 5.3 ms per registration.
+        300 corners against 150 (fused, w ratio to zero velocity): development photographic sequences
+        0.037 / 0.037 / 0.021 against 0.048 / 0.034 / 0.021, dim 40 ms ones 0.68 / 0.49 / 0.55 against
+        0.83 / 0.57 / 0.79, the rgbd bag's w ratio (norm) 0.065 against 0.087, but the translation bag's
+        2.53 against 0.16 (the extra, weaker corners smear along its 20 ms blur): not kept.
+    retry_corner_quality: when fewer than min_tracks tracks survive, the registration is tried once more with
+        corners down to this quality (0: no retry): one strong feature (a lamp, a window frame) otherwise
+        hides the weaker texture that heavy blur leaves trackable, and the frame falls back to one neighbour
+        or to the blur alone. 0.005 against none, fused: violent 20 ms development sequences w ratio 0.054 /
+        0.050 / 0.072 against 0.176 / 0.191 / 0.143 (one frame that had fallen back to the blur, 7.3 rad/s
+        off, now registered); rendered violent 30 and 45 ms sequences at 15 Hz (seeds 800100-1) frames left
+        to the blur 13 and 12 of 40 against 19 and 19, w RMSE 4.5 and 4.6 against 4.6 and 4.9 rad/s
+        (tracking still breaks there); the same estimates wherever the first try holds (the development
+        split, the benchmark's rendered sequences and recorded bags).
     lk_window / lk_levels / lk_iterations: calcOpticalFlowPyrLK window side, pyramid levels (a motion of
         up to about lk_window * 2**lk_levels / 2 px is found) and iterations per level. A 9 px window at
         half resolution (18 px of the network input) against 15 px: fused w ratio to zero velocity on the
@@ -67,6 +77,7 @@ class TrackerConfig:
     max_fb_error: float = 1.0
     min_tracks: int = 12
     half_resolution: bool = True
+    retry_corner_quality: float = 0.005
 
     def validate(self) -> None:
         """Raise ValueError naming the bad setting."""
@@ -80,6 +91,10 @@ class TrackerConfig:
             ),
             (self.max_fb_error > 0, "max_fb_error must be > 0 px"),
             (self.min_tracks >= 3, "min_tracks must be >= 3"),
+            (
+                self.retry_corner_quality == 0 or 0 < self.retry_corner_quality < self.corner_quality,
+                "retry_corner_quality must be 0 (no retry) or in (0, corner_quality)",
+            ),
         ]
         for ok, message in checks:
             if not ok:
@@ -151,7 +166,8 @@ def register(
     tracks here: the fused solve's robust loss weighs down those that no rigid motion explains, and a
     MAGSAC++ fundamental-matrix check (0.9 ms of 2.2 per registration) measured no better than none
     (without vs with, fused: development split w ratio 0.149 / 0.124 / 0.057 either way; violent 20 ms 4.67 vs
-    4.67 rad/s, 30 ms 5.21 vs 5.14; the benchmark's violent 30 ms cells 0.336 vs 0.382).
+    4.67 rad/s, 30 ms 5.21 vs 5.14; the benchmark's violent 30 ms cells 0.336 vs 0.382). Too few tracks are
+    tried once more with weaker corners (TrackerConfig.retry_corner_quality).
     """
     cfg = config or TrackerConfig()
     if cfg.half_resolution:
@@ -164,6 +180,9 @@ def register(
     else:
         p_a, p_b = track_corners(gray_a, gray_b, cfg, predicted)
     n = len(p_a)
+    if n < cfg.min_tracks and cfg.retry_corner_quality:  # once more with the weaker corners
+        weaker = dataclasses.replace(cfg, corner_quality=cfg.retry_corner_quality, retry_corner_quality=0.0)
+        return register(gray_a, gray_b, weaker, predicted)
     ok = n >= cfg.min_tracks
     reason = "" if ok else f"{n} good tracks < {cfg.min_tracks} (texture-poor or heavily blurred frames)"
     return Registration(p_a.astype(np.float64), p_b.astype(np.float64), ok, reason)

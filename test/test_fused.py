@@ -198,6 +198,24 @@ def test_registration_tracks_a_shifted_texture_and_fails_on_a_flat_wall():
     assert not failed.ok and "good tracks" in failed.reason
 
 
+def test_registration_retries_with_weaker_corners_when_one_strong_feature_hides_the_texture():
+    import cv2
+
+    rng = np.random.default_rng(7)
+    weak = cv2.GaussianBlur(rng.random((240, 340)), (0, 0), 1.5)
+    image = 128 + 8 * (weak - weak.mean()) / weak.std()  # faint texture, 8 grey levels rms
+    image[100:140, 150:190], image[110:130, 160:180] = 255, 0  # a black-and-white frame: its corners are far stronger
+    image = np.clip(image, 0, 255).astype(np.uint8)
+    a, b = image[8:232, 10:330], image[5:229, 2:322]  # the scene moves by (+8, +3) px
+    first_try = register(a, b, TrackerConfig(retry_corner_quality=0.0))
+    assert not first_try.ok and first_try.tracks < 12  # only the strong frame's corners pass the quality
+    reg = register(a, b)
+    assert reg.ok and reg.tracks >= 100
+    np.testing.assert_allclose(np.median(reg.points_b - reg.points_a, axis=0), [8.0, 3.0], atol=0.05)
+    with pytest.raises(ValueError, match="retry_corner_quality"):
+        TrackerConfig(retry_corner_quality=0.05).validate()
+
+
 # ------------------------------------------------------------------ pipeline
 @pytest.fixture(scope="module")
 def sequence():
