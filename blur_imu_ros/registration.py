@@ -38,6 +38,10 @@ class TrackerConfig:
         0.037 / 0.037 / 0.021 against 0.048 / 0.034 / 0.021, dim 40 ms ones 0.68 / 0.49 / 0.55 against
         0.83 / 0.57 / 0.79, the rgbd bag's w ratio (norm) 0.065 against 0.087, but the translation bag's
         2.53 against 0.16 (the extra, weaker corners smear along its 20 ms blur): not kept.
+    The defaults track at half resolution (the network input's 320x224 halved): blurred frames carry little
+    detail at full size, and on the rendered validation, 30 ms rotation and violent sequences and the demo
+    bag the frames estimator's w error went down (e.g. 0.145 / 0.072 / 0.065 -> 0.097 / 0.058 / 0.063 of
+    the zero-velocity error on the validation sequences) at 2.9 instead of 5.3 ms per registration.
     retry_corner_quality: when fewer than min_tracks tracks survive, the registration is tried once more with
         corners down to this quality (0: no retry): one strong feature (a lamp, a window frame) otherwise
         hides the weaker texture that heavy blur leaves trackable, and the frame falls back to one neighbour
@@ -46,7 +50,8 @@ class TrackerConfig:
         off, now registered); rendered violent 30 and 45 ms sequences at 15 Hz (seeds 800100-1) frames left
         to the blur 13 and 12 of 40 against 19 and 19, w RMSE 4.5 and 4.6 against 4.6 and 4.9 rad/s
         (tracking still breaks there); the same estimates wherever the first try holds (the development
-        split, the benchmark's rendered sequences and recorded bags).
+        split, the benchmark's rendered sequences and recorded bags), which is also the only place the
+        second try costs anything.
     lk_window / lk_levels / lk_iterations: calcOpticalFlowPyrLK window side, pyramid levels (a motion of
         up to about lk_window * 2**lk_levels / 2 px is found) and iterations per level. A 9 px window at
         half resolution (18 px of the network input) against 15 px: fused w ratio to zero velocity on the
