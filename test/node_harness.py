@@ -222,16 +222,32 @@ def status_values(status) -> dict[str, str]:
 
 
 def spin_context(domain: int):
-    """Generator for a module fixture: an rclpy context on ``domain`` spun by an executor thread."""
+    """Generator for a module fixture: an rclpy context on ``domain`` spun by an executor thread.
+
+    The tests destroy their nodes from their own thread while the executor spins; a node destroyed while the
+    executor was collecting its entities raises rclpy's InvalidHandle in that one spin, which is skipped, so
+    that it does not end the spinning for every later test of the module.
+    """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.impl.implementation_singleton import rclpy_implementation
 
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain)
     executor = SingleThreadedExecutor(context=context)
-    thread = threading.Thread(target=executor.spin, daemon=True)
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set() and context.ok():
+            try:
+                executor.spin_once(timeout_sec=0.05)
+            except rclpy_implementation.InvalidHandle:
+                continue
+
+    thread = threading.Thread(target=spin, daemon=True)
     thread.start()
     yield context, executor
-    executor.shutdown()
+    stop.set()
     thread.join(5)
+    executor.shutdown()
     rclpy.shutdown(context=context)
