@@ -43,6 +43,7 @@ _MEDIAN_TO_SIGMA = 1.0 / math.sqrt(2.0 * math.log(2.0))
 MIN_TRACKS = 6
 TWIST_MODELS = ("constant", "linear")
 _PINNED = 1e12  # prior precision that holds a component at 0 (the rotation-only model's translation)
+_MAX_POSE_RUNS = 8  # runs of one neighbour time up to which each run's pose is applied as one matrix
 
 
 @dataclass(frozen=True)
@@ -85,6 +86,16 @@ class FusedConfig:
         0.114 / 0.090 / 0.046 and 0.92 / 0.59 / 0.34 (share 0.15; 0.125 / 0.086 / 0.048 and 0.88 / 0.63 / 0.34
         at 0.3), development photographic sequences 0.078 / 0.069 / 0.032 and 0.49 / 0.48 / 0.41 against
         0.075 / 0.067 / 0.022 and 0.42 / 0.39 / 0.34, the violent ones unchanged.
+    free_depth_iterations: Gauss-Newton steps of that solve, which starts from the solution with the depths
+        held. It does not converge within them: with the depths free the twist creeps along the
+        rotation-translation ambiguity by 0.01-0.03 m/s or rad/s per step after 8 steps, so the number of
+        steps is a regulariser as much as a cost. 3 against 8 (fused, w ratio to zero velocity, the
+        shipped network's depth): development split 0.113 / 0.091 / 0.049 against 0.113 / 0.089 / 0.048
+        (2: 0.120 / 0.095 / 0.054; 5: 0.111 / 0.088 / 0.049; 12: 0.113 / 0.089 / 0.047), development
+        photographic sequences 0.046 / 0.033 / 0.020 against 0.048 / 0.034 / 0.021, violent 20 ms ones 0.051
+        / 0.051 / 0.072 against 0.054 / 0.050 / 0.072; a third of the solve's steps (it ran 7.8 of 8 on
+        average over the benchmark's stage-cost frames, 9.1 of the fused solve's 16.1 ms p50 on the 2-core
+        2.0 GHz Xeon).
     network_depth_sigma: the log-depth standard deviation the pipeline gives a network's depths (measured
         depth is held exact): the shipped network's depth is off by a factor of 0.46-2.5 in scale and 0.2-1.0
         in the standard deviation of log(predicted / true) on the development sequences. 1.0 against 0.5 and
@@ -110,6 +121,7 @@ class FusedConfig:
     blur_length_weight: float = 0.04
     blur_orientation_weight: float = 0.04
     free_depth_share: float = 0.15
+    free_depth_iterations: int = 3
     network_depth_sigma: float = 1.0
     covariance_scale: float = 17.8
 
@@ -126,6 +138,7 @@ class FusedConfig:
                 "free_depth_share and network_depth_sigma must be >= 0",
             ),
             (self.refine_iterations >= 1, "refine_iterations must be >= 1"),
+            (self.free_depth_iterations >= 1, "free_depth_iterations must be >= 1"),
             (self.twist_model in TWIST_MODELS, f"twist_model must be one of {TWIST_MODELS}"),
         ]
         for ok, message in checks:
@@ -256,6 +269,34 @@ class _InterFrame:
         # precision of each point's log-depth prior; 0 where the depth is exact (delta then stays 0)
         self.depth_precision = np.divide(1.0, depth_sigma**2, out=np.zeros(len(c.dt)), where=depth_sigma > 0)
         self.free_depth = bool((self.depth_precision > 0).any())
+        # a global shutter sees each neighbour's points at one dt, in one run of the merged arrays: one pose per
+        # run, applied as a matrix (a rolling shutter's row times keep a pose per point)
+        starts = np.concatenate([[0], np.flatnonzero(np.diff(c.dt)) + 1])
+        self.runs: list[slice] = []
+        if len(starts) <= _MAX_POSE_RUNS:
+            self.runs = [slice(a, b) for a, b in zip(starts, [*starts[1:], len(c.dt)], strict=True)]
+            self.run_times = np.repeat(self.times[:, starts], 4, axis=1)  # each pose applied to 0 and the axes
+            self.basis = np.tile(np.hstack([np.zeros((3, 1)), np.eye(3)]), len(starts))
+
+    def _transform(self, xi: np.ndarray, points: np.ndarray, rays: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """Points X (3,N) m of frame k seen from the neighbours' poses (R, t) under twist xi: R^T (X - t), and
+        R^T X when rays (else None)."""
+        rate = xi.reshape(2, 6).T
+        if not self.runs:
+            motion = rate @ self.times  # (6,N): s xi + s^2/2 xi' per point
+            moved = se3_inverse_apply(motion[:3], motion[3:], points)
+            return moved, se3_inverse_apply(np.zeros_like(motion[:3]), motion[3:], points) if rays else None
+        motion = rate @ self.run_times
+        image = se3_inverse_apply(motion[:3], motion[3:], self.basis)  # per run: -R^T t, R^T e_i - R^T t
+        moved = np.empty_like(points)
+        rotated = np.empty_like(points) if rays else None
+        for g, run in enumerate(self.runs):
+            offset = image[:, 4 * g : 4 * g + 1]
+            turned = (image[:, 4 * g + 1 : 4 * g + 4] - offset) @ points[:, run]
+            moved[:, run] = turned + offset
+            if rotated is not None:
+                rotated[:, run] = turned
+        return moved, rotated
 
     def linearise(self, xi: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Residual targets - prediction (2,N) px (NaN behind the camera), d prediction / d [xi, xi'] (12,2,N)
@@ -266,22 +307,18 @@ class _InterFrame:
         the exact residual's solution. d / d delta is exact: the point moves along its ray, which only the
         translation turns into a displacement.
         """
-        motion = xi.reshape(2, 6).T @ self.times  # (6,N): s xi + s^2/2 xi' per point
-        points = self.points * np.exp(delta)
-        moved = se3_inverse_apply(motion[:3], motion[3:], points)
+        moved, ray = self._transform(xi, self.points * np.exp(delta), self.free_depth)  # ray: d moved / d delta
         projected, inv_z = self._normalised(moved)
         field = motion_field_design(projected[0], projected[1], inv_z, self.k.fx, self.k.fy)
         jac = (field[None] * self.times[:, None, None, :]).reshape(12, 2, -1)
         along = None
-        if self.free_depth:
-            ray = se3_inverse_apply(np.zeros_like(motion[:3]), motion[3:], points)  # d moved / d delta = R^T X
+        if ray is not None:  # R^T X
             along = (ray[:2] - projected * ray[2]) * inv_z * self.focal
         return self.targets - (projected * self.focal + self.centre), jac, along
 
     def residual(self, xi: np.ndarray, delta: np.ndarray) -> np.ndarray:
         """Residual targets - prediction (2,N) px (NaN behind the camera)."""
-        motion = xi.reshape(2, 6).T @ self.times
-        projected, _ = self._normalised(se3_inverse_apply(motion[:3], motion[3:], self.points * np.exp(delta)))
+        projected, _ = self._normalised(self._transform(xi, self.points * np.exp(delta), False)[0])
         residual: np.ndarray = self.targets - (projected * self.focal + self.centre)
         return residual
 
@@ -496,8 +533,9 @@ def solve_fused(
         xi, delta, prior = xi_rot * np.repeat([0.0, 1.0, 0.0, 1.0], 3), at_prior, pinned
     elif free_depth and _translation_share(term, xi) >= cfg.free_depth_share:
         term.free_depth = True  # the same solve with each tracked point's log-depth an unknown within its prior
-        xi, delta, normal, (track_sigma,), more = _gauss_newton(tracks_alone, xi, at_prior, prior, cfg,
-                                                                cfg.min_track_sigma, cfg.max_iterations)  # fmt: skip
+        xi, delta, normal, (track_sigma,), more = _gauss_newton(
+            tracks_alone, xi, at_prior, prior, cfg, cfg.min_track_sigma, cfg.free_depth_iterations
+        )
         steps += more
         covariance = _covariance(normal, prior, spread)
     blur_sigma = math.nan

@@ -135,6 +135,19 @@ def test_depths_stay_as_given_where_the_rotation_moves_the_tracks_far_more_than_
     np.testing.assert_array_equal(free.linear, held.linear)
 
 
+def test_one_pose_per_neighbour_gives_the_solve_of_one_pose_per_point():
+    # a global shutter's neighbours are applied as one pose each; times that differ by 1e-12 s per point (a
+    # rolling shutter's path) must give the same twist
+    v, w = np.array([0.3, -0.1, 0.4]), np.array([1.5, -2.0, 0.5])
+    sides = [correspondences(v, w, dt, seed=seed, noise=0.2) for dt, seed in ((-0.033, 21), (0.033, 22))]
+    jittered = [dataclasses.replace(c, dt=c.dt + 1e-12 * np.arange(len(c.dt))) for c in sides]
+    for depth_sigma in (0.0, 1.0):  # depths held, and solved for
+        runs = solve_fused([_with_wrong_depth(c, k, depth_sigma) for k, c in enumerate(sides)], K)
+        points = solve_fused([_with_wrong_depth(c, k, depth_sigma) for k, c in enumerate(jittered)], K)
+        np.testing.assert_allclose(runs.vector, points.vector, atol=1e-8)
+        np.testing.assert_allclose(runs.covariance, points.covariance, rtol=1e-6, atol=1e-12)
+
+
 def test_per_pixel_times_of_a_rolling_shutter_enter_the_inter_frame_terms():
     v, w = np.array([0.1, 0.0, 0.3]), np.array([1.0, 5.0, -1.0])
     base = correspondences(v, w, 0.033, seed=5)
