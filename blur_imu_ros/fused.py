@@ -86,17 +86,16 @@ class FusedConfig:
         0.114 / 0.090 / 0.046 and 0.92 / 0.59 / 0.34 (share 0.15; 0.125 / 0.086 / 0.048 and 0.88 / 0.63 / 0.34
         at 0.3), development photographic sequences 0.078 / 0.069 / 0.032 and 0.49 / 0.48 / 0.41 against
         0.075 / 0.067 / 0.022 and 0.42 / 0.39 / 0.34, the violent ones unchanged.
-    free_depth_iterations: Gauss-Newton steps of that solve. It starts from the translation alone (rotation
-        held at 0, depths as given, refine_iterations steps): the solution with the depths held has already
-        turned part of the translation into rotation, and from there the freed depths barely move it back.
-        It then creeps along the rotation-translation ambiguity instead of converging (0.01-0.03 m/s or rad/s
-        per step after 8 steps), so the step count bounds how far the depths trade, while 5 steps converge
-        where the tracks determine the motion (test_fused: 0.006 rad/s off at 5 and 20 steps, 0.032 at 3).
-        Fused w ratio to zero velocity, the shipped network's depth, development split (12 x 20 frames):
-        translation start, 5 steps 0.090 / 0.075 / 0.040 (3: 0.089 / 0.074 / 0.039; 8: 0.095 / 0.078 /
-        0.040; 2: 0.095 / 0.078 / 0.041), against 0.113 / 0.089 / 0.048 from the held solution with 8 steps
-        (0.113 / 0.091 / 0.049 with 3); development photographic sequences 0.040 / 0.033 / 0.021 against
-        0.048 / 0.034 / 0.021; the violent 20 ms and dim 40 ms ones within 0.002.
+    free_depth_iterations: Gauss-Newton steps of that solve, which starts from the solution with the depths
+        held. It does not converge within them: with the depths free the twist creeps along the
+        rotation-translation ambiguity by 0.01-0.03 m/s or rad/s per step after 8 steps, so the number of
+        steps is a regulariser as much as a cost. 3 against 8 (fused, w ratio to zero velocity, the
+        shipped network's depth): development split 0.113 / 0.091 / 0.049 against 0.113 / 0.089 / 0.048
+        (2: 0.120 / 0.095 / 0.054; 5: 0.111 / 0.088 / 0.049; 12: 0.113 / 0.089 / 0.047), development
+        photographic sequences 0.046 / 0.033 / 0.020 against 0.048 / 0.034 / 0.021, violent 20 ms ones 0.051
+        / 0.051 / 0.072 against 0.054 / 0.050 / 0.072; a third of the solve's steps (it ran 7.8 of 8 on
+        average over the benchmark's stage-cost frames, 9.1 of the fused solve's 16.1 ms p50 on the 2-core
+        2.0 GHz Xeon).
     network_depth_sigma: the log-depth standard deviation the pipeline gives a network's depths (measured
         depth is held exact): the shipped network's depth is off by a factor of 0.46-2.5 in scale and 0.2-1.0
         in the standard deviation of log(predicted / true) on the development sequences. 1.0 against 0.5 and
@@ -104,10 +103,8 @@ class FusedConfig:
         0.121 / 0.086 / 0.048.
     covariance_scale: factor on the fit's covariance: the tracks' errors are not independent (a smeared
         corner errs along the blur on both sides of the window). Calibrated with blur-imu-validate on the
-        development split (12 x 20 frames, shipped network): 17.8 gave 0.53-1.06 per axis for the RMS of
-        error / reported stddev (1 = honest) before the free-depth solve started from the translation, whose
-        smaller errors made that 0.43-0.87 (8.1 would centre it); with 10 it is 0.52-1.10 (w 0.64 / 0.97 / 0.52,
-        v 1.09 / 0.88 / 1.10).
+        development split (12 x 20 frames, shipped network): with 17.8 the RMS of error / reported stddev is
+        0.53-1.06 per axis (1 = honest; 13.9 would centre its mean).
     """
 
     robust_scale: float = 2.4
@@ -124,9 +121,9 @@ class FusedConfig:
     blur_length_weight: float = 0.04
     blur_orientation_weight: float = 0.04
     free_depth_share: float = 0.15
-    free_depth_iterations: int = 5
+    free_depth_iterations: int = 3
     network_depth_sigma: float = 1.0
-    covariance_scale: float = 10.0
+    covariance_scale: float = 17.8
 
     def validate(self) -> None:
         """Raise ValueError naming the bad setting."""
@@ -535,16 +532,9 @@ def solve_fused(
     if not translation:
         xi, delta, prior = xi_rot * np.repeat([0.0, 1.0, 0.0, 1.0], 3), at_prior, pinned
     elif free_depth and _translation_share(term, xi) >= cfg.free_depth_share:
-        # started from the translation alone (rotation held at 0, depths as given): the solution with the
-        # depths held has already turned part of the translation into rotation
-        held_rotation = prior + np.repeat([0.0, _PINNED, 0.0, _PINNED], 3)
-        moving = xi * np.repeat([1.0, 0.0, 1.0, 0.0], 3)
-        moving, _, _, _, more = _gauss_newton([(term, track_sigma, 1.0)], moving, at_prior, held_rotation, cfg, None,
-                                              cfg.refine_iterations)  # fmt: skip
-        steps += more
         term.free_depth = True  # the same solve with each tracked point's log-depth an unknown within its prior
         xi, delta, normal, (track_sigma,), more = _gauss_newton(
-            tracks_alone, moving, at_prior, prior, cfg, cfg.min_track_sigma, cfg.free_depth_iterations
+            tracks_alone, xi, at_prior, prior, cfg, cfg.min_track_sigma, cfg.free_depth_iterations
         )
         steps += more
         covariance = _covariance(normal, prior, spread)

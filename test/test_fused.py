@@ -120,8 +120,8 @@ def test_wrong_depths_solved_for_do_not_turn_translation_into_rotation():
     solved = solve_fused([_with_wrong_depth(c, k, 1.0) for k, c in enumerate(exact)], K)
     # wrong depths held: part of the translation comes out as rotation (0.10 rad/s, 0.34 m/s off)
     assert np.abs(held.angular - w).max() > 0.08 and np.abs(held.linear - v).max() > 0.25
-    np.testing.assert_allclose(solved.angular, w, atol=0.02)  # 0.006 off
-    np.testing.assert_allclose(solved.linear, v, atol=0.05)  # 0.020 off
+    np.testing.assert_allclose(solved.angular, w, atol=0.02)  # 0.005 off
+    np.testing.assert_allclose(solved.linear, v, atol=0.05)  # 0.018 off
 
 
 def test_depths_stay_as_given_where_the_rotation_moves_the_tracks_far_more_than_the_translation():
