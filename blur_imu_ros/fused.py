@@ -36,7 +36,7 @@ import cv2
 import numpy as np
 
 from .intrinsics import Intrinsics
-from .solver import motion_field_design, motion_field_matrix
+from .solver import motion_field_design
 
 # Median length of a 2-D Gaussian residual in units of its per-component sigma is sqrt(2 ln 2); 1-D: 0.6745.
 _MEDIAN_TO_SIGMA = 1.0 / math.sqrt(2.0 * math.log(2.0))
@@ -252,6 +252,34 @@ def se3_inverse_apply(rho: np.ndarray, phi: np.ndarray, points: np.ndarray) -> n
     return moved
 
 
+def _pose_inverse(rho: list[float], phi: list[float]) -> np.ndarray:
+    """[R^T | -R^T t] (3,4) of one pose (R, t) = exp([rho, phi]^), rho m, phi rad: X -> R^T (X - t).
+
+    Rodrigues' formula with K = [phi]x: R^T = I - a K + b K^2, and R^T t = R^T J rho = J^T rho = rho - b K rho +
+    c K^2 rho (SE(3)'s left Jacobian J = I + b K + c K^2, R^T J its transpose); a, b, c as in
+    :func:`se3_inverse_apply`. Python floats: one pose costs less than numpy's per-call overhead.
+    """
+    p0, p1, p2 = phi
+    theta2 = p0 * p0 + p1 * p1 + p2 * p2
+    if theta2 < 1e-12:
+        a, b, c = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0, 1.0 / 6.0 - theta2 / 120.0
+    else:
+        theta = math.sqrt(theta2)
+        a, b, c = math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta2, (theta - math.sin(theta)) / theta**3
+    r0, r1, r2 = rho
+    k0, k1, k2 = p1 * r2 - p2 * r1, p2 * r0 - p0 * r2, p0 * r1 - p1 * r0  # K rho
+    dot = p0 * r0 + p1 * r1 + p2 * r2  # K^2 rho = phi (phi . rho) - theta^2 rho
+    o0 = -(r0 - b * k0 + c * (p0 * dot - theta2 * r0))
+    o1 = -(r1 - b * k1 + c * (p1 * dot - theta2 * r1))
+    o2 = -(r2 - b * k2 + c * (p2 * dot - theta2 * r2))
+    diag = 1.0 - b * theta2
+    return np.array([
+        [diag + b * p0 * p0, a * p2 + b * p0 * p1, -a * p1 + b * p0 * p2, o0],
+        [-a * p2 + b * p1 * p0, diag + b * p1 * p1, a * p0 + b * p1 * p2, o1],
+        [a * p1 + b * p2 * p0, -a * p0 + b * p2 * p1, diag + b * p2 * p2, o2],
+    ])  # fmt: skip
+
+
 class _InterFrame:
     """All neighbours' correspondences: predicted pixels under a twist, its rate and the points' log-depth
     offsets delta (N,) (depth = depth * exp(delta)), and their linearisation."""
@@ -275,8 +303,7 @@ class _InterFrame:
         self.runs: list[slice] = []
         if len(starts) <= _MAX_POSE_RUNS:
             self.runs = [slice(a, b) for a, b in zip(starts, [*starts[1:], len(c.dt)], strict=True)]
-            self.run_times = np.repeat(self.times[:, starts], 4, axis=1)  # each pose applied to 0 and the axes
-            self.basis = np.tile(np.hstack([np.zeros((3, 1)), np.eye(3)]), len(starts))
+            self.run_times = self.times[:, starts]  # (2,G)
 
     def _transform(self, xi: np.ndarray, points: np.ndarray, rays: bool) -> tuple[np.ndarray, np.ndarray | None]:
         """Points X (3,N) m of frame k seen from the neighbours' poses (R, t) under twist xi: R^T (X - t), and
@@ -286,17 +313,13 @@ class _InterFrame:
             motion = rate @ self.times  # (6,N): s xi + s^2/2 xi' per point
             moved = se3_inverse_apply(motion[:3], motion[3:], points)
             return moved, se3_inverse_apply(np.zeros_like(motion[:3]), motion[3:], points) if rays else None
-        motion = rate @ self.run_times
-        image = se3_inverse_apply(motion[:3], motion[3:], self.basis)  # per run: -R^T t, R^T e_i - R^T t
         moved = np.empty_like(points)
-        rotated = np.empty_like(points) if rays else None
-        for g, run in enumerate(self.runs):
-            offset = image[:, 4 * g : 4 * g + 1]
-            turned = (image[:, 4 * g + 1 : 4 * g + 4] - offset) @ points[:, run]
-            moved[:, run] = turned + offset
-            if rotated is not None:
-                rotated[:, run] = turned
-        return moved, rotated
+        rotated = np.empty_like(points)
+        for run, motion in zip(self.runs, (rate @ self.run_times).T.tolist(), strict=True):
+            pose = _pose_inverse(motion[:3], motion[3:])
+            np.matmul(pose[:, :3], points[:, run], out=rotated[:, run])
+            np.add(rotated[:, run], pose[:, 3:], out=moved[:, run])
+        return moved, rotated if rays else None
 
     def linearise(self, xi: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Residual targets - prediction (2,N) px (NaN behind the camera), d prediction / d [xi, xi'] (12,2,N)
@@ -330,6 +353,14 @@ class _InterFrame:
         return moved[:2] * inv_z, inv_z
 
 
+def _blur_jacobian(b: BlurSamples) -> np.ndarray:
+    """d flow / d xi (6,2,N) of the blur samples (px of the grid per m/s, rad/s; xi' integrates to 0)."""
+    k = b.intrinsics
+    design = motion_field_design((b.u - k.cx) / k.fx, (b.v - k.cy) / k.fy, 1.0 / b.depth, k.fx, k.fy)
+    jac: np.ndarray = design * b.exposure_time
+    return jac
+
+
 class _Blur:
     """One component of the blur flow's equations, flow_i = +-A_i (tau xi), A the grid's motion-field matrix.
 
@@ -338,9 +369,8 @@ class _Blur:
     its own with its own noise.
     """
 
-    def __init__(self, b: BlurSamples, component: str) -> None:
-        a = motion_field_matrix(b.u, b.v, 1.0 / b.depth, b.intrinsics)  # (N,2,6)
-        jac = a.transpose(2, 1, 0) * b.exposure_time  # (6,2,N) d flow / d xi (xi' integrates to 0)
+    def __init__(self, b: BlurSamples, component: str, jac: np.ndarray) -> None:
+        """jac: :func:`_blur_jacobian` of b (the components share it)."""
         length = np.hypot(b.flow[0], b.flow[1])
         unit = b.flow / np.maximum(length, 1e-12)
         if component == "across":
@@ -360,14 +390,20 @@ class _Blur:
         return (self.length - sign * (xi[:6] @ self.component))[None], jac, None
 
 
+def _median(values: np.ndarray) -> float:
+    """Median of the finite values (N,); NaN when there are none (numpy's median costs 15 x a sort here)."""
+    ordered = np.sort(values[np.isfinite(values)])
+    n = len(ordered)
+    if not n:
+        return math.nan
+    return float(ordered[n // 2] if n % 2 else 0.5 * (ordered[n // 2 - 1] + ordered[n // 2]))
+
+
 def _sigma(r: np.ndarray, floor: float) -> float:
     """Robust per-component noise (px) from the residual lengths of (c,N) residuals, c = 1 or 2."""
-    lengths = np.sqrt((r * r).sum(axis=0))
-    lengths = np.sort(lengths[np.isfinite(lengths)])
-    n = len(lengths)
-    if not n:
+    median = _median(np.sqrt((r * r).sum(axis=0)))
+    if math.isnan(median):
         return floor
-    median = float(lengths[n // 2] if n % 2 else 0.5 * (lengths[n // 2 - 1] + lengths[n // 2]))
     return max(floor, median * (_MEDIAN_TO_SIGMA if r.shape[0] == 2 else 1.0 / 0.6745))
 
 
@@ -375,18 +411,19 @@ def _kabsch_rotation(term: _InterFrame) -> np.ndarray:
     """Angular velocity (3,) rad/s of the rotation-only fit of each side's bearings (previous, next frame)."""
     num = np.zeros(3)
     den = 0.0
-    k = term.k
-    src_all = (term.points / np.linalg.norm(term.points, axis=0)).T
-    dst_all = np.column_stack([(term.targets[0] - k.cx) / k.fx, (term.targets[1] - k.cy) / k.fy,
-                               np.ones(term.targets.shape[1])])  # fmt: skip
-    dst_all /= np.linalg.norm(dst_all, axis=1, keepdims=True)
+    src_all = term.points / np.sqrt((term.points * term.points).sum(axis=0))
+    dst_all = np.ones((3, term.targets.shape[1]))
+    dst_all[:2] = (term.targets - term.centre) / term.focal
+    dst_all /= np.sqrt((dst_all * dst_all).sum(axis=0))
     for side in (term.dt < 0, term.dt > 0):
         if side.sum() < 3:
             continue
-        u, _, vt = np.linalg.svd(dst_all[side].T @ src_all[side])
-        m = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt  # dst = M src, M = R^T
-        dt = float(np.mean(term.dt[side]))
-        num += -cv2.Rodrigues(m)[0].ravel() * dt
+        _, u, vt = cv2.SVDecomp(dst_all[:, side] @ src_all[:, side].T)
+        if np.linalg.det(u @ vt) < 0:
+            u[:, 2] = -u[:, 2]
+        m = u @ vt  # dst = M src, M = R^T
+        dt = float(term.dt[side].mean())
+        num -= cv2.Rodrigues(m)[0].ravel() * dt
         den += dt * dt
     return num / den
 
@@ -410,11 +447,12 @@ def _gauss_newton(
     steps taken.
     """
     sigmas = [sigma for _, sigma, _ in families]
-    normal = np.diag(prior)
+    prior_normal = np.diag(prior)
+    normal = prior_normal
     steps = 0
     while steps < max_steps:
         steps += 1
-        normal = np.diag(prior)
+        normal = prior_normal
         rhs = -prior * xi
         depth_terms = None
         for k, (term, _, weight) in enumerate(families):
@@ -438,15 +476,15 @@ def _gauss_newton(
                 normal = normal - (cross / h) @ cross.T
                 rhs = rhs - cross @ (e / h)
                 depth_terms = (cross, h, e)
-        try:
-            step = np.linalg.solve(normal, rhs)
-        except np.linalg.LinAlgError:
-            raise ValueError("the inter-frame correspondences do not determine the motion (degenerate)") from None
+        solved, step = cv2.solve(normal, rhs[:, None])  # LU; numpy's solve costs 5 x as much on a 12 x 12 system
+        if not solved:
+            raise ValueError("the inter-frame correspondences do not determine the motion (degenerate)")
+        step = step.ravel()
         xi = xi + step
         if depth_terms is not None:
             cross, h, e = depth_terms
             delta = delta + (e - step @ cross) / h
-        if float(np.max(np.abs(step[:6]))) < cfg.tolerance:
+        if max(map(abs, step[:6].tolist())) < cfg.tolerance:
             break
     return xi, delta, normal, sigmas, steps
 
@@ -464,9 +502,10 @@ def _translation_share(term: _InterFrame, xi: np.ndarray) -> float:
     """Median over the tracks of |translation's displacement| / |rotation's| under twist xi (first order)."""
     x, y = term.points[0] / term.points[2], term.points[1] / term.points[2]
     field = motion_field_design(x, y, 1.0 / term.points[2], term.k.fx, term.k.fy)  # (6,2,N)
-    trans = np.einsum("j,jcn->cn", xi[:3], field[:3])
-    rot = np.einsum("j,jcn->cn", xi[3:6], field[3:])
-    return float(np.median(np.linalg.norm(trans, axis=0) / np.maximum(np.linalg.norm(rot, axis=0), 1e-9)))
+    trans = xi[:3] @ field[:3].reshape(3, -1)
+    rot = xi[3:6] @ field[3:].reshape(3, -1)
+    trans2, rot2 = (np.square(f).reshape(2, -1).sum(axis=0) for f in (trans, rot))  # squared lengths (N,)
+    return _median(np.sqrt(trans2 / np.maximum(rot2, 1e-18)))
 
 
 def _covariance(normal: np.ndarray, prior: np.ndarray, spread: np.ndarray) -> np.ndarray:
@@ -520,7 +559,7 @@ def solve_fused(
     tracks_alone: list[tuple[_InterFrame | _Blur, float, float]] = [(term, cfg.min_track_sigma, 1.0)]
     xi, delta, normal, (track_sigma,), steps = _gauss_newton(tracks_alone, start, at_prior, prior, cfg,
                                                              cfg.min_track_sigma, cfg.max_iterations)  # fmt: skip
-    covariance = _covariance(normal, prior, spread)
+    final = (normal, prior)  # the normal matrix the covariance comes from, and its prior (computed once, at the end)
     pinned = prior + np.repeat([_PINNED, 0.0, _PINNED, 0.0], 3)
     still = xi * np.repeat([0.0, 1.0, 0.0, 1.0], 3)
     # a rotation leaves the log-depths at their prior (they do not move a pixel without translation)
@@ -537,7 +576,7 @@ def solve_fused(
             tracks_alone, xi, at_prior, prior, cfg, cfg.min_track_sigma, cfg.free_depth_iterations
         )
         steps += more
-        covariance = _covariance(normal, prior, spread)
+        final = (normal, prior)
     blur_sigma = math.nan
     weights = (("along", cfg.blur_length_weight), ("across", cfg.blur_orientation_weight))
     if blur is not None and not (blur.flow.shape[1] >= MIN_TRACKS and any(w for _, w in weights)):
@@ -545,16 +584,17 @@ def solve_fused(
     if blur is not None:
         track_sigma = _sigma(term.residual(xi, delta), cfg.min_track_sigma)
         families: list[tuple[_InterFrame | _Blur, float, float]] = [(term, track_sigma, 1.0)]
+        jac = _blur_jacobian(blur)
         for component, weight in weights:
             if weight:
-                part = _Blur(blur, component)
+                part = _Blur(blur, component, jac)
                 families.append((part, _sigma(part.linearise(xi, delta)[0], cfg.min_blur_sigma), weight))
         blur_sigma = families[1][1]
         xi, delta, normal, _, more = _gauss_newton(families, xi, delta, prior, cfg, None, cfg.refine_iterations)
         steps += more
         if translation:
-            covariance = _covariance(normal, prior, spread)
-    covariance = covariance * cfg.covariance_scale
+            final = (normal, prior)
+    covariance = _covariance(*final, spread) * cfg.covariance_scale
     return FusedFit(
         linear=xi[0:3].copy(),
         angular=xi[3:6].copy(),
