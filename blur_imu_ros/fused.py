@@ -43,6 +43,7 @@ _MEDIAN_TO_SIGMA = 1.0 / math.sqrt(2.0 * math.log(2.0))
 MIN_TRACKS = 6
 TWIST_MODELS = ("constant", "linear")
 _PINNED = 1e12  # prior precision that holds a component at 0 (the rotation-only model's translation)
+_REMAP_ROWS = 32_000  # cv2.remap takes maps of fewer than 32767 rows and columns
 _MAX_POSE_RUNS = 8  # runs of one neighbour time up to which each run's pose is applied as one matrix
 
 
@@ -216,10 +217,15 @@ class FusedFit:
 
 def bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Values (N,) of a float image (H,W) at pixel coordinates u, v (N,), NaN outside the image."""
-    maps = np.column_stack([u, v]).astype(np.float32)[:, None, :]
-    out = cv2.remap(image.astype(np.float32, copy=False), maps, None, cv2.INTER_LINEAR,
+    n = len(u)
+    if not n:
+        return np.zeros(0)
+    width = -(-n // _REMAP_ROWS)  # the points as a map of at most _REMAP_ROWS rows (remap's limit)
+    maps = np.zeros((-(-n // width) * width, 2), np.float32)
+    maps[:n, 0], maps[:n, 1] = u, v
+    out = cv2.remap(image.astype(np.float32, copy=False), maps.reshape(-1, width, 2), None, cv2.INTER_LINEAR,
                     borderMode=cv2.BORDER_CONSTANT, borderValue=float("nan"))  # fmt: skip
-    return out.reshape(-1).astype(np.float64)
+    return out.reshape(-1)[:n].astype(np.float64)
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

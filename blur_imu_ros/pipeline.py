@@ -37,7 +37,7 @@ from .fused import BlurSamples, Correspondences, FusedConfig, FusedFit, bilinear
 from .intrinsics import Intrinsics
 from .model import ModelMetadata, ModelRunner, default_model_path
 from .preprocess import crop_resize, crop_to_aspect, normalize
-from .registration import Registration, register
+from .registration import MEASURED_DEPTH_TRACKER, Registration, register
 from .rolling_shutter import network_row_offsets
 from .solver import MotionFit, check_sampling, check_usable, flow_from_motion, solve_motion_field
 from .undistort import Distortion, Undistorter, output_scale
@@ -608,7 +608,8 @@ class VisualImu:
         is resolved (frames the drop policy skipped cost nothing until then) and kept on ``after``."""
         if after.registration is None:
             t0 = time.perf_counter()
-            after.registration = register(before.track_gray, after.track_gray, None,
+            tracker = MEASURED_DEPTH_TRACKER if before.depth is not None else None  # TrackerConfig.coverage_grid
+            after.registration = register(before.track_gray, after.track_gray, tracker,
                                           self._predicted_homography(before, after))  # fmt: skip
             after.registration_s = time.perf_counter() - t0
             if not after.registration.ok:

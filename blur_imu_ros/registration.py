@@ -66,6 +66,20 @@ class TrackerConfig:
         0.45 / 0.65 / 0.67 against 0.66 / 0.77 / 0.84 at 30 ms, the development split 0.150 / 0.125 / 0.057
         against 0.150 / 0.124 / 0.057, more tracks through the forward-backward check (130 against 111 on
         the rotation bag).
+    coverage_grid / coverage_min / coverage_floor: (columns, rows) of a grid whose cells the strongest corners
+        leave with fewer than coverage_min corners, each then topped up with its own strongest corners down to
+        coverage_floor x the image's strongest corner response (None: no top-up). The pipeline sets it where
+        the depth is measured (:data:`MEASURED_DEPTH_TRACKER`): the strongest corners of a room often sit on
+        one far, textured surface, whose parallax hardly shows translation, while the weak texture of near
+        surfaces, with a sensor's exact depth, measures it. Fused, with the rendered depth as the measured
+        depth (v RMSE / zero velocity): the benchmark's rendered set 0.099 / 0.267 / 0.108 against 0.400 / 0.314 /
+        0.221, its rgbd bag 0.103 / 0.052 / 0.044 against 0.500 / 0.372 / 0.322 (w 0.059 / 0.077 / 0.041 against
+        0.097 / 0.097 / 0.037), the development split 0.178 / 0.109 / 0.110 against 0.188 / 0.098 / 0.094 (w
+        0.038 / 0.022 / 0.030 against 0.037 / 0.023 / 0.031). Not with the network's depth, whose errors are
+        largest on those surfaces: the rendered set's w ratio went from 0.084 / 0.070 / 0.029 to 0.147 / 0.091 /
+        0.037 (its translation sequence's parallax turned into rotation), the development photographic
+        sequences' from 0.046 / 0.033 / 0.020 to 0.057 / 0.036 / 0.019. A floor of 0.02 instead of 0.005 kept
+        none of the gain (the useful corners are that weak).
     max_fb_error: forward-backward round-trip error above which a track is dropped (px).
     min_tracks: fewer good tracks than this make the registration a failure.
     half_resolution: register() tracks in half-size images (window and distances in their pixels).
@@ -83,6 +97,9 @@ class TrackerConfig:
     min_tracks: int = 12
     half_resolution: bool = True
     retry_corner_quality: float = 0.005
+    coverage_grid: tuple[int, int] | None = None
+    coverage_min: int = 4
+    coverage_floor: float = 0.005
 
     def validate(self) -> None:
         """Raise ValueError naming the bad setting."""
@@ -99,6 +116,14 @@ class TrackerConfig:
             (
                 self.retry_corner_quality == 0 or 0 < self.retry_corner_quality < self.corner_quality,
                 "retry_corner_quality must be 0 (no retry) or in (0, corner_quality)",
+            ),
+            (
+                self.coverage_grid is None or (len(self.coverage_grid) == 2 and min(self.coverage_grid) >= 1),
+                "coverage_grid must be None or (columns, rows), each >= 1",
+            ),
+            (
+                self.coverage_min >= 1 and 0 < self.coverage_floor < 1,
+                "coverage_min must be >= 1 and coverage_floor in (0, 1)",
             ),
         ]
         for ok, message in checks:
@@ -124,6 +149,39 @@ class Registration:
         return Registration(self.points_b, self.points_a, self.ok, self.reason)
 
 
+def _corners(gray: np.ndarray, config: TrackerConfig) -> np.ndarray | None:
+    """Shi-Tomasi corners (N,1,2) float32 px of a gray image, topped up per cell of config.coverage_grid; None
+    when there are none."""
+    corners = cv2.goodFeaturesToTrack(gray, config.max_corners, config.corner_quality, config.corner_distance,
+                                      blockSize=config.corner_block)  # fmt: skip
+    if config.coverage_grid is None:
+        return corners
+    found = np.zeros((0, 2), np.float32) if corners is None else corners.reshape(-1, 2)
+    columns, rows = config.coverage_grid
+    h, w = gray.shape
+    response = None
+    parts = [found]
+    for y0, y1 in zip(np.arange(rows) * h // rows, np.arange(1, rows + 1) * h // rows, strict=True):
+        for x0, x1 in zip(np.arange(columns) * w // columns, np.arange(1, columns + 1) * w // columns, strict=True):
+            inside = (found[:, 0] >= x0) & (found[:, 0] < x1) & (found[:, 1] >= y0) & (found[:, 1] < y1)
+            missing = config.coverage_min - int(inside.sum())
+            if missing <= 0:
+                continue
+            if response is None:  # goodFeaturesToTrack's own measure: the smaller eigenvalue of the structure tensor
+                response = cv2.cornerMinEigenVal(gray, config.corner_block)
+                floor = config.coverage_floor * float(response.max())
+            mask = np.zeros_like(gray)
+            mask[y0:y1, x0:x1] = 255
+            extra = cv2.goodFeaturesToTrack(gray, missing, config.corner_quality, config.corner_distance, mask=mask,
+                                            blockSize=config.corner_block)  # fmt: skip
+            if extra is not None:
+                extra = extra.reshape(-1, 2)
+                strength = response[np.round(extra[:, 1]).astype(int), np.round(extra[:, 0]).astype(int)]
+                parts.append(extra[strength >= floor])
+    merged = np.concatenate(parts)
+    return merged.reshape(-1, 1, 2) if len(merged) else None
+
+
 def track_corners(
     gray_a: np.ndarray, gray_b: np.ndarray, config: TrackerConfig, predicted: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -139,8 +197,7 @@ def track_corners(
             f"{gray_b.dtype} {gray_b.shape}"
         )
     empty = np.zeros((0, 2), np.float32)
-    corners = cv2.goodFeaturesToTrack(gray_a, config.max_corners, config.corner_quality, config.corner_distance,
-                                      blockSize=config.corner_block)  # fmt: skip
+    corners = _corners(gray_a, config)
     if corners is None:
         return empty, empty
     levels = config.lk_levels if predicted is None else config.predicted_lk_levels
@@ -193,4 +250,6 @@ def register(
     return Registration(p_a.astype(np.float64), p_b.astype(np.float64), ok, reason)
 
 
-__all__ = ["Registration", "TrackerConfig", "register", "track_corners"]
+MEASURED_DEPTH_TRACKER = TrackerConfig(coverage_grid=(4, 3))  # the pipeline's tracker where depth is measured
+
+__all__ = ["MEASURED_DEPTH_TRACKER", "Registration", "TrackerConfig", "register", "track_corners"]

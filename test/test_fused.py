@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from blur_imu_ros.fused import BlurSamples, Correspondences, FusedConfig, se3_inverse_apply, solve_fused
+from blur_imu_ros.fused import BlurSamples, Correspondences, FusedConfig, bilinear, se3_inverse_apply, solve_fused
 from blur_imu_ros.intrinsics import Intrinsics
 from blur_imu_ros.pipeline import MODE_BLUR, MODE_ONE_NEIGHBOUR, MODE_TWO_NEIGHBOURS, PipelineConfig, VisualImu
-from blur_imu_ros.registration import TrackerConfig, register
+from blur_imu_ros.registration import MEASURED_DEPTH_TRACKER, TrackerConfig, register
 from blur_imu_ros.solver import flow_from_motion
 from blur_imu_ros.synth.render import SynthConfig
 from blur_imu_ros.synth.sequence import render_sequence
@@ -227,6 +227,63 @@ def test_registration_retries_with_weaker_corners_when_one_strong_feature_hides_
     np.testing.assert_allclose(np.median(reg.points_b - reg.points_a, axis=0), [8.0, 3.0], atol=0.05)
     with pytest.raises(ValueError, match="retry_corner_quality"):
         TrackerConfig(retry_corner_quality=0.05).validate()
+
+
+def test_bilinear_samples_more_points_than_one_remap_row_holds():
+    image = np.arange(224 * 320, dtype=np.float32).reshape(224, 320)  # value = 320 v + u
+    v, u = np.mgrid[0:223, 0:319].reshape(2, -1) + np.array([[0.5], [0.25]])  # 71 137 points, all inside
+    np.testing.assert_allclose(bilinear(image, u, v), 320 * v + u, atol=1e-3)
+    assert np.isnan(bilinear(image, np.array([-1.0]), np.array([5.0]))).all()  # outside the image
+    assert bilinear(image, np.zeros(0), np.zeros(0)).shape == (0,)
+
+
+def _tracks_per_cell(points: np.ndarray, shape: tuple[int, int], grid: tuple[int, int] = (4, 3)) -> np.ndarray:
+    cells = np.zeros(grid[::-1], int)
+    for x, y in points:
+        cells[int(y * grid[1] // shape[0]), int(x * grid[0] // shape[1])] += 1
+    return cells
+
+
+def test_coverage_tops_up_the_grid_cells_that_the_strongest_corners_leave_bare():
+    import cv2
+
+    rng = np.random.default_rng(7)
+    weak = cv2.GaussianBlur(rng.random((240, 340)), (0, 0), 1.5)
+    image = 128 + 12 * (weak - weak.mean()) / weak.std()  # faint texture, 12 grey levels rms
+    image[:, 250:] = 128  # flat: the grid's right column (x >= 240 of the crop) holds no corner at all
+    image[100:140, 100:140], image[110:130, 110:130] = 255, 0  # one strong feature
+    image = np.clip(image, 0, 255).astype(np.uint8)
+    a, b = image[8:232, 10:330], image[5:229, 2:322]  # the scene moves by (+8, +3) px
+    strongest = register(a, b, TrackerConfig(retry_corner_quality=0.0))
+    assert (_tracks_per_cell(strongest.points_a, a.shape) > 0).sum() <= 3  # all at the strong feature
+    covered = register(a, b, TrackerConfig(retry_corner_quality=0.0, coverage_grid=(4, 3)))
+    cells = _tracks_per_cell(covered.points_a, a.shape)
+    assert (cells[:, :3] >= 2).all() and (cells[:, 3] == 0).all()  # every textured cell, no flat one
+    assert covered.ok and covered.tracks >= 30
+    np.testing.assert_allclose(np.median(covered.points_b - covered.points_a, axis=0), [8.0, 3.0], atol=0.05)
+    with pytest.raises(ValueError, match="coverage_grid"):
+        TrackerConfig(coverage_grid=(4, 0)).validate()
+
+
+def test_measured_depth_registers_with_the_coverage_tracker(sequence):
+    cfg = PipelineConfig(exposure_time=sequence.exposure_time)
+    counts = {}
+    for measured in (False, True):
+        model = OracleModel(sequence.height, sequence.width)
+        vimu = VisualImu(config=cfg, model=model)
+        frames = []
+        for f in sequence.frames[:3]:
+            depth = f.sample.depth if measured else None
+            frame = vimu.prepare(f.sample.image, f.stamp_ns * 1e-9, sequence.intrinsics, depth=depth)
+            model.queue.append((f.sample.flow_fw, f.sample.depth))
+            vimu.estimate_motion(frame)
+            vimu.push_frame(frame)
+            frames.append(frame)
+        counts[measured] = frames[1].registration.tracks
+        corners = register(frames[0].track_gray, frames[1].track_gray, MEASURED_DEPTH_TRACKER if measured else None,
+                           vimu._predicted_homography(frames[0], frames[1]))  # fmt: skip
+        assert frames[1].registration.tracks == corners.tracks
+    assert counts[True] > counts[False]
 
 
 # ------------------------------------------------------------------ pipeline
