@@ -43,6 +43,12 @@ _MEDIAN_TO_SIGMA = 1.0 / math.sqrt(2.0 * math.log(2.0))
 MIN_TRACKS = 6
 TWIST_MODELS = ("constant", "linear")
 _PINNED = 1e12  # prior precision that holds a component at 0 (the rotation-only model's translation)
+# Where the Wald statistic of the translation exceeds this many times its BIC penalty, translation is taken
+# as observed without the rotation-only solve that the exact test compares against (1.2 of the stage-cost
+# frames' 10 ms). Over 640 frames (the development split and its photographic, violent and dim sequences, the
+# benchmark's rendered set, translation and rgbd bags) the exact gain was at least 0.33 of the statistic and
+# 5.6 times the penalty wherever the statistic exceeded 10 times it: no decision changes.
+_CLEAR_TRANSLATION = 10.0
 _REMAP_ROWS = 32_000  # cv2.remap takes maps of fewer than 32767 rows and columns
 _MAX_POSE_RUNS = 8  # runs of one neighbour time up to which each run's pose is applied as one matrix
 
@@ -504,6 +510,18 @@ def _robust_cost(term: _InterFrame, xi: np.ndarray, delta: np.ndarray, sigma: fl
     return float(np.sum(c2 * np.log1p(np.where(np.isfinite(u2), u2, 1e6) / c2)) + term.depth_precision @ delta**2)
 
 
+def _translation_statistic(xi: np.ndarray, normal: np.ndarray, prior: np.ndarray) -> float:
+    """Wald statistic (chi-square units) of the translation and its rate in a Gauss-Newton solution xi with
+    normal matrix ``normal``: what setting them to 0 would add to the cost to first order, the other
+    unknowns re-solved (the Schur complement). Components the prior pins count as absent."""
+    tested = [i for i in (0, 1, 2, 6, 7, 8) if prior[i] < _PINNED]
+    rest = [i for i in range(12) if i not in tested]
+    block = normal[np.ix_(tested, tested)] - normal[np.ix_(tested, rest)] @ np.linalg.solve(
+        normal[np.ix_(rest, rest)], normal[np.ix_(rest, tested)]
+    )
+    return float(xi[tested] @ block @ xi[tested])
+
+
 def _translation_share(term: _InterFrame, xi: np.ndarray) -> float:
     """Median over the tracks of |translation's displacement| / |rotation's| under twist xi (first order)."""
     x, y = term.points[0] / term.points[2], term.points[1] / term.points[2]
@@ -567,13 +585,16 @@ def solve_fused(
                                                              cfg.min_track_sigma, cfg.max_iterations)  # fmt: skip
     final = (normal, prior)  # the normal matrix the covariance comes from, and its prior (computed once, at the end)
     pinned = prior + np.repeat([_PINNED, 0.0, _PINNED, 0.0], 3)
-    still = xi * np.repeat([0.0, 1.0, 0.0, 1.0], 3)
-    # a rotation leaves the log-depths at their prior (they do not move a pixel without translation)
-    xi_rot, _, _, _, more = _gauss_newton([(term, track_sigma, 1.0)], still, at_prior, pinned, cfg, None,
-                                          cfg.refine_iterations)  # fmt: skip
-    steps += more
-    gain = _robust_cost(term, xi_rot, at_prior, track_sigma, cfg) - _robust_cost(term, xi, delta, track_sigma, cfg)
-    translation = gain > 3.0 * math.log(2.0 * n_tracks)
+    penalty = 3.0 * math.log(2.0 * n_tracks)  # BIC: 3 parameters, 2 residuals per track
+    translation = _translation_statistic(xi, normal, prior) > _CLEAR_TRANSLATION * penalty
+    if not translation:  # not clearly there: the rotation-only solve, and the robust costs of both
+        still = xi * np.repeat([0.0, 1.0, 0.0, 1.0], 3)
+        # a rotation leaves the log-depths at their prior (they do not move a pixel without translation)
+        xi_rot, _, _, _, more = _gauss_newton([(term, track_sigma, 1.0)], still, at_prior, pinned, cfg, None,
+                                              cfg.refine_iterations)  # fmt: skip
+        steps += more
+        gain = _robust_cost(term, xi_rot, at_prior, track_sigma, cfg) - _robust_cost(term, xi, delta, track_sigma, cfg)
+        translation = gain > penalty
     if not translation:
         xi, delta, prior = xi_rot * np.repeat([0.0, 1.0, 0.0, 1.0], 3), at_prior, pinned
     elif free_depth and _translation_share(term, xi) >= cfg.free_depth_share:
