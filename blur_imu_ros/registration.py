@@ -72,10 +72,11 @@ class TrackerConfig:
         the depth is measured (:data:`MEASURED_DEPTH_TRACKER`): the strongest corners of a room often sit on
         one far, textured surface, whose parallax hardly shows translation, while the weak texture of near
         surfaces, with a sensor's exact depth, measures it. Fused, with the rendered depth as the measured
-        depth (v RMSE / zero velocity): the benchmark's rendered set 0.099 / 0.267 / 0.108 against 0.400 / 0.314 /
-        0.221, its rgbd bag 0.103 / 0.052 / 0.044 against 0.500 / 0.372 / 0.322 (w 0.059 / 0.077 / 0.041 against
-        0.097 / 0.097 / 0.037), the development split 0.178 / 0.109 / 0.110 against 0.188 / 0.098 / 0.094 (w
-        0.038 / 0.022 / 0.030 against 0.037 / 0.023 / 0.031). Not with the network's depth, whose errors are
+        depth (v RMSE / zero velocity, bench/results/2026-12-20_034231.md against 2026-12-20_010215.md): the
+        rendered set 0.099 / 0.268 / 0.107 against 0.40 / 0.31 / 0.22, the rgbd bag 0.085 / 0.055 / 0.044
+        against 0.52 / 0.39 / 0.34; the development split 0.178 / 0.109 / 0.110 against 0.188 / 0.098 / 0.094
+        (w 0.038 / 0.022 / 0.030 against 0.037 / 0.023 / 0.031); a static camera's v RMSE 0.014 against 0.001
+        m/s (the weak corners' noise, inside the reported stddev). Not with the network's depth, whose errors are
         largest on those surfaces: the rendered set's w ratio went from 0.084 / 0.070 / 0.029 to 0.147 / 0.091 /
         0.037 (its translation sequence's parallax turned into rotation), the development photographic
         sequences' from 0.046 / 0.033 / 0.020 to 0.057 / 0.036 / 0.019. A floor of 0.02 instead of 0.005 kept

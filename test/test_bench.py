@@ -163,3 +163,15 @@ def test_dds_runs_alternate_the_two_estimators_and_compare_their_means(monkeypat
     text = report.markdown()
     assert "120 Hz in: 50.0 / 54.0 vs 60.0 / 56.0 Hz (mean -10.3%)" in text  # 52 vs 58 Hz
     assert len(report.data["dds"]["rates"]) == len(report.data["dds"]["blur_rates"]) == 4
+
+
+def test_the_memory_target_counts_growth_from_the_settled_node():
+    from blur_imu_ros.bench.targets import _memory_line
+
+    series = {"100": 135.4, "1000": 195.4, "2000": 196.7}
+    run = dict(sent=10_000, rss_100_mib=135.4, rss_end_mib=196.6, rss_series=series)
+    line = _memory_line(run)
+    assert "vs 195.4 MiB after 1000 (+0.6%; 135.4 MiB after 100): within 5 %: **yes**" in line
+    short = dict(sent=600, rss_100_mib=100.0, rss_end_mib=110.0, rss_series={"100": 100.0})
+    assert "vs 100.0 MiB after 100 (+10.0%): within 5 %: **no**" in _memory_line(short)
+    assert _memory_line(dict(sent=0, rss_100_mib=float("nan"), rss_end_mib=1.0, rss_series={})) == ""

@@ -184,7 +184,8 @@ def dds_section(report: Report, s: Settings, args: argparse.Namespace, model_pat
         )
         memory_text = (
             f"Memory over a long run ({s.dds_memory_frames} frames at {s.dds_memory_rate:g} Hz; RSS "
-            "growth = at end vs after 100 frames):"
+            "growth = at end vs after 100 frames; the target below takes it from 1000 frames, once the node "
+            "has settled):"
         )
     else:
         memory = results[-1:]

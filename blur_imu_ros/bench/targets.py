@@ -6,6 +6,8 @@ import numpy as np
 
 from .document import Report
 
+WARM_FRAMES = 1000  # frames sent after which the node's memory counts as settled (the memory target's base)
+
 
 def _row(rows: list[dict], prefix: str) -> dict | None:
     return next((r for r in rows if r["method"].startswith(prefix) and r.get("angular") and r.get("accuracy", True)),
@@ -14,6 +16,24 @@ def _row(rows: list[dict], prefix: str) -> dict | None:
 
 def _axes(values: list[float]) -> str:
     return " / ".join(f"{v:.3f}" for v in values)
+
+
+def _memory_line(m: dict) -> str:
+    """The memory target: RSS at the end of the long run against RSS once the node has settled, i.e. at the
+    first sample from WARM_FRAMES frames on (after 100 frames at 120 Hz the second inference thread may not
+    have allocated yet: 135 against 195 MiB in two runs of one file); after 100 frames where the run is
+    shorter. '' without a figure."""
+    series = {int(k): float(v) for k, v in m.get("rss_series", {}).items()}
+    settled = min((k for k in series if k >= WARM_FRAMES), default=None)
+    frames, base = (settled, series[settled]) if settled is not None else (100, m["rss_100_mib"])
+    if base != base:
+        return ""
+    growth = m["rss_end_mib"] / base - 1
+    early = "" if frames == 100 else f"; {m['rss_100_mib']:.1f} MiB after 100"
+    return (
+        f"- memory: RSS after {m['sent']} frames {m['rss_end_mib']:.1f} MiB vs {base:.1f} MiB after {frames} "
+        f"({growth:+.1%}{early}): within 5 %: **{'yes' if abs(growth) <= 0.05 else 'no'}**"
+    )
 
 
 def targets_section(report: Report) -> None:
@@ -57,13 +77,9 @@ def targets_section(report: Report) -> None:
                 f"quarter {best['first_quarter_p50_ms']:.0f} -> {best['last_quarter_p50_ms']:.0f} ms "
                 f"(growing backlog: **{'yes' if growing else 'no'}**)"
             )
-        m = dds["memory"]
-        if m["rss_100_mib"] == m["rss_100_mib"]:
-            growth = m["rss_end_mib"] / m["rss_100_mib"] - 1
-            lines.append(
-                f"- memory: RSS after {m['sent']} frames {m['rss_end_mib']:.1f} MiB vs {m['rss_100_mib']:.1f} "
-                f"MiB after 100 ({growth:+.1%}): within 5 %: **{'yes' if abs(growth) <= 0.05 else 'no'}**"
-            )
+        line = _memory_line(dds["memory"])
+        if line:
+            lines.append(line)
     if lines:
         report.add("## Targets", "\n".join(lines))
 
