@@ -44,10 +44,11 @@ MIN_TRACKS = 6
 TWIST_MODELS = ("constant", "linear")
 _PINNED = 1e12  # prior precision that holds a component at 0 (the rotation-only model's translation)
 # Where the Wald statistic of the translation exceeds this many times its BIC penalty, translation is taken
-# as observed without the rotation-only solve that the exact test compares against (1.2 of the stage-cost
-# frames' 10 ms). Over 640 frames (the development split and its photographic, violent and dim sequences, the
-# benchmark's rendered set, translation and rgbd bags) the exact gain was at least 0.33 of the statistic and
-# 5.6 times the penalty wherever the statistic exceeded 10 times it: no decision changes.
+# as observed without the rotation-only solve that the exact test compares against (about 1.2 ms a frame
+# where it applies: 30-100 % of the frames of translating sets, none of the benchmark's stage-cost frames).
+# Over 640 frames (the development split and its photographic, violent and dim sequences, the benchmark's
+# rendered set, translation and rgbd bags) the exact gain was at least 0.33 of the statistic and 5.6 times
+# the penalty wherever the statistic exceeded 10 times it: no decision changes.
 _CLEAR_TRANSLATION = 10.0
 _REMAP_ROWS = 32_000  # cv2.remap takes maps of fewer than 32767 rows and columns
 _MAX_POSE_RUNS = 8  # runs of one neighbour time up to which each run's pose is applied as one matrix

@@ -4,6 +4,7 @@ cases of the pipeline (one neighbour, failed registration, gaps, frames the drop
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -76,6 +77,20 @@ def test_inter_frame_equations_give_back_a_known_motion_from_exact_displacements
     np.testing.assert_allclose(fit.angular, w, atol=1e-4)
     np.testing.assert_allclose(fit.linear, v, atol=1e-4)
     assert fit.translation_observed == bool(np.any(v))
+
+
+def test_clear_translation_skips_the_rotation_only_comparison_with_the_same_answer(monkeypatch):
+    import blur_imu_ros.fused as fused
+
+    v, w = (0.8, -0.3, 1.2), (0.5, -1.0, 0.3)
+    terms = [correspondences(v, w, -0.033, seed=1, noise=0.2), correspondences(v, w, 0.033, seed=2, noise=0.2)]
+    shortcut = solve_fused(terms, K)
+    monkeypatch.setattr(fused, "_CLEAR_TRANSLATION", math.inf)  # always the exact test
+    exact = solve_fused(terms, K)
+    assert shortcut.translation_observed and exact.translation_observed
+    np.testing.assert_allclose(shortcut.vector, exact.vector, atol=1e-12)
+    np.testing.assert_allclose(shortcut.covariance, exact.covariance, rtol=1e-9)
+    assert exact.iterations == shortcut.iterations + FusedConfig().refine_iterations  # the skipped solve
 
 
 def test_a_rotating_camera_reports_no_translation_from_noisy_tracks():
