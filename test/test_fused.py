@@ -295,8 +295,8 @@ def test_measured_depth_registers_with_the_coverage_tracker(sequence):
             vimu.push_frame(frame)
             frames.append(frame)
         counts[measured] = frames[1].registration.tracks
-        corners = register(frames[0].track_gray, frames[1].track_gray, MEASURED_DEPTH_TRACKER if measured else None,
-                           vimu._predicted_homography(frames[0], frames[1]))  # fmt: skip
+        # registered when frame 0 was resolved, before any estimate: LK started from no predicted rotation
+        corners = register(frames[0].track_gray, frames[1].track_gray, MEASURED_DEPTH_TRACKER if measured else None)
         assert frames[1].registration.tracks == corners.tracks
     assert counts[True] > counts[False]
 
