@@ -46,9 +46,9 @@ _PINNED = 1e12  # prior precision that holds a component at 0 (the rotation-only
 # Where the Wald statistic of the translation exceeds this many times its BIC penalty, translation is taken
 # as observed without the rotation-only solve that the exact test compares against (about 1.2 ms a frame
 # where it applies: 30-100 % of the frames of translating sets, none of the benchmark's stage-cost frames).
-# Over 640 frames (the development split and its photographic, violent and dim sequences, the benchmark's
-# rendered set, translation and rgbd bags) the exact gain was at least 0.33 of the statistic and 5.6 times
-# the penalty wherever the statistic exceeded 10 times it: no decision changes.
+# Over 940 frames (the development split with the network's and the rendered depth, its photographic and
+# violent sequences, the benchmark's rendered set and its translation, rgbd and static bags, both depths)
+# the test at translation_penalty 2.5 decides every frame as the exact test does, with equal twists.
 _CLEAR_TRANSLATION = 10.0
 _REMAP_ROWS = 32_000  # cv2.remap takes maps of fewer than 32767 rows and columns
 _MAX_POSE_RUNS = 8  # runs of one neighbour time up to which each run's pose is applied as one matrix
@@ -82,6 +82,18 @@ class FusedConfig:
         frame, so its N pixels carry less than N independent measurements would. 0 leaves a family out.
         The pipeline samples every fourth pixel of the grid in each direction; 0.04 per pixel there is the
         information of 0.01 per pixel at every other pixel, where the weights were measured.
+    translation_penalty / min_test_sigma: translation is solved for only where it lowers the tracks' robust
+        cost (chi-square units at their measured sigma, floored at min_test_sigma px) by more than
+        translation_penalty times its BIC penalty; the tracks' errors are correlated (a smeared corner errs
+        the same way in both intervals), so the plain penalty (1) lets their noise pass for translation.
+        Measured with the shipped network (fused, ratio to zero velocity), 2.5 against the plain test at the
+        solve's 0.2 px floor: benchmark rendered set with its rendered depth v 0.069 / 0.099 / 0.082
+        against 0.099 / 0.267 / 0.108 (the rotation sequence's tracks no longer report 0.2-0.3 m/s), the
+        static bag's v zero; rgbd bag, the network's depth, w 0.115 / 0.100 / 0.038 against 0.132 / 0.104 /
+        0.038 and v 0.68 / 0.43 / 0.29 against 0.69 / 0.55 / 0.41 (its tracks' 0.06 px sigma lifts real
+        translation over the test); development split w 0.107 / 0.087 / 0.050 against 0.113 / 0.091 /
+        0.049, with the rendered depth v 0.158 / 0.129 / 0.120 against 0.178 / 0.109 / 0.110. 1.5: the
+        rendered set's v 0.099 / 0.209 / 0.092; 3: its w 0.098 / 0.069 / 0.031 (0.084 / 0.070 / 0.029).
     free_depth_share: where the translation solved with the given depths moves the tracks at least this share
         of what the rotation moves them (median over the tracks), the solve is repeated with every point's
         log-depth an unknown within the prior of its Correspondences.depth_sigma, so that wrong depths do not
@@ -128,6 +140,8 @@ class FusedConfig:
     angular_acceleration_prior: float = 20.0
     blur_length_weight: float = 0.04
     blur_orientation_weight: float = 0.04
+    translation_penalty: float = 2.5
+    min_test_sigma: float = 0.05
     free_depth_share: float = 0.15
     free_depth_iterations: int = 3
     network_depth_sigma: float = 1.0
@@ -146,6 +160,10 @@ class FusedConfig:
                 "free_depth_share and network_depth_sigma must be >= 0",
             ),
             (self.refine_iterations >= 1, "refine_iterations must be >= 1"),
+            (
+                self.translation_penalty > 0 and self.min_test_sigma > 0,
+                "translation_penalty, min_test_sigma must be > 0",
+            ),
             (self.free_depth_iterations >= 1, "free_depth_iterations must be >= 1"),
             (self.twist_model in TWIST_MODELS, f"twist_model must be one of {TWIST_MODELS}"),
         ]
@@ -555,8 +573,8 @@ def solve_fused(
 
     intrinsics: of the image the correspondences' pixels are in. Stages: the correspondences alone (their
     sigma re-estimated at every step); the same with the translation held at 0, kept unless translation
-    lowers the robust cost by more than its BIC penalty (a rotating camera's tracks otherwise trade t_x
-    and w_y noise); then, with a blur, both families from that solution with each family's sigma measured
+    lowers the robust cost by more than translation_penalty times its BIC penalty (a rotating camera's
+    tracks otherwise trade t_x and w_y noise); then, with a blur, both families from that solution with each family's sigma measured
     there and held, so that a family cannot shed its weight by drifting away from its own data. Raises
     ValueError when fewer than MIN_TRACKS usable correspondences remain or the equations do not determine
     the twist.
@@ -586,15 +604,18 @@ def solve_fused(
                                                              cfg.min_track_sigma, cfg.max_iterations)  # fmt: skip
     final = (normal, prior)  # the normal matrix the covariance comes from, and its prior (computed once, at the end)
     pinned = prior + np.repeat([_PINNED, 0.0, _PINNED, 0.0], 3)
-    penalty = 3.0 * math.log(2.0 * n_tracks)  # BIC: 3 parameters, 2 residuals per track
-    translation = _translation_statistic(xi, normal, prior) > _CLEAR_TRANSLATION * penalty
+    penalty = cfg.translation_penalty * 3.0 * math.log(2.0 * n_tracks)  # BIC: 3 parameters, 2 residuals per track
+    # the test weighs the tracks by their measured noise, not by the solve's floored sigma
+    test_sigma = _sigma(term.residual(xi, delta), cfg.min_test_sigma)
+    statistic = _translation_statistic(xi, normal, prior) * (track_sigma / test_sigma) ** 2
+    translation = statistic > _CLEAR_TRANSLATION * penalty
     if not translation:  # not clearly there: the rotation-only solve, and the robust costs of both
         still = xi * np.repeat([0.0, 1.0, 0.0, 1.0], 3)
         # a rotation leaves the log-depths at their prior (they do not move a pixel without translation)
         xi_rot, _, _, _, more = _gauss_newton([(term, track_sigma, 1.0)], still, at_prior, pinned, cfg, None,
                                               cfg.refine_iterations)  # fmt: skip
         steps += more
-        gain = _robust_cost(term, xi_rot, at_prior, track_sigma, cfg) - _robust_cost(term, xi, delta, track_sigma, cfg)
+        gain = _robust_cost(term, xi_rot, at_prior, test_sigma, cfg) - _robust_cost(term, xi, delta, test_sigma, cfg)
         translation = gain > penalty
     if not translation:
         xi, delta, prior = xi_rot * np.repeat([0.0, 1.0, 0.0, 1.0], 3), at_prior, pinned

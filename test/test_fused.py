@@ -140,8 +140,8 @@ def test_wrong_depths_solved_for_do_not_turn_translation_into_rotation():
 
 
 def test_depths_stay_as_given_where_the_rotation_moves_the_tracks_far_more_than_the_translation():
-    # 6 rad/s and 0.1 m/s: the translation's share of the displacement is below free_depth_share
-    v, w = np.array([0.1, 0.0, 0.05]), np.array([2.0, -5.0, 1.0])
+    # 6 rad/s and 0.3 m/s: the translation's share of the displacement is below free_depth_share
+    v, w = np.array([0.3, 0.0, 0.15]), np.array([2.0, -5.0, 1.0])
     exact = [correspondences(v, w, -0.033, seed=13, noise=0.3), correspondences(v, w, 0.033, seed=14, noise=0.3)]
     held = solve_fused([_with_wrong_depth(c, k, 0.0) for k, c in enumerate(exact)], K)
     free = solve_fused([_with_wrong_depth(c, k, 1.0) for k, c in enumerate(exact)], K)
