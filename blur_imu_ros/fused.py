@@ -574,8 +574,9 @@ def solve_fused(
     intrinsics: of the image the correspondences' pixels are in. Stages: the correspondences alone (their
     sigma re-estimated at every step); the same with the translation held at 0, kept unless translation
     lowers the robust cost by more than translation_penalty times its BIC penalty (a rotating camera's
-    tracks otherwise trade t_x and w_y noise); then, with a blur, both families from that solution with each family's sigma measured
-    there and held, so that a family cannot shed its weight by drifting away from its own data. Raises
+    tracks otherwise trade t_x and w_y noise); then, with a blur, both families from that solution with
+    each family's sigma measured there and held, so that a family cannot shed its weight by drifting away
+    from its own data. Raises
     ValueError when fewer than MIN_TRACKS usable correspondences remain or the equations do not determine
     the twist.
     """
