@@ -216,7 +216,8 @@ class BlurSamples:
 @dataclass(frozen=True)
 class FusedFit:
     """The twist of the camera at frame k's mid-exposure, optical frame: linear (3,) m/s, angular (3,) rad/s;
-    angular_acceleration (3,) rad/s^2 over the window.
+    linear_acceleration (3,) m/s^2, angular_acceleration (3,) rad/s^2: the twist's rate over the window
+    (the rate held, or 0, where one neighbour cannot measure it).
 
     covariance (6,6): linear then angular, (m/s)^2 and (rad/s)^2. track_sigma / blur_sigma: the families'
     estimated noise (px; NaN when absent); tracks / blur_pixels: how many of each entered the solve;
@@ -226,6 +227,7 @@ class FusedFit:
 
     linear: np.ndarray
     angular: np.ndarray
+    linear_acceleration: np.ndarray
     angular_acceleration: np.ndarray
     covariance: np.ndarray
     track_sigma: float
@@ -463,13 +465,13 @@ def _gauss_newton(
     families: list[tuple[_InterFrame | _Blur, float, float]],
     xi: np.ndarray,
     delta: np.ndarray,
-    prior: np.ndarray,
+    prior: tuple[np.ndarray, np.ndarray],
     cfg: FusedConfig,
     sigma_floor: float | None,
     max_steps: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[float], int]:
     """Robust Gauss-Newton over the families [(term, sigma, weight)] from xi and the tracked points' log-depth
-    offsets delta (weight: information factor).
+    offsets delta (weight: information factor); prior: the twist's prior precisions (12,) and their centre.
 
     The log-depths, one unknown per point with its prior, are eliminated point by point (Schur complement),
     so the normal matrix returned is that of the twist with the depths solved for. sigma_floor None: every
@@ -478,13 +480,14 @@ def _gauss_newton(
     steps taken.
     """
     sigmas = [sigma for _, sigma, _ in families]
-    prior_normal = np.diag(prior)
+    prior_precision, centre = prior
+    prior_normal = np.diag(prior_precision)
     normal = prior_normal
     steps = 0
     while steps < max_steps:
         steps += 1
         normal = prior_normal
-        rhs = -prior * xi
+        rhs = -prior_precision * (xi - centre)
         depth_terms = None
         for k, (term, _, weight) in enumerate(families):
             r, jac, along = term.linearise(xi, delta)
@@ -568,17 +571,21 @@ def solve_fused(
     intrinsics: Intrinsics,
     blur: BlurSamples | None = None,
     config: FusedConfig | None = None,
+    rate: np.ndarray | None = None,
 ) -> FusedFit:
     """The camera's twist from inter-frame correspondences (one set per neighbour) and, optionally, its blur.
 
-    intrinsics: of the image the correspondences' pixels are in. Stages: the correspondences alone (their
-    sigma re-estimated at every step); the same with the translation held at 0, kept unless translation
-    lowers the robust cost by more than translation_penalty times its BIC penalty (a rotating camera's
-    tracks otherwise trade t_x and w_y noise); then, with a blur, both families from that solution with
-    each family's sigma measured there and held, so that a family cannot shed its weight by drifting away
-    from its own data. Raises
-    ValueError when fewer than MIN_TRACKS usable correspondences remain or the equations do not determine
-    the twist.
+    intrinsics: of the image the correspondences' pixels are in. rate: the twist's rate (6,) [a (m/s^2),
+    alpha (rad/s^2)] to hold where the correspondences lie on one side of the frame and cannot measure it
+    (the adjacent frame's, measured with both neighbours; None: 0), so that the velocity at the frame is
+    the interval's average carried over half the interval by the rate (twist_model "linear").
+
+    Stages: the correspondences alone (their sigma re-estimated at every step); the same with the
+    translation held at 0, kept unless translation lowers the robust cost by more than translation_penalty
+    times its BIC penalty (a rotating camera's tracks otherwise trade t_x and w_y noise); then, with a blur,
+    both families from that solution with each family's sigma measured there and held, so that a family
+    cannot shed its weight by drifting away from its own data. Raises ValueError when fewer than MIN_TRACKS
+    usable correspondences remain or the equations do not determine the twist.
     """
     cfg = config or FusedConfig()
     cfg.validate()
@@ -592,38 +599,42 @@ def solve_fused(
     depth_sigma = np.concatenate([np.full(len(c.dt), c.depth_sigma) for c in usable])
     term = _InterFrame(merged, intrinsics, depth_sigma)
     velocity = [1.0 / sd**2 if sd else 0.0 for sd in (cfg.linear_prior, cfg.angular_prior)]
-    rate = [1.0 / sd**2 if sd else _PINNED for sd in (cfg.linear_acceleration_prior, cfg.angular_acceleration_prior)]
-    spread = np.repeat(velocity + rate, 3)  # the covariance's prior: the rate free within its prior
+    rates = [1.0 / sd**2 if sd else _PINNED for sd in (cfg.linear_acceleration_prior, cfg.angular_acceleration_prior)]
+    spread = np.repeat(velocity + rates, 3)  # the covariance's prior: the rate free within its prior
     # the rate is solved for only where neighbours on both sides of the frame measure it
     both_sides = bool((term.dt < 0).any() and (term.dt > 0).any())
     prior = spread if cfg.twist_model == "linear" and both_sides else np.repeat([*velocity, _PINNED, _PINNED], 3)
-    start = np.concatenate([np.zeros(3), _kabsch_rotation(term), np.zeros(6)])
+    centre = np.zeros(12)  # the prior's centre: 0, or the rate held
+    if rate is not None and cfg.twist_model == "linear" and not both_sides:
+        centre[6:] = rate
+    start = np.concatenate([np.zeros(3), _kabsch_rotation(term), centre[6:]])
     at_prior = np.zeros(n_tracks)  # the log-depth offsets: the given depths
     free_depth, term.free_depth = term.free_depth, False
     tracks_alone: list[tuple[_InterFrame | _Blur, float, float]] = [(term, cfg.min_track_sigma, 1.0)]
-    xi, delta, normal, (track_sigma,), steps = _gauss_newton(tracks_alone, start, at_prior, prior, cfg,
+    xi, delta, normal, (track_sigma,), steps = _gauss_newton(tracks_alone, start, at_prior, (prior, centre), cfg,
                                                              cfg.min_track_sigma, cfg.max_iterations)  # fmt: skip
     final = (normal, prior)  # the normal matrix the covariance comes from, and its prior (computed once, at the end)
     pinned = prior + np.repeat([_PINNED, 0.0, _PINNED, 0.0], 3)
+    rotating = np.repeat([0.0, 1.0, 0.0, 1.0], 3)  # keeps the rotation-only model's unknowns
     penalty = cfg.translation_penalty * 3.0 * math.log(2.0 * n_tracks)  # BIC: 3 parameters, 2 residuals per track
     # the test weighs the tracks by their measured noise, not by the solve's floored sigma
     test_sigma = _sigma(term.residual(xi, delta), cfg.min_test_sigma)
     statistic = _translation_statistic(xi, normal, prior) * (track_sigma / test_sigma) ** 2
     translation = statistic > _CLEAR_TRANSLATION * penalty
     if not translation:  # not clearly there: the rotation-only solve, and the robust costs of both
-        still = xi * np.repeat([0.0, 1.0, 0.0, 1.0], 3)
         # a rotation leaves the log-depths at their prior (they do not move a pixel without translation)
-        xi_rot, _, _, _, more = _gauss_newton([(term, track_sigma, 1.0)], still, at_prior, pinned, cfg, None,
+        xi_rot, _, _, _, more = _gauss_newton([(term, track_sigma, 1.0)], xi * rotating, at_prior,
+                                              (pinned, centre * rotating), cfg, None,
                                               cfg.refine_iterations)  # fmt: skip
         steps += more
         gain = _robust_cost(term, xi_rot, at_prior, test_sigma, cfg) - _robust_cost(term, xi, delta, test_sigma, cfg)
         translation = gain > penalty
     if not translation:
-        xi, delta, prior = xi_rot * np.repeat([0.0, 1.0, 0.0, 1.0], 3), at_prior, pinned
+        xi, delta, prior, centre = xi_rot * rotating, at_prior, pinned, centre * rotating
     elif free_depth and _translation_share(term, xi) >= cfg.free_depth_share:
         term.free_depth = True  # the same solve with each tracked point's log-depth an unknown within its prior
         xi, delta, normal, (track_sigma,), more = _gauss_newton(
-            tracks_alone, xi, at_prior, prior, cfg, cfg.min_track_sigma, cfg.free_depth_iterations
+            tracks_alone, xi, at_prior, (prior, centre), cfg, cfg.min_track_sigma, cfg.free_depth_iterations
         )
         steps += more
         final = (normal, prior)
@@ -640,7 +651,8 @@ def solve_fused(
                 part = _Blur(blur, component, jac)
                 families.append((part, _sigma(part.linearise(xi, delta)[0], cfg.min_blur_sigma), weight))
         blur_sigma = families[1][1]
-        xi, delta, normal, _, more = _gauss_newton(families, xi, delta, prior, cfg, None, cfg.refine_iterations)
+        xi, delta, normal, _, more = _gauss_newton(families, xi, delta, (prior, centre), cfg, None,
+                                                   cfg.refine_iterations)  # fmt: skip
         steps += more
         if translation:
             final = (normal, prior)
@@ -648,6 +660,7 @@ def solve_fused(
     return FusedFit(
         linear=xi[0:3].copy(),
         angular=xi[3:6].copy(),
+        linear_acceleration=xi[6:9].copy(),
         angular_acceleration=xi[9:12].copy(),
         covariance=0.5 * (covariance + covariance.T),
         track_sigma=track_sigma,

@@ -244,10 +244,12 @@ class PipelineStats:
 @dataclass
 class _Resolver:
     """Sign history across a stream: the last estimate's velocity (6,) [v (m/s), w (rad/s)], optical frame, and
-    the last estimate the registrations measured (its velocity and (6,6) covariance)."""
+    the last estimate the registrations measured (its velocity and (6,6) covariance), and the twist's rate (6,)
+    [a (m/s^2), alpha (rad/s^2)] that the last solve with both neighbours measured, with its frame's index."""
 
     last_velocity: np.ndarray | None = None
     last_registered: tuple[np.ndarray, np.ndarray] | None = None
+    last_rate: tuple[int, np.ndarray] | None = None
 
 
 def _row_offset(frame: Frame, rows: np.ndarray) -> np.ndarray:
@@ -284,6 +286,7 @@ class VisualImu:
         self.stats = PipelineStats()
         self._buffer: deque[Frame] = deque(maxlen=3)
         self._resolver = _Resolver()
+        self._held: Estimate | None = None  # a stream's first estimate, until its next frame's rate is measured
         self._next_index = 0
         self._undistort = Undistorter()
 
@@ -430,6 +433,10 @@ class VisualImu:
         frame's, otherwise this frame's. A gap over ``max_frame_gap``, a stamp that does not
         increase or an image size change flush the buffer (the pending frame is resolved
         against its previous neighbour alone) and start a new stream with this frame.
+
+        A stream's first frame, registered to its next frame only, comes out with the second frame's
+        estimate (one frame later): it is solved again with the twist's rate that the second frame's solve
+        over both of its neighbours measured, which one interval cannot tell from the velocity.
         """
         self.stats.frames_in += 1
         out: list[Estimate] = []
@@ -444,7 +451,13 @@ class VisualImu:
         if self.config.disambiguation == "three_frame":
             if len(self._buffer) >= 2:
                 previous = self._buffer[-3] if len(self._buffer) == 3 else None
-                out += self._resolve(self._buffer[-2], previous, frame)
+                resolved = self._resolve(self._buffer[-2], previous, frame)
+                if previous is None and resolved and resolved[0].mode == MODE_ONE_NEIGHBOUR:
+                    self._held = resolved[0]  # solved now: the next registration's prediction starts from it
+                    resolved = []
+                elif self._held is not None and previous is not None:
+                    resolved = self._release_held(previous) + resolved
+                out += resolved
         else:
             previous = self._buffer[-2] if len(self._buffer) >= 2 else None
             out += self._resolve(frame, previous, None)
@@ -461,18 +474,33 @@ class VisualImu:
         homography: np.ndarray = kmat @ rot.T @ np.linalg.inv(kmat)
         return homography
 
+    def _release_held(self, first: Frame) -> list[Estimate]:
+        """The held first estimate of the stream, solved again with its next frame's rate where that was
+        measured (counted once, in the statistics of its first solve)."""
+        held, self._held = self._held, None
+        assert held is not None and first.motion is not None and first.index == held.frame_index
+        following = self._buffer[-2]
+        last_rate = self._resolver.last_rate
+        if last_rate is not None and last_rate[0] == following.index:
+            again = self._registered_estimate(first, first.motion, None, following)
+            held = again if again is not None else held
+        return [held]
+
     def finish(self) -> list[Estimate]:
         """End of a stream: resolve the last frame against its previous one; clear the buffer."""
         out: list[Estimate] = []
+        if self._held is not None:
+            out, self._held = [self._held], None
         if self.config.disambiguation == "three_frame" and self._buffer:
             previous = self._buffer[-2] if len(self._buffer) >= 2 else None
-            out = self._resolve(self._buffer[-1], previous, None)
+            out += self._resolve(self._buffer[-1], previous, None)
         self.reset()
         return out
 
     def reset(self) -> None:
-        """Forget the buffered frames and the sign history."""
+        """Forget the buffered frames, a held estimate and the sign history."""
         self._buffer.clear()
+        self._held = None
         self._resolver = _Resolver()
 
     def _reset_reason(self, last: Frame, frame: Frame) -> str:
@@ -595,12 +623,22 @@ class VisualImu:
             return None
         terms = [self._correspondences(frame, motion, reg, other) for reg, other in sides]
         blur = self._blur_samples(motion) if self.config.estimator == "fused" else None
+        # one neighbour cannot tell the velocity at the frame from its interval's average: an adjacent frame's
+        # rate, where both of that frame's neighbours measured it, carries the average to the frame
+        last_rate = self._resolver.last_rate
+        adjacent = [other.index for other in (previous, following) if other is not None]
+        rate = last_rate[1] if last_rate is not None and last_rate[0] in adjacent else None
         try:
-            fit = solve_fused(terms, frame.intrinsics, blur, self.config.fused)
+            fit = solve_fused(terms, frame.intrinsics, blur, self.config.fused, rate if len(sides) == 1 else None)
         except ValueError as err:
             self.stats.registration_failures += 1
             self.stats.last_registration_failure = str(err)
             return None
+        if len(sides) == 2:
+            self._resolver.last_rate = (
+                frame.index,
+                np.concatenate([fit.linear_acceleration, fit.angular_acceleration]),
+            )
         return self._fused_estimate(frame, motion, fit, len(sides))
 
     def _registration(self, before: Frame, after: Frame) -> Registration:

@@ -51,6 +51,33 @@ def correspondences(v, w, dt, n=150, seed=0, noise=0.0) -> Correspondences:
     return Correspondences(points, targets, depth, dts)
 
 
+def test_one_neighbour_with_the_adjacent_frames_rate_gives_the_velocity_at_the_frame():
+    # the twist changes linearly in time: 60 rad/s^2 about z, 3 m/s^2 along x; one interval's tracks
+    # alone show its average, half an interval (16.5 ms) away from the frame
+    v, w, a, alpha = (
+        np.array([0.3, -0.2, 0.5]),
+        np.array([2.0, -1.0, 4.0]),
+        np.array([3.0, 0, 0]),
+        np.array([0, 0, 60.0]),
+    )
+    rng = np.random.default_rng(5)
+    points, depth = rng.uniform([20, 20], [300, 204], size=(150, 2)), rng.uniform(1.0, 5.0, 150)
+    dt = np.full(150, 0.033)
+    targets = []
+    for p, d, t in zip(points, depth, dt, strict=True):  # pose exp(t xi + t^2/2 xi') by the matrix exponential
+        pose = expm(_twist_matrix(v * t + a * t * t / 2, w * t + alpha * t * t / 2))
+        x = pose[:3, :3].T @ (np.array([(p[0] - K.cx) / K.fx, (p[1] - K.cy) / K.fy, 1.0]) * d - pose[:3, 3])
+        targets.append([K.fx * x[0] / x[2] + K.cx, K.fy * x[1] / x[2] + K.cy])
+    next_only = [Correspondences(points, np.array(targets), depth, dt)]
+    exact = FusedConfig(tolerance=1e-7)
+    held = solve_fused(next_only, K, config=exact, rate=np.concatenate([a, alpha]))
+    np.testing.assert_allclose(held.angular, w, atol=1e-4)
+    np.testing.assert_allclose(held.linear, v, atol=1e-4)
+    np.testing.assert_allclose(held.angular_acceleration, alpha, atol=1e-9)  # held
+    average = solve_fused(next_only, K, config=exact)  # no rate: the velocity 16.5 ms after the frame
+    np.testing.assert_allclose(average.angular, w + alpha * 0.0165, atol=0.01)
+
+
 def test_se3_inverse_apply_matches_the_matrix_exponential():
     v, w, dt = np.array([0.4, -0.2, 0.9]), np.array([3.0, -6.0, 2.0]), np.array([0.033, -0.05, 1e-9, 0.0])
     points = np.array([[0.3, -0.2, 2.0], [-1.0, 0.5, 4.0], [0.1, 0.1, 1.0], [0.2, -0.4, 3.0]]).T
@@ -336,6 +363,24 @@ def test_fused_estimates_every_frame_and_says_which_neighbours_it_had(sequence):
     speeds = [np.linalg.norm(truth(sequence, i)) for i in range(8)]
     assert np.sqrt(np.mean(np.square(errors))) < 0.1 * np.sqrt(np.mean(np.square(speeds)))
     assert all(not e.ambiguous and e.direction.margin == 1.0 for e in estimates)
+
+
+def test_a_streams_first_estimate_comes_with_the_second_and_its_ends_match_its_middle(sequence):
+    cfg = PipelineConfig(exposure_time=sequence.exposure_time)
+    model = OracleModel(sequence.height, sequence.width)
+    vimu = VisualImu(config=cfg, model=model)
+    released = []
+    for f in sequence.frames[:4]:
+        model.queue.append((f.sample.flow_fw, f.sample.depth))
+        released.append([e.frame_index for e in vimu.push(f.sample.image, f.stamp_ns * 1e-9, sequence.intrinsics)])
+    assert released == [[], [], [0, 1], [2]]  # frame 0 waits for frame 1's rate, measured with frame 2
+    for estimator in ("fused", "frames"):
+        estimates, vimu = run(sequence, estimator=estimator)
+        assert vimu.stats.modes[MODE_ONE_NEIGHBOUR] == 2 and vimu.stats.estimates_out == 8  # counted once
+        errors = [np.linalg.norm(e.angular_velocity - truth(sequence, e.frame_index)) for e in estimates]
+        # the ends, one neighbour each, carried to the frame by the adjacent frame's rate: 0.041-0.050 rad/s
+        # against 0.042-0.051 inside (without the rate 0.059-0.093, 1.4-1.8 x)
+        assert max(errors[0], errors[-1]) < 1.15 * np.median(errors[1:-1])
 
 
 def test_covariance_grows_as_neighbours_drop_out(sequence):

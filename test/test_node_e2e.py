@@ -174,8 +174,9 @@ class Player:
                     # Frame n once frame n-2's estimate is out: three_frame publishes it when frame n-1 enters
                     # the ring buffer, by then taken for inference, so frame n cannot supersede it however
                     # slowly a loaded machine infers (the node would rightly drop it: one estimate per frame
-                    # needs a node that keeps up).
-                    wait_until(lambda n=images: len(self.got.twist_cov) >= n - 1, 10)
+                    # needs a node that keeps up). The stream's first estimate leaves with the second, when
+                    # frame 2 enters: frame 2 waits for nothing.
+                    wait_until(lambda n=images: len(self.got.twist_cov) >= (n - 1 if n > 2 else 0), 10)
                     images += 1
                 self.pubs[message.topic].publish(bytes(message.raw))
         return images
