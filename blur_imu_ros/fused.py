@@ -86,8 +86,8 @@ class FusedConfig:
         cost (chi-square units at their measured sigma, floored at min_test_sigma px) by more than
         translation_penalty times its BIC penalty; the tracks' errors are correlated (a smeared corner errs
         the same way in both intervals), so the plain penalty (1) lets their noise pass for translation.
-        Measured with the shipped network (fused, ratio to zero velocity), 2.5 against the plain test at the
-        solve's 0.2 px floor: benchmark rendered set with its rendered depth v 0.069 / 0.099 / 0.082
+        Measured with the shipped network (fused, ratio to zero velocity, c9d865f), 2.5 against the plain
+        test at the solve's 0.2 px floor: benchmark rendered set with its rendered depth v 0.069 / 0.099 / 0.082
         against 0.099 / 0.267 / 0.108 (the rotation sequence's tracks no longer report 0.2-0.3 m/s), the
         static bag's v zero; rgbd bag, the network's depth, w 0.115 / 0.100 / 0.038 against 0.132 / 0.104 /
         0.038 and v 0.68 / 0.43 / 0.29 against 0.69 / 0.55 / 0.41 (its tracks' 0.06 px sigma lifts real
