@@ -216,8 +216,9 @@ class BlurSamples:
 @dataclass(frozen=True)
 class FusedFit:
     """The twist of the camera at frame k's mid-exposure, optical frame: linear (3,) m/s, angular (3,) rad/s;
-    linear_acceleration (3,) m/s^2, angular_acceleration (3,) rad/s^2: the twist's rate over the window
-    (the rate held, or 0, where one neighbour cannot measure it).
+    linear_acceleration (3,) m/s^2, angular_acceleration (3,) rad/s^2: the twist's rate over the window;
+    rate_measured: whether the correspondences on both sides of the frame measured it (otherwise it is the
+    rate held, or 0).
 
     covariance (6,6): linear then angular, (m/s)^2 and (rad/s)^2. track_sigma / blur_sigma: the families'
     estimated noise (px; NaN when absent); tracks / blur_pixels: how many of each entered the solve;
@@ -236,6 +237,7 @@ class FusedFit:
     blur_pixels: int
     iterations: int
     translation_observed: bool
+    rate_measured: bool
 
     @property
     def vector(self) -> np.ndarray:
@@ -603,7 +605,8 @@ def solve_fused(
     spread = np.repeat(velocity + rates, 3)  # the covariance's prior: the rate free within its prior
     # the rate is solved for only where neighbours on both sides of the frame measure it
     both_sides = bool((term.dt < 0).any() and (term.dt > 0).any())
-    prior = spread if cfg.twist_model == "linear" and both_sides else np.repeat([*velocity, _PINNED, _PINNED], 3)
+    rate_measured = cfg.twist_model == "linear" and both_sides
+    prior = spread if rate_measured else np.repeat([*velocity, _PINNED, _PINNED], 3)
     centre = np.zeros(12)  # the prior's centre: 0, or the rate held
     if rate is not None and cfg.twist_model == "linear" and not both_sides:
         centre[6:] = rate
@@ -669,6 +672,7 @@ def solve_fused(
         blur_pixels=blur.flow.shape[1] if blur is not None else 0,
         iterations=steps,
         translation_observed=translation,
+        rate_measured=rate_measured,
     )
 
 

@@ -629,12 +629,12 @@ class VisualImu:
         adjacent = [other.index for other in (previous, following) if other is not None]
         rate = last_rate[1] if last_rate is not None and last_rate[0] in adjacent else None
         try:
-            fit = solve_fused(terms, frame.intrinsics, blur, self.config.fused, rate if len(sides) == 1 else None)
+            fit = solve_fused(terms, frame.intrinsics, blur, self.config.fused, rate)
         except ValueError as err:
             self.stats.registration_failures += 1
             self.stats.last_registration_failure = str(err)
             return None
-        if len(sides) == 2:
+        if fit.rate_measured:
             self._resolver.last_rate = (
                 frame.index,
                 np.concatenate([fit.linear_acceleration, fit.angular_acceleration]),
