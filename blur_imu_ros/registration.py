@@ -235,16 +235,16 @@ def register(
     cfg = config or TrackerConfig()
     images, guess = (gray_a, gray_b), predicted
     if cfg.half_resolution:
-        # corners tracked in half-size images (pyrDown), coordinates mapped back: 4x fewer pixels to warp
-        half = np.diag([0.5, 0.5, 1.0]) @ np.array([[1.0, 0.0, 0.5], [0.0, 1.0, 0.5], [0.0, 0.0, 1.0]])
-        to_half = np.array([[1.0, 0.0, -0.5], [0.0, 1.0, -0.5], [0.0, 0.0, 1.0]]) @ half
+        # corners tracked in half-size images (pyrDown: half-size pixel i is the Gaussian-weighted mean about
+        # full-size pixel 2i), coordinates mapped back: 4x fewer pixels to warp
+        to_half = np.diag([0.5, 0.5, 1.0])
         guess = None if predicted is None else to_half @ predicted @ np.linalg.inv(to_half)
         images = (cv2.pyrDown(gray_a), cv2.pyrDown(gray_b))
     p_a, p_b = track_corners(*images, cfg, guess)
     if len(p_a) < cfg.min_tracks and cfg.retry_corner_quality:  # once more with the weaker corners
         p_a, p_b = track_corners(*images, dataclasses.replace(cfg, corner_quality=cfg.retry_corner_quality), guess)
     if cfg.half_resolution:
-        p_a, p_b = (p_a + 0.5) * 2.0 - 0.5, (p_b + 0.5) * 2.0 - 0.5
+        p_a, p_b = p_a * 2.0, p_b * 2.0
     n = len(p_a)
     ok = n >= cfg.min_tracks
     reason = "" if ok else f"{n} good tracks < {cfg.min_tracks} (texture-poor or heavily blurred frames)"

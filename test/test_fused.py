@@ -253,6 +253,23 @@ def test_registration_tracks_a_shifted_texture_and_fails_on_a_flat_wall():
     assert not failed.ok and "good tracks" in failed.reason
 
 
+def test_registration_puts_tracks_where_they_are_at_half_resolution():
+    """A zoom moves each pixel by 5 % of its offset from the centre, so a track's displacement shows where it
+    is: half-size pixel i is full-size pixel 2i (pyrDown), and a half-pixel slip would cost 0.025 px."""
+    import cv2
+
+    rng = np.random.default_rng(11)
+    texture = cv2.GaussianBlur((rng.random((224, 320)) * 255).astype(np.float32), (0, 0), 2.0)
+    a = cv2.normalize(texture, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    zoom = np.array([[1.05, 0.0, -0.05 * 160.0], [0.0, 1.05, -0.05 * 112.0]])  # x' = c + 1.05 (x - c)
+    b = cv2.warpAffine(a, zoom, (320, 224), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+    reg = register(a, b, TrackerConfig(half_resolution=True))
+    assert reg.ok and reg.tracks >= 40
+    expected = reg.points_a @ zoom[:, :2].T + zoom[:, 2]
+    slip = np.median(reg.points_b - expected, axis=0)
+    assert np.abs(slip).max() < 0.01, slip
+
+
 def test_registration_retries_with_weaker_corners_when_one_strong_feature_hides_the_texture():
     import cv2
 
