@@ -42,6 +42,29 @@ def test_a_frame_without_estimate_scores_as_zero_velocity_and_is_counted():
     assert s.sign == (pytest.approx(2 / 3), 3)  # the zero estimate has no sign
 
 
+def test_the_direction_target_counts_only_fast_turns():
+    truth = np.array([[0.5, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, -1.5, 0.0]])
+    estimate = np.array([[-0.5, 0.0, 0.0], [1.8, 0.0, 0.0], [0.0, 1.0, 0.0]])  # wrong at 0.5 and at -1.5 rad/s
+    s = score([three_frames(truth)], [MethodRun("m", estimate, np.zeros((3, 3)), 1.0)])
+    assert s.sign == (pytest.approx(1 / 3), 3)  # every frame over EvaluationOptions' 0.05 rad/s
+    assert (s.fast_turns.sign_accuracy, s.fast_turns.sign_compared) == (0.5, 2)  # the two over 1 rad/s
+    from blur_imu_ros.bench.document import Report
+    from blur_imu_ros.bench.targets import targets_section
+
+    report = Report(quick_run=True)
+    row = s.to_dict()
+    zero = dict(row, method="zero velocity")
+    measured = dict(row, method="this project's model, estimator fused, GT depth")
+    measured["linear"] = dict(row["linear"], rmse=[0.0, 0.0, 0.0])
+    zero["linear"] = dict(row["linear"], rmse=[0.2, 0.2, 0.2], rmse_norm=0.35)
+    zero["angular"] = dict(row["angular"], rmse=[1.0, 1.0, 1.0])
+    report.data["accuracy"] = {"three": [dict(row, method="this project's model, estimator fused"), measured, zero]}
+    targets_section(report)
+    text = report.markdown()
+    assert "direction 50.0% of 2 frames over 1 rad/s (>= 99 %: **no**)" in text
+    assert "v/zero with the rendered depth 0.000 / 0.000 / 0.000 (<= 0.1: **yes**)" in text
+
+
 def test_scores_pool_several_recordings():
     a = three_frames(np.tile([1.0, 0.0, 0.0], (3, 1)))
     b = three_frames(np.tile([0.0, 0.0, 2.0], (3, 1)))

@@ -22,6 +22,7 @@ from .recordings import Recording, rendered_recording
 from .tables import DASH, axes, markdown_table, number, percent
 
 EVALUATION = EvaluationOptions(max_gap=GT_MAX_GAP)
+FAST_TURN = 1.0  # rad/s: the direction target counts frames whose dominant angular component exceeds this
 
 
 @dataclass
@@ -46,6 +47,7 @@ class Score:
     seconds: float
     accuracy: bool
     detail: str
+    fast_turns: AxisMetrics | None = None  # the angular metrics with the sign counted over FAST_TURN only
 
     @property
     def fps(self) -> float:
@@ -63,7 +65,8 @@ class Score:
         return {"method": self.method, "frames": self.frames, "no_estimate": self.failures, "fps": self.fps,
                 "accuracy": self.accuracy, "detail": self.detail,
                 "angular": self.angular.to_dict() if self.angular and self.accuracy else None,
-                "linear": self.linear.to_dict() if self.linear and self.accuracy else None}  # fmt: skip
+                "linear": self.linear.to_dict() if self.linear and self.accuracy else None,
+                "fast_turns": self.fast_turns.to_dict() if self.fast_turns and self.accuracy else None}  # fmt: skip
 
 
 def score(recordings: list[Recording], runs: list[MethodRun]) -> Score:
@@ -84,6 +87,8 @@ def score(recordings: list[Recording], runs: list[MethodRun]) -> Score:
     for key, (est, gt) in parts.items():
         n = sum(len(e) for e in est)
         metrics[key] = axis_metrics(np.concatenate(est), np.concatenate(gt), sign_min[key]) if n else None
+    est, gt = parts["angular"]
+    fast = axis_metrics(np.concatenate(est), np.concatenate(gt), FAST_TURN) if metrics["angular"] else None
     first = runs[0]
     detail = ""
     if first.pair_models is not None:
@@ -98,6 +103,7 @@ def score(recordings: list[Recording], runs: list[MethodRun]) -> Score:
         sum(r.seconds for r in runs),
         first.accuracy,
         detail,
+        fast,
     )
 
 

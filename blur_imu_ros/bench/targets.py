@@ -41,7 +41,9 @@ def targets_section(report: Report) -> None:
 
     Per source: the fused estimator's ω RMSE per axis <= 0.10 x zero velocity where the camera rotates
     (zero-velocity ω RMSE norm >= 0.1 rad/s) and <= 1.1 x classical VO; v RMSE <= 0.5 x zero velocity where
-    it translates (zero-velocity v RMSE norm >= 0.1 m/s), with the network's depth.
+    it translates (zero-velocity v RMSE norm >= 0.1 m/s) with the network's depth, and <= 0.1 x with the
+    rendered depth as a measured depth (the GT depth row); the direction right on >= 99 % of the frames
+    whose dominant angular component exceeds 1 rad/s.
     """
     lines = []
     data = report.data
@@ -49,6 +51,7 @@ def targets_section(report: Report) -> None:
         if not isinstance(rows, list):
             continue
         fused = _row(rows, "this project's model, estimator fused")
+        measured = _row(rows, "this project's model, estimator fused, GT depth")
         vo, zero = _row(rows, "classical VO"), _row(rows, "zero velocity")
         if fused is None or zero is None:
             continue
@@ -62,6 +65,15 @@ def targets_section(report: Report) -> None:
         if fused.get("linear") and zero.get("linear") and zero["linear"]["rmse_norm"] >= 0.1:
             ratio = np.array(fused["linear"]["rmse"]) / np.array(zero["linear"]["rmse"])
             parts.append(f"v/zero {_axes(ratio)} (<= 0.5: **{'yes' if (ratio <= 0.5).all() else 'no'}**)")
+            if measured is not None:
+                ratio = np.array(measured["linear"]["rmse"]) / np.array(zero["linear"]["rmse"])
+                ok = "yes" if (ratio <= 0.1).all() else "no"
+                parts.append(f"v/zero with the rendered depth {_axes(ratio)} (<= 0.1: **{ok}**)")
+        fast = fused.get("fast_turns")
+        if fast and fast["sign_compared"]:
+            share, ok = fast["sign_accuracy"], "yes" if fast["sign_accuracy"] >= 0.99 else "no"
+            frames = f"{fast['sign_compared']} frames over {fast['sign_min_magnitude']:g} rad/s"
+            parts.append(f"direction {share:.1%} of {frames} (>= 99 %: **{ok}**)")
         if parts:
             lines.append(f"- {name}, estimator fused: " + "; ".join(parts))
     dds = data.get("dds")
