@@ -188,6 +188,19 @@ def test_dds_runs_alternate_the_two_estimators_and_compare_their_means(monkeypat
     assert len(report.data["dds"]["rates"]) == len(report.data["dds"]["blur_rates"]) == 4
 
 
+def test_the_heavy_blur_target_needs_fused_ahead_of_frames_and_vo_in_every_heavy_cell():
+    from blur_imu_ros.bench.targets import _heavy_blur_line
+
+    def cell(blur_px: float, fused: float, frames: float, vo: float) -> dict:
+        return dict(SweepPoint(0.02, blur_px, vo, 0, {"fused": fused, "frames": frames, "blur": 1.0}, 0.0, 20).__dict__)
+
+    points = [cell(8.0, 0.5, 0.1, 0.1), cell(24.0, 0.16, 0.17, 0.23), cell(36.0, 0.25, 0.24, 0.61)]
+    line = _heavy_blur_line("violent", points)
+    assert "ahead of frames in 1 / 2, of VO in 2 / 2 (every cell: **no**)" in line  # the 8 px cell not counted
+    assert "(every cell: **yes**)" in _heavy_blur_line("violent", points[:2])
+    assert _heavy_blur_line("violent", points[:1]) == ""
+
+
 def test_the_memory_target_counts_growth_from_the_settled_node():
     from blur_imu_ros.bench.targets import _memory_line
 

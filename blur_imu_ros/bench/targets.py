@@ -36,6 +36,24 @@ def _memory_line(m: dict) -> str:
     )
 
 
+HEAVY_BLUR_PX = 20.0  # median blur from which the fused estimator should be ahead of `frames` and of VO
+
+
+def _heavy_blur_line(preset: str, points: list[dict]) -> str:
+    """The heavy-blur target over one sweep preset's cells (median blur >= HEAVY_BLUR_PX): `fused` ω RMSE
+    below both `frames` and classical VO in every such cell; '' without such a cell or a model."""
+    cells = [p for p in points if p["blur_px"] >= HEAVY_BLUR_PX and p["model"].get("fused") == p["model"].get("fused")]
+    if not cells:
+        return ""
+    over_frames = sum(p["model"]["fused"] < p["model"]["frames"] for p in cells)
+    over_vo = sum(p["model"]["fused"] < p["vo"] for p in cells)
+    ok = "yes" if over_frames == over_vo == len(cells) else "no"
+    return (
+        f"- sweep {preset}, cells with >= {HEAVY_BLUR_PX:g} px median blur: fused ahead of frames in "
+        f"{over_frames} / {len(cells)}, of VO in {over_vo} / {len(cells)} (every cell: **{ok}**)"
+    )
+
+
 def targets_section(report: Report) -> None:
     """The estimator targets, checked against this run's figures (only where the run measured them).
 
@@ -43,7 +61,8 @@ def targets_section(report: Report) -> None:
     (zero-velocity ω RMSE norm >= 0.1 rad/s) and <= 1.1 x classical VO; v RMSE <= 0.5 x zero velocity where
     it translates (zero-velocity v RMSE norm >= 0.1 m/s) with the network's depth, and <= 0.1 x with the
     rendered depth as a measured depth (the GT depth row); the direction right on >= 99 % of the frames
-    whose dominant angular component exceeds 1 rad/s.
+    whose dominant angular component exceeds 1 rad/s. Per exposure-sweep preset: fused ahead of `frames`
+    and VO wherever the median blur is heavy.
     """
     lines = []
     data = report.data
@@ -76,6 +95,10 @@ def targets_section(report: Report) -> None:
             parts.append(f"direction {share:.1%} of {frames} (>= 99 %: **{ok}**)")
         if parts:
             lines.append(f"- {name}, estimator fused: " + "; ".join(parts))
+    for preset, points in data.get("sweep", {}).items():
+        line = _heavy_blur_line(preset, points)
+        if line:
+            lines.append(line)
     dds = data.get("dds")
     if dds:
         best = max(
