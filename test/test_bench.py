@@ -199,6 +199,7 @@ def test_the_heavy_blur_target_needs_fused_ahead_of_frames_and_vo_in_every_heavy
     assert "ahead of frames in 1 / 2, of VO in 2 / 2 (every cell: **no**)" in line  # the 8 px cell not counted
     assert "(every cell: **yes**)" in _heavy_blur_line("violent", points[:2])
     assert _heavy_blur_line("violent", points[:1]) == ""
+    assert _heavy_blur_line("violent", [cell(30.0, float("nan"), float("nan"), 0.6)]) == ""  # no model
 
 
 def test_the_memory_target_counts_growth_from_the_settled_node():

@@ -42,7 +42,7 @@ HEAVY_BLUR_PX = 20.0  # median blur from which the fused estimator should be ahe
 def _heavy_blur_line(preset: str, points: list[dict]) -> str:
     """The heavy-blur target over one sweep preset's cells (median blur >= HEAVY_BLUR_PX): `fused` ω RMSE
     below both `frames` and classical VO in every such cell; '' without such a cell or a model."""
-    cells = [p for p in points if p["blur_px"] >= HEAVY_BLUR_PX and p["model"].get("fused") == p["model"].get("fused")]
+    cells = [p for p in points if p["blur_px"] >= HEAVY_BLUR_PX and np.isfinite(p["model"].get("fused", np.nan))]
     if not cells:
         return ""
     over_frames = sum(p["model"]["fused"] < p["model"]["frames"] for p in cells)
