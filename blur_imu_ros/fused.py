@@ -243,6 +243,11 @@ class FusedFit:
     def vector(self) -> np.ndarray:
         return np.concatenate([self.linear, self.angular])
 
+    @property
+    def rate(self) -> np.ndarray:
+        """The twist's rate (6,) [a (m/s^2), alpha (rad/s^2)], as solve_fused's ``rate`` takes it."""
+        return np.concatenate([self.linear_acceleration, self.angular_acceleration])
+
 
 def bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Values (N,) of a float image (H,W) at pixel coordinates u, v (N,), NaN outside the image."""

@@ -635,10 +635,7 @@ class VisualImu:
             self.stats.last_registration_failure = str(err)
             return None
         if fit.rate_measured:
-            self._resolver.last_rate = (
-                frame.index,
-                np.concatenate([fit.linear_acceleration, fit.angular_acceleration]),
-            )
+            self._resolver.last_rate = (frame.index, fit.rate)
         return self._fused_estimate(frame, motion, fit, len(sides))
 
     def _registration(self, before: Frame, after: Frame) -> Registration:

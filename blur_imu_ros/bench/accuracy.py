@@ -83,12 +83,10 @@ def score(recordings: list[Recording], runs: list[MethodRun]) -> Score:
             parts[key][0].append(c.estimate[c.covered])
             parts[key][1].append(c.truth[c.covered])
     sign_min = {"angular": EVALUATION.sign_min_angular, "linear": EVALUATION.sign_min_linear}
-    metrics: dict[str, AxisMetrics | None] = {}
-    for key, (est, gt) in parts.items():
-        n = sum(len(e) for e in est)
-        metrics[key] = axis_metrics(np.concatenate(est), np.concatenate(gt), sign_min[key]) if n else None
-    est, gt = parts["angular"]
-    fast = axis_metrics(np.concatenate(est), np.concatenate(gt), FAST_TURN) if metrics["angular"] else None
+    pooled = {key: (np.concatenate(est), np.concatenate(gt)) for key, (est, gt) in parts.items() if est}
+    metrics = {key: axis_metrics(*pooled[key], sign_min[key]) if key in pooled and len(pooled[key][0]) else None
+               for key in parts}  # fmt: skip
+    fast = axis_metrics(*pooled["angular"], FAST_TURN) if metrics["angular"] else None
     first = runs[0]
     detail = ""
     if first.pair_models is not None:
