@@ -482,7 +482,7 @@ class VisualImu:
         following = self._buffer[-2]
         last_rate = self._resolver.last_rate
         if last_rate is not None and last_rate[0] == following.index:
-            again = self._registered_estimate(first, first.motion, None, following)
+            again = self._registered_estimate(first, first.motion, None, following, counted=False)
             held = again if again is not None else held
         return [held]
 
@@ -611,9 +611,12 @@ class VisualImu:
         )
 
     def _registered_estimate(
-        self, frame: Frame, motion: FrameMotion, previous: Frame | None, following: Frame | None
+        self, frame: Frame, motion: FrameMotion, previous: Frame | None, following: Frame | None, counted: bool = True
     ) -> Estimate | None:
-        """The solve over the registrations to the neighbours (and the blur for ``fused``); None without any."""
+        """The solve over the registrations to the neighbours (and the blur for ``fused``); None without any.
+
+        counted: whether a solve that fails counts as a registration failure (False where the frame's estimate
+        is solved again and its first solve was counted)."""
         sides: list[tuple[Registration, Frame]] = []
         if previous is not None and (into_frame := self._registration(previous, frame)).ok:
             sides.append((into_frame.reversed(), previous))
@@ -631,8 +634,9 @@ class VisualImu:
         try:
             fit = solve_fused(terms, frame.intrinsics, blur, self.config.fused, rate)
         except ValueError as err:
-            self.stats.registration_failures += 1
-            self.stats.last_registration_failure = str(err)
+            if counted:
+                self.stats.registration_failures += 1
+                self.stats.last_registration_failure = str(err)
             return None
         if fit.rate_measured:
             self._resolver.last_rate = (frame.index, fit.rate)

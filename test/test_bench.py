@@ -65,6 +65,26 @@ def test_the_direction_target_counts_only_fast_turns():
     assert "v/zero with the rendered depth 0.000 / 0.000 / 0.000 (<= 0.1: **yes**)" in text
 
 
+def test_the_targets_take_the_fused_row_by_its_name_wherever_the_table_puts_it():
+    from blur_imu_ros.bench.document import Report
+    from blur_imu_ros.bench.targets import targets_section
+
+    def row(method: str, angular: list[float]) -> dict:
+        return {"method": method, "angular": {"rmse": angular, "rmse_norm": float(np.linalg.norm(angular))}}
+
+    report = Report(quick_run=True)
+    report.data["accuracy"] = {"bag": [
+        row("this project's model, estimator fused, GT depth", [0.01, 0.01, 0.01]),  # shares the fused row's prefix
+        row("this project's model, estimator fused", [0.3, 0.2, 0.1]),
+        row("classical VO (2-frame, GT scale)", [0.3, 0.2, 0.1]),
+        row("zero velocity", [1.0, 1.0, 1.0]),
+    ]}  # fmt: skip
+    targets_section(report)
+    text = report.markdown()
+    assert "ω/zero 0.300 / 0.200 / 0.100 (<= 0.10: **no**)" in text
+    assert "ω/VO 1.000 / 1.000 / 1.000 (<= 1.1: **yes**)" in text
+
+
 def test_scores_pool_several_recordings():
     a = three_frames(np.tile([1.0, 0.0, 0.0], (3, 1)))
     b = three_frames(np.tile([0.0, 0.0, 2.0], (3, 1)))

@@ -400,6 +400,28 @@ def test_a_streams_first_estimate_comes_with_the_second_and_its_ends_match_its_m
         assert max(errors[0], errors[-1]) < 1.15 * np.median(errors[1:-1])
 
 
+def test_a_held_first_estimate_whose_second_solve_fails_comes_out_as_first_solved_and_counts_no_failure(
+    sequence, monkeypatch
+):
+    import blur_imu_ros.pipeline as pipeline
+
+    calls = []
+
+    def failing_second_solve_of_frame_0(terms, *args, **kwargs):
+        calls.append(len(terms))
+        if len(calls) == 3:  # frame 0 (next only), frame 1 (both), frame 0 again with frame 1's rate
+            raise ValueError("too few correspondences")
+        return solve_fused(terms, *args, **kwargs)
+
+    reference, _ = run(sequence)
+    monkeypatch.setattr(pipeline, "solve_fused", failing_second_solve_of_frame_0)
+    estimates, vimu = run(sequence)
+    assert calls[:3] == [1, 2, 1] and vimu.stats.registration_failures == 0 and vimu.stats.estimates_out == 8
+    assert [e.frame_index for e in estimates] == list(range(8))
+    assert not np.allclose(estimates[0].angular_velocity, reference[0].angular_velocity)  # the first solve's
+    np.testing.assert_allclose(estimates[1].angular_velocity, reference[1].angular_velocity)
+
+
 def test_covariance_grows_as_neighbours_drop_out(sequence):
     def angular_variance(estimates) -> dict[int, float]:
         return {e.frame_index: float(np.trace(e.covariance[3:, 3:])) for e in estimates}

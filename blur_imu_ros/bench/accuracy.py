@@ -17,7 +17,7 @@ import numpy as np
 
 from ..evaluation import AxisMetrics, EvaluationOptions, axis_metrics, compare
 from ..pipeline import ESTIMATORS, FlowDepthModel, PipelineConfig
-from .methods import GT_MAX_GAP, MethodRun, oracle_run, pipeline_run, vo_run, zero_run
+from .methods import GT_MAX_GAP, ZERO_METHOD, MethodRun, oracle_run, pipeline_run, vo_run, zero_run
 from .recordings import Recording, rendered_recording
 from .tables import DASH, axes, markdown_table, number, percent
 
@@ -121,7 +121,7 @@ def score_row(s: Score) -> list[str]:
         s.method,
         axes(None if s.angular is None else s.angular.rmse),
         axes(None if s.linear is None else s.linear.rmse),
-        DASH if s.method == "zero velocity" or sign is None else f"{percent(sign)} (n={n})",
+        DASH if s.method == ZERO_METHOD or sign is None else f"{percent(sign)} (n={n})",
         number(s.fps),
         f"{s.failures}/{s.frames}",
         s.detail,

@@ -25,6 +25,8 @@ from ..training.validate import OracleModel, run_pipeline
 from .recordings import Recording
 
 GT_MAX_GAP = 0.2  # s, as blur-imu-replay's --gt-max-gap default
+VO_METHOD = "classical VO (2-frame, GT scale)"  # the baselines' row names
+ZERO_METHOD = "zero velocity"
 
 
 @dataclass
@@ -110,7 +112,7 @@ def vo_run(recording: Recording, config: VoConfig | None = None) -> MethodRun:
     result = visual_odometry(recording.images, recording.mid_stamps, recording.sequence.intrinsics,
                              travelled(recording), config)  # fmt: skip
     return MethodRun(
-        "classical VO (2-frame, GT scale)",
+        VO_METHOD,
         result.angular,
         result.linear,
         result.seconds,
@@ -121,4 +123,4 @@ def vo_run(recording: Recording, config: VoConfig | None = None) -> MethodRun:
 def zero_run(recording: Recording) -> MethodRun:
     """The zero-velocity baseline: predicts a camera at rest."""
     zeros = np.zeros((recording.num_frames, 3))
-    return MethodRun("zero velocity", zeros, zeros.copy(), float("nan"))
+    return MethodRun(ZERO_METHOD, zeros, zeros.copy(), float("nan"))

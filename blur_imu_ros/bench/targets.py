@@ -5,13 +5,14 @@ from __future__ import annotations
 import numpy as np
 
 from .document import Report
+from .methods import VO_METHOD, ZERO_METHOD
 
 WARM_FRAMES = 1000  # frames sent after which the node's memory counts as settled (the memory target's base)
 
 
-def _row(rows: list[dict], prefix: str) -> dict | None:
-    return next((r for r in rows if r["method"].startswith(prefix) and r.get("angular") and r.get("accuracy", True)),
-                None)  # fmt: skip
+def _row(rows: list[dict], method: str) -> dict | None:
+    """The measured row of that method (its exact name), None where the table has none."""
+    return next((r for r in rows if r["method"] == method and r.get("angular") and r.get("accuracy", True)), None)
 
 
 def _axes(values: list[float]) -> str:
@@ -71,7 +72,7 @@ def targets_section(report: Report) -> None:
             continue
         fused = _row(rows, "this project's model, estimator fused")
         measured = _row(rows, "this project's model, estimator fused, GT depth")
-        vo, zero = _row(rows, "classical VO"), _row(rows, "zero velocity")
+        vo, zero = _row(rows, VO_METHOD), _row(rows, ZERO_METHOD)
         if fused is None or zero is None:
             continue
         parts = []
