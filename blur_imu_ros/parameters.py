@@ -69,6 +69,14 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         read_only=True,
         limits=(1, 64),
     ),
+    ParamSpec(
+        "opencv_threads",
+        1,
+        "threads of OpenCV's own pool for the image work (undistortion, resizing, tracking; 0: OpenCV's default, "
+        "one per core): the inference threads already keep the cores busy",
+        read_only=True,
+        limits=(0, 256),
+    ),
     # inputs (read-only: they choose subscriptions)
     ParamSpec(
         "image_transport",
@@ -228,6 +236,7 @@ class NodeSettings:
     providers: tuple[str, ...]
     num_threads: int
     inference_workers: int
+    opencv_threads: int
     image_transport: str
     qos_reliability: str
     max_image_pixels: int
@@ -281,6 +290,7 @@ def settings_from(values: Mapping[str, Any]) -> NodeSettings:
         providers=providers,
         num_threads=int(values["num_threads"]),
         inference_workers=int(values["inference_workers"]),
+        opencv_threads=int(values["opencv_threads"]),
         image_transport=values["image_transport"],
         qos_reliability=values["qos_reliability"],
         max_image_pixels=int(values["max_image_pixels"]),

@@ -12,6 +12,8 @@ blur_imu_node:
     num_threads: 1
     # threads that run the network and the solve on the newest frames at the same time (one per core) (range [1, 64])
     inference_workers: 2
+    # threads of OpenCV's own pool for the image work (undistortion, resizing, tracking; 0: OpenCV's default, one per core): the inference threads already keep the cores busy (range [0, 256])
+    opencv_threads: 1
     # --- Inputs (image_transport and qos_reliability are read-only)
     # subscribe to 'image' (raw) or 'image/compressed' (jpeg/png) (raw | compressed; read-only)
     image_transport: "raw"

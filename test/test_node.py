@@ -181,6 +181,7 @@ def test_estimates_follow_rep145_one_per_frame_at_mid_exposure(rig) -> None:
     assert values["estimates published"] == "6" and values["frames received"] == "6"
     assert values["dropped frames"] == "0" and values["intrinsics"] == "camera_info"
     assert values["inference threads"] == "2 x 1 onnxruntime thread(s)"  # the defaults: one per core of two
+    assert values["opencv threads"] == "1"  # opencv_threads: the inference threads keep the cores busy
     assert values["lens distortion"] == "none: camera_info distortion_model plumb_bob with zero D"
     assert values["readout time (s)"] == "0.0"
 

@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import cv2
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped, TwistWithCovarianceStamped
@@ -159,6 +160,8 @@ class BlurImuNode(Node):
         core_log.propagate = False
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._on_parameters_set)
+        # process-wide: OpenCV's pool on top of the inference threads spends CPU handing out small images' work
+        cv2.setNumThreads(s.opencv_threads if s.opencv_threads > 0 else -1)  # -1: OpenCV's default
         self._worker = InferenceWorker(self.vimu, self, workers=s.inference_workers)
         self._worker.start()
         self.create_timer(s.diagnostic_period, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -341,6 +344,7 @@ class BlurImuNode(Node):
         extra = [
             ("backlog (frames)", str(self.worker.backlog)),
             ("inference threads", f"{len(self.worker.threads)} x {s.num_threads} onnxruntime thread(s)"),
+            ("opencv threads", str(cv2.getNumThreads())),
             ("exposure time (s)", f"{s.config.exposure_time}"),
             ("estimator", s.config.estimator),
             (
