@@ -27,10 +27,14 @@ class LabelSettings:
     neighbours (Estimate.mode two_neighbours) whose covariance is small enough.
 
     max_angular_stddev: largest standard deviation (rad/s) of any axis of the estimate's angular velocity,
-        from its covariance.
+        from its covariance. It drops the frames the estimator itself calls unknown; the fast frames, whose
+        stddev is wider and whose blur teaches the most, stay. 0.5 against 0.1 (blur-imu-adapt's defaults
+        otherwise, two pairs of rendered rotation recordings, docs/adaptation.md): labelled 106-118 of 120
+        frames against 5-116, the other recording's w ratio to zero velocity 22 % lower on the mean of the
+        twelve axes and directions against 14 %, the 20 % target met on 8 of them against 6.
     """
 
-    max_angular_stddev: float = 0.1
+    max_angular_stddev: float = 0.5
 
     def validate(self) -> None:
         if not (math.isfinite(self.max_angular_stddev) and self.max_angular_stddev > 0):
