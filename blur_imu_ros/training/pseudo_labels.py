@@ -31,7 +31,8 @@ class LabelSettings:
         stddev is wider and whose blur teaches the most, stay. 0.5 against 0.1 (blur-imu-adapt's defaults
         otherwise, two pairs of rendered rotation recordings, docs/adaptation.md): labelled 106-118 of 120
         frames against 5-116, the other recording's w ratio to zero velocity 22 % lower on the mean of the
-        twelve axes and directions against 14 %, the 20 % target met on 8 of them against 6.
+        twelve axes and directions against 14 %, the 20 % target met on 8 of them against 6; on a third pair,
+        rendered after the choice, better on 5 of its 6.
     """
 
     max_angular_stddev: float = 0.5
