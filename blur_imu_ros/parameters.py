@@ -22,6 +22,7 @@ from .pipeline import DISAMBIGUATION_MODES, ESTIMATORS, EXPOSURE_STAMPS, ROBUST_
 NODE_NAME = "blur_imu_node"
 IMAGE_TRANSPORTS = ("raw", "compressed")
 QOS_RELIABILITIES = ("best_effort", "reliable")
+EXECUTORS = ("events", "single_threaded")
 _CONFIG_DEFAULTS = PipelineConfig()
 
 
@@ -76,6 +77,14 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         "one per core): the inference threads already keep the cores busy",
         read_only=True,
         limits=(0, 256),
+    ),
+    ParamSpec(
+        "executor",
+        "events",
+        "rclpy executor that runs the callbacks: events (rclpy.experimental.EventsExecutor, far less Python per "
+        "message; single_threaded where this rclpy lacks it) or single_threaded (SingleThreadedExecutor)",
+        read_only=True,
+        choices=EXECUTORS,
     ),
     # inputs (read-only: they choose subscriptions)
     ParamSpec(
@@ -237,6 +246,7 @@ class NodeSettings:
     num_threads: int
     inference_workers: int
     opencv_threads: int
+    executor: str
     image_transport: str
     qos_reliability: str
     max_image_pixels: int
@@ -291,6 +301,7 @@ def settings_from(values: Mapping[str, Any]) -> NodeSettings:
         num_threads=int(values["num_threads"]),
         inference_workers=int(values["inference_workers"]),
         opencv_threads=int(values["opencv_threads"]),
+        executor=values["executor"],
         image_transport=values["image_transport"],
         qos_reliability=values["qos_reliability"],
         max_image_pixels=int(values["max_image_pixels"]),

@@ -14,6 +14,8 @@ blur_imu_node:
     inference_workers: 2
     # threads of OpenCV's own pool for the image work (undistortion, resizing, tracking; 0: OpenCV's default, one per core): the inference threads already keep the cores busy (range [0, 256])
     opencv_threads: 1
+    # rclpy executor that runs the callbacks: events (rclpy.experimental.EventsExecutor, far less Python per message; single_threaded where this rclpy lacks it) or single_threaded (SingleThreadedExecutor) (events | single_threaded; read-only)
+    executor: "events"
     # --- Inputs (image_transport and qos_reliability are read-only)
     # subscribe to 'image' (raw) or 'image/compressed' (jpeg/png) (raw | compressed; read-only)
     image_transport: "raw"

@@ -212,7 +212,7 @@ def vec(v) -> np.ndarray:
 
 
 def run_bag(
-    ros, tmp_path, log_dir, model_file, bag: Path, image_topic: str, image_type: str, transport: str
+    ros, tmp_path, log_dir, model_file, bag: Path, image_topic: str, image_type: str, transport: str, **extra
 ) -> tuple[Outputs, NodeProcess, int]:
     with InputBag(bag) as b:
         tau = b.exposure_time()
@@ -224,6 +224,7 @@ def run_bag(
         image_transport=transport,
         num_threads=2,
         diagnostic_period=0.2,
+        **extra,
     )
     remap = "image" if transport == "raw" else "image/compressed"
     node = NodeProcess(
@@ -286,9 +287,14 @@ def _bag_image_stamps(bag_path: Path, topic: str) -> list[float]:
 
 
 @pytest.mark.skipif(not RAW_BAG.is_dir(), reason="test/data/rotation not recorded (test/data/make_bags.sh)")
-def test_recorded_bag_gives_the_offline_pipelines_estimates_one_per_frame(ros, tmp_path, log_dir, model_file) -> None:
+@pytest.mark.parametrize("executor", ["events", "single_threaded"])
+def test_recorded_bag_gives_the_offline_pipelines_estimates_one_per_frame(
+    ros, tmp_path, log_dir, model_file, executor
+) -> None:
     topic = "/camera/image_raw"
-    got, node, images = run_bag(ros, tmp_path, log_dir, model_file, RAW_BAG, topic, "sensor_msgs/msg/Image", "raw")
+    got, node, images = run_bag(
+        ros, tmp_path, log_dir, model_file, RAW_BAG, topic, "sensor_msgs/msg/Image", "raw", executor=executor
+    )
     rc = node.stop(signal.SIGINT)
     assert rc == 0, node.output
     assert "Traceback" not in node.output
@@ -301,6 +307,8 @@ def test_recorded_bag_gives_the_offline_pipelines_estimates_one_per_frame(ros, t
     assert last, "no diagnostics from the node"
     values = {kv.key: kv.value for kv in last[-1].values}
     assert values["frames received"] == "12" and values["dropped frames"] == "0" and values["rejected frames"] == "0"
+    assert values["executor"].startswith(f"{executor} (")
+    assert "has no rclpy.experimental.EventsExecutor" not in node.output, node.output  # this rclpy has it
 
 
 @pytest.mark.skipif(not (COMPRESSED_BAG.is_dir() and RAW_BAG.is_dir()), reason="test/data/rotation* not recorded")

@@ -733,3 +733,36 @@ def test_node_restores_the_core_logger_when_destroyed() -> None:
     finally:
         rclpy.shutdown(context=context)
     assert (core.level, core.propagate, list(core.handlers)) == before
+
+
+@pytest.mark.parametrize(
+    ("asked", "events_missing", "kind"),
+    [("events", False, "events"), ("events", True, "single_threaded"), ("single_threaded", False, "single_threaded")],
+)
+def test_the_executor_parameter_picks_the_executor_and_warns_where_rclpy_lacks_events(
+    asked, events_missing, kind, monkeypatch, capfd
+) -> None:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from blur_imu_ros.ros.node import BlurImuNode, create_executor
+
+    if events_missing:  # an rclpy without rclpy.experimental: its import raises ImportError
+        monkeypatch.setitem(sys.modules, "rclpy.experimental", None)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=DOMAIN)
+    node = BlurImuNode(model=KnownMotionModel(), context=context, parameter_overrides=[Parameter("executor", value=asked)])
+    executor = create_executor(node)
+    try:
+        assert node.spun_by.startswith(f"{kind} (")
+        assert isinstance(executor, SingleThreadedExecutor) == (kind == "single_threaded")
+        assert node in executor.get_nodes()
+        executor.spin_once(timeout_sec=0.01)
+        warned = "has no rclpy.experimental.EventsExecutor" in capfd.readouterr().err
+        assert warned == events_missing
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+        executor.shutdown()
+        rclpy.shutdown(context=context)

@@ -27,7 +27,7 @@ from geometry_msgs.msg import TwistStamped, TwistWithCovarianceStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, ParameterException
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
@@ -162,6 +162,7 @@ class BlurImuNode(Node):
         self.add_post_set_parameters_callback(self._on_parameters_set)
         # process-wide: OpenCV's pool on top of the inference threads spends CPU handing out small images' work
         cv2.setNumThreads(s.opencv_threads if s.opencv_threads > 0 else -1)  # -1: OpenCV's default
+        self.spun_by = "the caller's (not blur-imu-node's own loop)"  # the executor, for diagnostics
         self._worker = InferenceWorker(self.vimu, self, workers=s.inference_workers)
         self._worker.start()
         self.create_timer(s.diagnostic_period, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -345,6 +346,7 @@ class BlurImuNode(Node):
             ("backlog (frames)", str(self.worker.backlog)),
             ("inference threads", f"{len(self.worker.threads)} x {s.num_threads} onnxruntime thread(s)"),
             ("opencv threads", str(cv2.getNumThreads())),
+            ("executor", self.spun_by),
             ("exposure time (s)", f"{s.config.exposure_time}"),
             ("estimator", s.config.estimator),
             (
@@ -406,6 +408,33 @@ def _rcl_error_text(exc: Exception) -> str:
     )
 
 
+def create_executor(node: BlurImuNode) -> Executor:
+    """The executor the node's ``executor`` parameter names, holding the node (recorded in node.spun_by).
+
+    ``events``: rclpy's EventsExecutor, which dispatches each message from C++ where SingleThreadedExecutor
+    rebuilds its wait set in Python for every callback; at 120 Hz of 640x480 images in that is most of the
+    executor thread's time, and the GIL it holds is what the inference threads wait for. Where this rclpy
+    has none (a Jazzy older than its 7.1 releases), SingleThreadedExecutor with a warning.
+    """
+    if node.settings.executor == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+        except ImportError:
+            node.get_logger().warning(
+                "executor events: this rclpy has no rclpy.experimental.EventsExecutor; spinning with "
+                "SingleThreadedExecutor instead (update rclpy, or set executor: single_threaded)"
+            )
+        else:
+            executor = EventsExecutor(context=node.context)
+            node.spun_by = "events (rclpy.experimental.EventsExecutor)"
+            executor.add_node(node)
+            return executor
+    executor = SingleThreadedExecutor(context=node.context)
+    node.spun_by = "single_threaded (SingleThreadedExecutor)"
+    executor.add_node(node)
+    return executor
+
+
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``blur-imu-node`` and ``lib/blur_imu_ros/node``; returns the exit status.
 
@@ -437,8 +466,7 @@ def main(args: list[str] | None = None) -> int:
         return 1
     stop = threading.Event()
     handlers = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
+    executor = create_executor(node)
     try:
         while not stop.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=SPIN_PERIOD_S)
