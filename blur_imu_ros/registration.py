@@ -81,6 +81,20 @@ class TrackerConfig:
         0.037 (its translation sequence's parallax turned into rotation), the development photographic
         sequences' from 0.046 / 0.033 / 0.020 to 0.057 / 0.036 / 0.019. A floor of 0.02 instead of 0.005 kept
         none of the gain (the useful corners are that weak).
+    shift_start_px: where LK has no prediction (a stream's first frames) or the prediction moves the image
+        centre by more than this (px of the images given to register()), LK also starts from the shift that
+        phase correlation finds between the two full-size images (cv2.phaseCorrelate, Hanning window, 1.7 ms
+        at 320x224), and the start that keeps more tracks is kept (0: never). Under heavy blur a rotation
+        prediction from the last estimate, or none at all, can leave LK a period of the texture off, while
+        the whole-image shift lands near the right answer. 10 px against none, fused w ratio to zero
+        velocity on violent development sequences at 30 Hz (validation_sequences(6, 20, first_seed=900010,
+        preset="violent")): 30 ms 0.267 / 0.212 / 0.256 against 0.340 / 0.208 / 0.271, 20 ms 0.266 / 0.226 /
+        0.239 against 0.297 / 0.228 / 0.310, and the development split's first three violent 30 ms
+        sequences 0.292 / 0.458 / 0.423 against 0.309 / 0.483 / 0.457; the development split (12 x 20
+        frames) 0.102 / 0.085 / 0.044 either way, where it ran on 89 of the 228 registrations. 20 px: 30 ms
+        0.278 / 0.209 / 0.273 (34 of 228 on the development split), 30 px: 0.341 / 0.207 / 0.269. The shift
+        measured on the half-size images instead (0.29 ms) was worse on every violent set: 30 ms 0.370 /
+        0.321 / 0.212, 20 ms 0.352 / 0.226 / 0.205.
     max_fb_error: forward-backward round-trip error above which a track is dropped (px).
     min_tracks: fewer good tracks than this make the registration a failure.
     half_resolution: register() tracks in half-size images (window and distances in their pixels).
@@ -94,6 +108,7 @@ class TrackerConfig:
     lk_levels: int = 4
     lk_iterations: int = 30
     predicted_lk_levels: int = 2
+    shift_start_px: float = 10.0
     max_fb_error: float = 1.0
     min_tracks: int = 12
     half_resolution: bool = True
@@ -112,6 +127,7 @@ class TrackerConfig:
                 self.lk_window >= 5 and min(self.lk_levels, self.predicted_lk_levels) >= 0,
                 "lk_window must be >= 5 px, lk_levels and predicted_lk_levels >= 0",
             ),
+            (self.shift_start_px >= 0, "shift_start_px must be >= 0 px (0: no phase-correlation start)"),
             (self.max_fb_error > 0, "max_fb_error must be > 0 px"),
             (self.min_tracks >= 3, "min_tracks must be >= 3"),
             (
@@ -220,12 +236,38 @@ def track_corners(
     return corners.reshape(-1, 2)[good], pb[good]
 
 
+def phase_shift(gray_a: np.ndarray, gray_b: np.ndarray) -> tuple[float, float]:
+    """The translation (dx, dy) px that moves gray image a onto b, by phase correlation (Hanning-windowed)."""
+    window = cv2.createHanningWindow(gray_a.shape[::-1], cv2.CV_32F)
+    (dx, dy), _ = cv2.phaseCorrelate(gray_a.astype(np.float32), gray_b.astype(np.float32), window)
+    return float(dx), float(dy)
+
+
+def _centre_displacement(homography: np.ndarray, shape: tuple[int, ...]) -> float:
+    """How far (px) a homography moves the centre of an image of this shape."""
+    centre = np.array([[[(shape[1] - 1) / 2.0, (shape[0] - 1) / 2.0]]])
+    return float(np.linalg.norm(cv2.perspectiveTransform(centre, homography.astype(np.float64)) - centre))
+
+
+def _tracked(
+    gray_a: np.ndarray, gray_b: np.ndarray, cfg: TrackerConfig, guess: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """track_corners, tried once more with the weaker corners when too few tracks survive."""
+    p_a, p_b = track_corners(gray_a, gray_b, cfg, guess)
+    if len(p_a) < cfg.min_tracks and cfg.retry_corner_quality:
+        p_a, p_b = track_corners(gray_a, gray_b, dataclasses.replace(cfg, corner_quality=cfg.retry_corner_quality),
+                                 guess)  # fmt: skip
+    return p_a, p_b
+
+
 def register(
     gray_a: np.ndarray, gray_b: np.ndarray, config: TrackerConfig | None = None, predicted: np.ndarray | None = None
 ) -> Registration:
     """Register frame a to frame b (uint8 gray, one size): their corresponding pixels, or a failure and why.
 
-    predicted: optional 3x3 homography a -> b that LK starts from (track_corners). No epipolar check drops
+    predicted: optional 3x3 homography a -> b that LK starts from (track_corners); with none, or one that
+    moves the image centre by more than TrackerConfig.shift_start_px, LK also starts from the two images'
+    phase-correlation shift and the start with more tracks is kept. No epipolar check drops
     tracks here: the fused solve's robust loss weighs down those that no rigid motion explains, and a
     MAGSAC++ fundamental-matrix check (0.9 ms of 2.2 per registration) measured no better than none
     (without vs with, fused: development split w ratio 0.149 / 0.124 / 0.057 either way; violent 20 ms 4.67 vs
@@ -233,18 +275,22 @@ def register(
     tried once more with weaker corners (TrackerConfig.retry_corner_quality).
     """
     cfg = config or TrackerConfig()
-    images, guess = (gray_a, gray_b), predicted
+    images, guess, scale = (gray_a, gray_b), predicted, 1.0
     if cfg.half_resolution:
         # corners tracked in half-size images (pyrDown: half-size pixel i is the Gaussian-weighted mean about
         # full-size pixel 2i), coordinates mapped back: 4x fewer pixels to warp
         to_half = np.diag([0.5, 0.5, 1.0])
         guess = None if predicted is None else to_half @ predicted @ np.linalg.inv(to_half)
-        images = (cv2.pyrDown(gray_a), cv2.pyrDown(gray_b))
-    p_a, p_b = track_corners(*images, cfg, guess)
-    if len(p_a) < cfg.min_tracks and cfg.retry_corner_quality:  # once more with the weaker corners
-        p_a, p_b = track_corners(*images, dataclasses.replace(cfg, corner_quality=cfg.retry_corner_quality), guess)
-    if cfg.half_resolution:
-        p_a, p_b = p_a * 2.0, p_b * 2.0
+        images, scale = (cv2.pyrDown(gray_a), cv2.pyrDown(gray_b)), 2.0
+    p_a, p_b = _tracked(*images, cfg, guess)
+    far = predicted is None or _centre_displacement(predicted, gray_a.shape) > cfg.shift_start_px
+    if cfg.shift_start_px and far:
+        dx, dy = phase_shift(gray_a, gray_b)  # at full size (TrackerConfig.shift_start_px)
+        shift = np.array([[1.0, 0.0, dx / scale], [0.0, 1.0, dy / scale], [0.0, 0.0, 1.0]])
+        shifted = _tracked(*images, cfg, shift)
+        if len(shifted[0]) > len(p_a):
+            p_a, p_b = shifted
+    p_a, p_b = p_a * scale, p_b * scale
     n = len(p_a)
     ok = n >= cfg.min_tracks
     reason = "" if ok else f"{n} good tracks < {cfg.min_tracks} (texture-poor or heavily blurred frames)"
@@ -253,4 +299,4 @@ def register(
 
 MEASURED_DEPTH_TRACKER = TrackerConfig(coverage_grid=(4, 3))  # the pipeline's tracker where depth is measured
 
-__all__ = ["MEASURED_DEPTH_TRACKER", "Registration", "TrackerConfig", "register", "track_corners"]
+__all__ = ["MEASURED_DEPTH_TRACKER", "Registration", "TrackerConfig", "phase_shift", "register", "track_corners"]

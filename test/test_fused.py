@@ -13,7 +13,7 @@ from scipy.linalg import expm
 from blur_imu_ros.fused import BlurSamples, Correspondences, FusedConfig, bilinear, se3_inverse_apply, solve_fused
 from blur_imu_ros.intrinsics import Intrinsics
 from blur_imu_ros.pipeline import MODE_BLUR, MODE_ONE_NEIGHBOUR, MODE_TWO_NEIGHBOURS, PipelineConfig, VisualImu
-from blur_imu_ros.registration import MEASURED_DEPTH_TRACKER, TrackerConfig, register
+from blur_imu_ros.registration import MEASURED_DEPTH_TRACKER, TrackerConfig, phase_shift, register
 from blur_imu_ros.solver import flow_from_motion
 from blur_imu_ros.synth.render import SynthConfig
 from blur_imu_ros.synth.sequence import render_sequence
@@ -286,6 +286,32 @@ def test_registration_retries_with_weaker_corners_when_one_strong_feature_hides_
     np.testing.assert_allclose(np.median(reg.points_b - reg.points_a, axis=0), [8.0, 3.0], atol=0.05)
     with pytest.raises(ValueError, match="retry_corner_quality"):
         TrackerConfig(retry_corner_quality=0.05).validate()
+
+
+def test_a_far_off_prediction_is_rescued_by_the_phase_correlation_start(monkeypatch):
+    """A prediction 48 px from the truth leaves LK a few wrong tracks; the whole-image shift that phase
+    correlation finds starts it where the scene really moved."""
+    import cv2
+
+    rng = np.random.default_rng(7)
+    texture = cv2.GaussianBlur((rng.random((240, 340)) * 255).astype(np.uint8), (0, 0), 1.5)
+    a, b = texture[8:232, 10:330], texture[5:229, 2:322]  # the scene moves by (+8, +3) px
+    np.testing.assert_allclose(phase_shift(a, b), [8.0, 3.0], atol=0.6)
+    wrong = np.array([[1.0, 0.0, -40.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])  # predicted: 40 px to the left
+    alone = register(a, b, TrackerConfig(shift_start_px=0.0), wrong)
+    assert alone.tracks < 50 and abs(np.median(alone.points_b - alone.points_a, axis=0)[0] - 8.0) > 10
+    reg = register(a, b, TrackerConfig(), wrong)
+    assert reg.ok and reg.tracks >= 100
+    np.testing.assert_allclose(np.median(reg.points_b - reg.points_a, axis=0), [8.0, 3.0], atol=0.05)
+    import blur_imu_ros.registration as registration
+
+    calls = []
+    monkeypatch.setattr(registration, "phase_shift", lambda *images: calls.append(1) or phase_shift(*images))
+    near = np.array([[1.0, 0.0, 6.0], [0.0, 1.0, 3.0], [0.0, 0.0, 1.0]])  # within shift_start_px: LK alone
+    assert register(a, b, TrackerConfig(), near).ok and not calls
+    assert register(a, b, TrackerConfig()).ok and len(calls) == 1  # no prediction: both starts tried
+    with pytest.raises(ValueError, match="shift_start_px"):
+        TrackerConfig(shift_start_px=-1.0).validate()
 
 
 def test_bilinear_samples_more_points_than_one_remap_row_holds():

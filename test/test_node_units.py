@@ -752,7 +752,9 @@ def test_the_executor_parameter_picks_the_executor_and_warns_where_rclpy_lacks_e
         monkeypatch.setitem(sys.modules, "rclpy.experimental", None)
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=DOMAIN)
-    node = BlurImuNode(model=KnownMotionModel(), context=context, parameter_overrides=[Parameter("executor", value=asked)])
+    node = BlurImuNode(
+        model=KnownMotionModel(), context=context, parameter_overrides=[Parameter("executor", value=asked)]
+    )
     executor = create_executor(node)
     try:
         assert node.spun_by.startswith(f"{kind} (")
