@@ -84,17 +84,22 @@ class TrackerConfig:
     shift_start_px: where LK has no prediction (a stream's first frames) or the prediction moves the image
         centre by more than this (px of the images given to register()), LK also starts from the shift that
         phase correlation finds between the two full-size images (cv2.phaseCorrelate, Hanning window, 1.7 ms
-        at 320x224), and the start that keeps more tracks is kept (0: never). Under heavy blur a rotation
-        prediction from the last estimate, or none at all, can leave LK a period of the texture off, while
-        the whole-image shift lands near the right answer. 10 px against none, fused w ratio to zero
-        velocity on violent development sequences at 30 Hz (validation_sequences(6, 20, first_seed=900010,
-        preset="violent")): 30 ms 0.267 / 0.212 / 0.256 against 0.340 / 0.208 / 0.271, 20 ms 0.266 / 0.226 /
-        0.239 against 0.297 / 0.228 / 0.310, and the development split's first three violent 30 ms
-        sequences 0.292 / 0.458 / 0.423 against 0.309 / 0.483 / 0.457; the development split (12 x 20
-        frames) 0.102 / 0.085 / 0.044 either way, where it ran on 89 of the 228 registrations. 20 px: 30 ms
-        0.278 / 0.209 / 0.273 (34 of 228 on the development split), 30 px: 0.341 / 0.207 / 0.269. The shift
-        measured on the half-size images instead (0.29 ms) was worse on every violent set: 30 ms 0.370 /
-        0.321 / 0.212, 20 ms 0.352 / 0.226 / 0.205.
+        at 320x224), and the start whose tracks one homography (RANSAC within max_fb_error px) explains more
+        of is kept (0: never). Under heavy blur a rotation prediction from the last estimate, or none at all,
+        can leave LK a period of the texture off, while the whole-image shift lands near the right answer.
+        Fused w ratio to zero velocity, 10 px against none, violent development sequences at 30 Hz
+        (validation_sequences(6, 20, first_seed=900010, preset="violent")): 30 ms 0.265 / 0.214 / 0.247
+        against 0.340 / 0.208 / 0.271, 20 ms 0.265 / 0.226 / 0.237 against 0.297 / 0.228 / 0.310; the split's
+        first three violent 30 ms sequences 0.256 / 0.420 / 0.398 against 0.309 / 0.483 / 0.457; with
+        photographic surfaces (seeds 900400-900405, the bank's development photos) 30 ms 0.337 / 0.402 / 0.485
+        against 0.443 / 0.413 / 0.433, 20 ms 0.374 / 0.419 / 0.456 against 0.292 / 0.382 / 0.428 (two of those
+        sequences turn at 10 rad/s, where both err by 4-8 rad/s; the frames over 1 rad/s within a quarter of
+        the truth: 0.72 against 0.71 and 0.71 against 0.71). The development split (12 x 20 frames, 89 of
+        its 228 registrations run it), photographic and dim 40 ms sequences: the same to 0.001. Keeping the
+        start with more tracks instead: 30 ms 0.267 / 0.212 / 0.256, but the split's first three 0.292 /
+        0.458 / 0.423 and photographic 20 ms 0.356 / 0.427 / 0.465. A 20 px threshold (34 of the 228): 30 ms
+        0.278 / 0.209 / 0.273. The shift measured on the half-size images (0.29 ms) was worse on every
+        violent set (30 ms 0.370 / 0.321 / 0.212).
     max_fb_error: forward-backward round-trip error above which a track is dropped (px).
     min_tracks: fewer good tracks than this make the registration a failure.
     half_resolution: register() tracks in half-size images (window and distances in their pixels).
@@ -249,6 +254,14 @@ def _centre_displacement(homography: np.ndarray, shape: tuple[int, ...]) -> floa
     return float(np.linalg.norm(cv2.perspectiveTransform(centre, homography.astype(np.float64)) - centre))
 
 
+def _consensus(p_a: np.ndarray, p_b: np.ndarray, threshold: float) -> int:
+    """How many of the tracks one homography explains within threshold px (RANSAC; 0 with under 4 tracks)."""
+    if len(p_a) < 4:
+        return 0
+    _, mask = cv2.findHomography(p_a, p_b, cv2.RANSAC, threshold)
+    return 0 if mask is None else int(mask.sum())
+
+
 def _tracked(
     gray_a: np.ndarray, gray_b: np.ndarray, cfg: TrackerConfig, guess: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -267,7 +280,7 @@ def register(
 
     predicted: optional 3x3 homography a -> b that LK starts from (track_corners); with none, or one that
     moves the image centre by more than TrackerConfig.shift_start_px, LK also starts from the two images'
-    phase-correlation shift and the start with more tracks is kept. No epipolar check drops
+    phase-correlation shift and the start whose tracks one homography explains more of is kept. No epipolar check drops
     tracks here: the fused solve's robust loss weighs down those that no rigid motion explains, and a
     MAGSAC++ fundamental-matrix check (0.9 ms of 2.2 per registration) measured no better than none
     (without vs with, fused: development split w ratio 0.149 / 0.124 / 0.057 either way; violent 20 ms 4.67 vs
@@ -288,7 +301,7 @@ def register(
         dx, dy = phase_shift(gray_a, gray_b)  # at full size (TrackerConfig.shift_start_px)
         shift = np.array([[1.0, 0.0, dx / scale], [0.0, 1.0, dy / scale], [0.0, 0.0, 1.0]])
         shifted = _tracked(*images, cfg, shift)
-        if len(shifted[0]) > len(p_a):
+        if _consensus(*shifted, cfg.max_fb_error) > _consensus(p_a, p_b, cfg.max_fb_error):
             p_a, p_b = shifted
     p_a, p_b = p_a * scale, p_b * scale
     n = len(p_a)
