@@ -314,6 +314,26 @@ def test_a_far_off_prediction_is_rescued_by_the_phase_correlation_start(monkeypa
         TrackerConfig(shift_start_px=-1.0).validate()
 
 
+def test_the_start_kept_is_the_one_whose_tracks_one_homography_explains():
+    """Between the two LK starts the registration keeps the tracks that agree on one image motion: 100 tracks
+    under a known homography and 60 scattered ones count 100, not 160."""
+    from blur_imu_ros.registration import _consensus
+
+    rng = np.random.default_rng(3)
+    points = rng.uniform([0, 0], [160, 112], (160, 2))
+    homography = np.array([[1.01, 0.01, 6.0], [-0.01, 1.0, 2.5], [1e-5, 0.0, 1.0]])
+    moved = cv2_transform(points, homography)
+    moved[100:] += rng.uniform(-20, 20, (60, 2))  # tracks that locked on something else
+    assert 98 <= _consensus(points, moved, 1.0) <= 105
+    assert _consensus(points[:3], moved[:3], 1.0) == 0  # too few to fit a homography
+
+
+def cv2_transform(points: np.ndarray, homography: np.ndarray) -> np.ndarray:
+    import cv2
+
+    return cv2.perspectiveTransform(points.reshape(-1, 1, 2), homography).reshape(-1, 2)
+
+
 def test_bilinear_samples_more_points_than_one_remap_row_holds():
     image = np.arange(224 * 320, dtype=np.float32).reshape(224, 320)  # value = 320 v + u
     v, u = np.mgrid[0:223, 0:319].reshape(2, -1) + np.array([[0.5], [0.25]])  # 71 137 points, all inside
