@@ -51,7 +51,14 @@ class TrackerConfig:
         to the blur 13 and 12 of 40 against 19 and 19, w RMSE 4.5 and 4.6 against 4.6 and 4.9 rad/s
         (tracking still breaks there); the same estimates wherever the first try holds (the development
         split, the benchmark's rendered sequences and recorded bags), which is also the only place the
-        second try costs anything.
+        second try costs anything. 0.002 against 0.005 (fused, with shift_start_px): violent development
+        sequences at 30 Hz (validation_sequences(6, 20, first_seed=900010, preset="violent")) 30 ms 0.169 /
+        0.179 / 0.208 against 0.265 / 0.214 / 0.247, 20 ms 0.141 / 0.156 / 0.207 against 0.265 / 0.226 /
+        0.237 (the 5 and 6 frames that fell back to the blur now registered), dim 40 ms photographic
+        sequences at 20 Hz (full well 300-1200 electrons, seeds 900300-900305) 0.208 / 0.270 / 0.106 against
+        0.221 / 0.345 / 0.296 (8 fallbacks to none); the development split, photographic 20 / 30 ms violent
+        and mixed sequences the same to 0.001. 0.003: 30 ms 0.257 / 0.204 / 0.228; 0.001 and 0.0005 within
+        0.01 of 0.002.
     lk_window / lk_levels / lk_iterations: calcOpticalFlowPyrLK window side, pyramid levels (a motion of
         up to about lk_window * 2**lk_levels / 2 px is found) and iterations per level. A 9 px window at
         half resolution (18 px of the network input) against 15 px: fused w ratio to zero velocity on the
@@ -117,7 +124,7 @@ class TrackerConfig:
     max_fb_error: float = 1.0
     min_tracks: int = 12
     half_resolution: bool = True
-    retry_corner_quality: float = 0.005
+    retry_corner_quality: float = 0.002
     coverage_grid: tuple[int, int] | None = None
     coverage_min: int = 4
     coverage_floor: float = 0.005
