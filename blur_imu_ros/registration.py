@@ -100,7 +100,7 @@ class TrackerConfig:
         first three violent 30 ms sequences 0.256 / 0.420 / 0.398 against 0.309 / 0.483 / 0.457; with
         photographic surfaces (seeds 900400-900405, the bank's development photos) 30 ms 0.337 / 0.402 / 0.485
         against 0.443 / 0.413 / 0.433, 20 ms 0.374 / 0.419 / 0.456 against 0.292 / 0.382 / 0.428 (two of those
-        sequences turn at 10 rad/s, where both err by 4-8 rad/s; the frames over 1 rad/s within a quarter of
+        sequences turn at 9-11 rad/s, where both err by 4-8 rad/s; the frames over 1 rad/s within a quarter of
         the truth: 0.72 against 0.71 and 0.71 against 0.71). The development split (12 x 20 frames, 89 of
         its 228 registrations run it), photographic and dim 40 ms sequences: the same to 0.001. Keeping the
         start with more tracks instead: 30 ms 0.267 / 0.212 / 0.256, but the split's first three 0.292 /
@@ -287,12 +287,12 @@ def register(
 
     predicted: optional 3x3 homography a -> b that LK starts from (track_corners); with none, or one that
     moves the image centre by more than TrackerConfig.shift_start_px, LK also starts from the two images'
-    phase-correlation shift and the start whose tracks one homography explains more of is kept. No epipolar check drops
-    tracks here: the fused solve's robust loss weighs down those that no rigid motion explains, and a
-    MAGSAC++ fundamental-matrix check (0.9 ms of 2.2 per registration) measured no better than none
-    (without vs with, fused: development split w ratio 0.149 / 0.124 / 0.057 either way; violent 20 ms 4.67 vs
-    4.67 rad/s, 30 ms 5.21 vs 5.14; the benchmark's violent 30 ms cells 0.336 vs 0.382). Too few tracks are
-    tried once more with weaker corners (TrackerConfig.retry_corner_quality).
+    phase-correlation shift and the start whose tracks one homography explains more of is kept. No
+    epipolar check drops tracks here: the fused solve's robust loss weighs down those that no rigid motion
+    explains, and a MAGSAC++ fundamental-matrix check (0.9 ms of 2.2 per registration) measured no better
+    than none (without vs with, fused: development split w ratio 0.149 / 0.124 / 0.057 either way; violent
+    20 ms 4.67 vs 4.67 rad/s, 30 ms 5.21 vs 5.14; the benchmark's violent 30 ms cells 0.336 vs 0.382). Too
+    few tracks are tried once more with weaker corners (TrackerConfig.retry_corner_quality).
     """
     cfg = config or TrackerConfig()
     images, guess, scale = (gray_a, gray_b), predicted, 1.0

@@ -322,13 +322,14 @@ def test_the_start_kept_is_the_one_whose_tracks_one_homography_explains():
     rng = np.random.default_rng(3)
     points = rng.uniform([0, 0], [160, 112], (160, 2))
     homography = np.array([[1.01, 0.01, 6.0], [-0.01, 1.0, 2.5], [1e-5, 0.0, 1.0]])
-    moved = cv2_transform(points, homography)
+    moved = _perspective(points, homography)
     moved[100:] += rng.uniform(-20, 20, (60, 2))  # tracks that locked on something else
     assert 98 <= _consensus(points, moved, 1.0) <= 105
     assert _consensus(points[:3], moved[:3], 1.0) == 0  # too few to fit a homography
 
 
-def cv2_transform(points: np.ndarray, homography: np.ndarray) -> np.ndarray:
+def _perspective(points: np.ndarray, homography: np.ndarray) -> np.ndarray:
+    """(N,2) points through a 3x3 homography."""
     import cv2
 
     return cv2.perspectiveTransform(points.reshape(-1, 1, 2), homography).reshape(-1, 2)
