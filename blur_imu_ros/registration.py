@@ -97,7 +97,8 @@ class TrackerConfig:
         Fused w ratio to zero velocity, 10 px against none, violent development sequences at 30 Hz
         (validation_sequences(6, 20, first_seed=900010, preset="violent")): 30 ms 0.265 / 0.214 / 0.247
         against 0.340 / 0.208 / 0.271, 20 ms 0.265 / 0.226 / 0.237 against 0.297 / 0.228 / 0.310; the split's
-        first three violent 30 ms sequences 0.256 / 0.420 / 0.398 against 0.309 / 0.483 / 0.457; with
+        first three violent 30 ms sequences 0.256 / 0.420 / 0.398 against 0.309 / 0.483 / 0.457 (blur-imu-validate,
+        two inference threads: 0.236 / 0.323 / 0.402 against 0.309 / 0.482 / 0.458); with
         photographic surfaces (seeds 900400-900405, the bank's development photos) 30 ms 0.337 / 0.402 / 0.485
         against 0.443 / 0.413 / 0.433, 20 ms 0.374 / 0.419 / 0.456 against 0.292 / 0.382 / 0.428 (two of those
         sequences turn at 9-11 rad/s, where both err by 4-8 rad/s; the frames over 1 rad/s within a quarter of
@@ -303,8 +304,7 @@ def register(
         guess = None if predicted is None else to_half @ predicted @ np.linalg.inv(to_half)
         images, scale = (cv2.pyrDown(gray_a), cv2.pyrDown(gray_b)), 2.0
     p_a, p_b = _tracked(*images, cfg, guess)
-    far = predicted is None or _centre_displacement(predicted, gray_a.shape) > cfg.shift_start_px
-    if cfg.shift_start_px and far:
+    if cfg.shift_start_px and (predicted is None or _centre_displacement(predicted, gray_a.shape) > cfg.shift_start_px):
         dx, dy = phase_shift(gray_a, gray_b)  # at full size (TrackerConfig.shift_start_px)
         shift = np.array([[1.0, 0.0, dx / scale], [0.0, 1.0, dy / scale], [0.0, 0.0, 1.0]])
         shifted = _tracked(*images, cfg, shift)
