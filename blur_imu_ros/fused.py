@@ -30,7 +30,7 @@ The covariance is the inverse of the final weighted normal matrix.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -106,6 +106,25 @@ class FusedConfig:
         0.114 / 0.090 / 0.046 and 0.92 / 0.59 / 0.34 (share 0.15; 0.125 / 0.086 / 0.048 and 0.88 / 0.63 / 0.34
         at 0.3), development photographic sequences 0.078 / 0.069 / 0.032 and 0.49 / 0.48 / 0.41 against
         0.075 / 0.067 / 0.022 and 0.42 / 0.39 / 0.34, the violent ones unchanged.
+    outlier_sigmas: after the first solve of the tracks alone, the tracks it leaves more than this many of their
+        sigmas off are dropped and that solve is repeated without them (0: never); the covariance keeps the
+        spread of all of them, scaled by (sigma of all / sigma of those kept)^2. The Cauchy loss weighs single
+        wrong tracks down, but not a consistent group of them: LK locked one period off on a periodic texture
+        moves a share of one side's tracks by the same wrong vector, and the fit settles between the two
+        motions with a sigma that makes both look plausible (a violent photographic frame: 20 of 90 tracks over 3
+        px off, w [0.53, 2.54, 4.52] for [1.07, 3.35, 6.30] rad/s; [0.92, 3.07, 5.85] with 64 tracks kept). Measured
+        with the shipped network (fused, w ratio to zero velocity, run_pipeline with one onnxruntime thread; the
+        sets of docs/node.md), 4 against none: development split 0.093 / 0.077 / 0.037 against 0.103 / 0.085 /
+        0.044 and v 0.85 / 0.52 / 0.34 against 0.91 / 0.56 / 0.33; violent 30 ms 0.156 / 0.185 / 0.162 against
+        0.138 / 0.179 / 0.155, 20 ms 0.094 / 0.138 / 0.159 against 0.096 / 0.139 / 0.160, twelve more of each
+        0.323 / 0.437 / 0.396 against 0.322 / 0.433 / 0.403 and 0.348 / 0.460 / 0.374 against 0.347 / 0.458 /
+        0.379; photographic violent 20 ms 0.386 / 0.425 / 0.502 against 0.367 / 0.434 / 0.510, 30 ms 0.438 /
+        0.409 / 0.466 against 0.353 / 0.388 / 0.446 (one sequence turning at 10 rad/s: 4.83 against 4.01 rad/s
+        RMS), twelve more at 30 ms 0.171 / 0.344 / 0.272 against 0.175 / 0.317 / 0.270; dim 40 ms 0.198 / 0.245 /
+        0.096 against 0.213 / 0.273 / 0.103. 5: the development split 0.096 / 0.084 / 0.040; 3 (dropped after
+        the final solve): 0.103 / 0.096 / 0.052. Without the covariance's factor the error over the reported
+        stddev on the violent 30 ms set went from 0.69 / 0.94 / 1.00 to 1.28 / 2.21 / 1.15 (with it 0.81 / 1.33
+        / 1.00; the development split 0.54 / 0.70 / 0.43 against 0.91 / 1.00 / 0.58).
     free_depth_iterations: Gauss-Newton steps of that solve, which starts from the solution with the depths
         held. It does not converge within them: with the depths free the twist creeps along the
         rotation-translation ambiguity by 0.01-0.03 m/s or rad/s per step after 8 steps, so the number of
@@ -143,6 +162,7 @@ class FusedConfig:
     translation_penalty: float = 2.5
     min_test_sigma: float = 0.05
     free_depth_share: float = 0.15
+    outlier_sigmas: float = 4.0
     free_depth_iterations: int = 3
     network_depth_sigma: float = 1.0
     covariance_scale: float = 17.8
@@ -551,6 +571,15 @@ def _translation_statistic(xi: np.ndarray, normal: np.ndarray, prior: np.ndarray
     return float(xi[tested] @ block @ xi[tested])
 
 
+def _within(term: _InterFrame, xi: np.ndarray, delta: np.ndarray, distance: float) -> np.ndarray:
+    """Which tracks (N,) bool the twist xi with log-depths delta predicts within distance px (behind the camera:
+    not)."""
+    lengths = np.sqrt(np.square(term.residual(xi, delta)).sum(axis=0))
+    with np.errstate(invalid="ignore"):
+        within: np.ndarray = lengths <= distance
+    return within
+
+
 def _translation_share(term: _InterFrame, xi: np.ndarray) -> float:
     """Median over the tracks of |translation's displacement| / |rotation's| under twist xi (first order)."""
     x, y = term.points[0] / term.points[2], term.points[1] / term.points[2]
@@ -573,51 +602,32 @@ def _covariance(normal: np.ndarray, prior: np.ndarray, spread: np.ndarray) -> np
     return covariance
 
 
-def solve_fused(
-    correspondences: list[Correspondences],
-    intrinsics: Intrinsics,
-    blur: BlurSamples | None = None,
-    config: FusedConfig | None = None,
-    rate: np.ndarray | None = None,
-) -> FusedFit:
-    """The camera's twist from inter-frame correspondences (one set per neighbour) and, optionally, its blur.
+@dataclass
+class _Tracks:
+    """The stages of the tracks alone: twist and rate xi (12,), log-depth offsets delta (N,), the prior precisions
+    (12,) and centre the later stages keep (the rotation-only model's where translation was not observed), the
+    tracks' sigma (px), whether translation was observed, the normal matrix the covariance comes from with its
+    prior, and the Gauss-Newton steps taken."""
 
-    intrinsics: of the image the correspondences' pixels are in. rate: the twist's rate (6,) [a (m/s^2),
-    alpha (rad/s^2)] to hold where the correspondences lie on one side of the frame and cannot measure it
-    (the adjacent frame's, measured with both neighbours; None: 0), so that the velocity at the frame is
-    the interval's average carried over half the interval by the rate (twist_model "linear").
+    xi: np.ndarray
+    delta: np.ndarray
+    prior: np.ndarray
+    centre: np.ndarray
+    sigma: float
+    translation: bool
+    final: tuple[np.ndarray, np.ndarray]
+    steps: int
 
-    Stages: the correspondences alone (their sigma re-estimated at every step); the same with the
-    translation held at 0, kept unless translation lowers the robust cost by more than translation_penalty
-    times its BIC penalty (a rotating camera's tracks otherwise trade t_x and w_y noise); then, with a blur,
-    both families from that solution with each family's sigma measured there and held, so that a family
-    cannot shed its weight by drifting away from its own data. Raises ValueError when fewer than MIN_TRACKS
-    usable correspondences remain or the equations do not determine the twist.
-    """
-    cfg = config or FusedConfig()
-    cfg.validate()
-    usable = [c.usable() for c in correspondences]
-    n_tracks = sum(len(c.dt) for c in usable)
-    if n_tracks < MIN_TRACKS:
-        raise ValueError(f"only {n_tracks} inter-frame correspondences with a valid depth (need >= {MIN_TRACKS})")
-    fields = ("points", "targets", "depth", "dt")
-    points, targets, depth, dt = (np.concatenate([getattr(c, f) for c in usable]) for f in fields)
-    merged = Correspondences(points, targets, depth, dt)
-    depth_sigma = np.concatenate([np.full(len(c.dt), c.depth_sigma) for c in usable])
-    term = _InterFrame(merged, intrinsics, depth_sigma)
-    velocity = [1.0 / sd**2 if sd else 0.0 for sd in (cfg.linear_prior, cfg.angular_prior)]
-    rates = [1.0 / sd**2 if sd else _PINNED for sd in (cfg.linear_acceleration_prior, cfg.angular_acceleration_prior)]
-    spread = np.repeat(velocity + rates, 3)  # the covariance's prior: the rate free within its prior
-    # the rate is solved for only where neighbours on both sides of the frame measure it
-    both_sides = bool((term.dt < 0).any() and (term.dt > 0).any())
-    rate_measured = cfg.twist_model == "linear" and both_sides
-    prior = spread if rate_measured else np.repeat([*velocity, _PINNED, _PINNED], 3)
-    centre = np.zeros(12)  # the prior's centre: 0, or the rate held
-    if rate is not None and cfg.twist_model == "linear" and not both_sides:
-        centre[6:] = rate
-    start = np.concatenate([np.zeros(3), _kabsch_rotation(term), centre[6:]])
+
+def _solve_tracks(
+    term: _InterFrame, free_depth: bool, start: np.ndarray, prior: np.ndarray, centre: np.ndarray, cfg: FusedConfig
+) -> _Tracks:
+    """The correspondences alone from start (their sigma re-estimated at every step); the same with the translation
+    held at 0, kept unless translation lowers the robust cost by more than translation_penalty times its BIC
+    penalty; where translation stays and moves the tracks enough (free_depth_share), the solve with every point's
+    log-depth free within its prior (free_depth: the term has such priors)."""
+    n_tracks = len(term.dt)
     at_prior = np.zeros(n_tracks)  # the log-depth offsets: the given depths
-    free_depth, term.free_depth = term.free_depth, False
     tracks_alone: list[tuple[_InterFrame | _Blur, float, float]] = [(term, cfg.min_track_sigma, 1.0)]
     xi, delta, normal, (track_sigma,), steps = _gauss_newton(tracks_alone, start, at_prior, (prior, centre), cfg,
                                                              cfg.min_track_sigma, cfg.max_iterations)  # fmt: skip
@@ -646,6 +656,68 @@ def solve_fused(
         )
         steps += more
         final = (normal, prior)
+    return _Tracks(xi, delta, prior, centre, track_sigma, translation, final, steps)
+
+
+def solve_fused(
+    correspondences: list[Correspondences],
+    intrinsics: Intrinsics,
+    blur: BlurSamples | None = None,
+    config: FusedConfig | None = None,
+    rate: np.ndarray | None = None,
+) -> FusedFit:
+    """The camera's twist from inter-frame correspondences (one set per neighbour) and, optionally, its blur.
+
+    intrinsics: of the image the correspondences' pixels are in. rate: the twist's rate (6,) [a (m/s^2),
+    alpha (rad/s^2)] to hold where the correspondences lie on one side of the frame and cannot measure it
+    (the adjacent frame's, measured with both neighbours; None: 0), so that the velocity at the frame is
+    the interval's average carried over half the interval by the rate (twist_model "linear").
+
+    Stages: the correspondences alone (their sigma re-estimated at every step), solved again without those it
+    leaves more than outlier_sigmas of their sigmas off; the same with the
+    translation held at 0, kept unless translation lowers the robust cost by more than translation_penalty
+    times its BIC penalty (a rotating camera's tracks otherwise trade t_x and w_y noise); then, with a blur,
+    both families from that solution with each family's sigma measured there and held, so that a family
+    cannot shed its weight by drifting away from its own data. Raises ValueError when fewer than MIN_TRACKS
+    usable correspondences remain or the equations do not determine the twist.
+    """
+    cfg = config or FusedConfig()
+    cfg.validate()
+    usable = [c.usable() for c in correspondences]
+    n_tracks = sum(len(c.dt) for c in usable)
+    if n_tracks < MIN_TRACKS:
+        raise ValueError(f"only {n_tracks} inter-frame correspondences with a valid depth (need >= {MIN_TRACKS})")
+    fields = ("points", "targets", "depth", "dt")
+    points, targets, depth, dt = (np.concatenate([getattr(c, f) for c in usable]) for f in fields)
+    merged = Correspondences(points, targets, depth, dt)
+    depth_sigma = np.concatenate([np.full(len(c.dt), c.depth_sigma) for c in usable])
+    term = _InterFrame(merged, intrinsics, depth_sigma)
+    velocity = [1.0 / sd**2 if sd else 0.0 for sd in (cfg.linear_prior, cfg.angular_prior)]
+    rates = [1.0 / sd**2 if sd else _PINNED for sd in (cfg.linear_acceleration_prior, cfg.angular_acceleration_prior)]
+    spread = np.repeat(velocity + rates, 3)  # the covariance's prior: the rate free within its prior
+    # the rate is solved for only where neighbours on both sides of the frame measure it
+    both_sides = bool((term.dt < 0).any() and (term.dt > 0).any())
+    rate_measured = cfg.twist_model == "linear" and both_sides
+    prior = spread if rate_measured else np.repeat([*velocity, _PINNED, _PINNED], 3)
+    centre = np.zeros(12)  # the prior's centre: 0, or the rate held
+    if rate is not None and cfg.twist_model == "linear" and not both_sides:
+        centre[6:] = rate
+    free_depth, term.free_depth = term.free_depth, False
+    start = np.concatenate([np.zeros(3), _kabsch_rotation(term), centre[6:]])
+    tracks = _solve_tracks(term, free_depth, start, prior, centre, cfg)
+    inflation = 1.0  # the covariance's factor: (sigma of all the tracks / sigma of those kept)^2
+    keep = _within(term, tracks.xi, tracks.delta, cfg.outlier_sigmas * tracks.sigma) if cfg.outlier_sigmas else None
+    if keep is not None and MIN_TRACKS <= keep.sum() < n_tracks:  # the stages again without the tracks left off
+        n_tracks = int(keep.sum())
+        term = _InterFrame(Correspondences(points[keep], targets[keep], depth[keep], dt[keep]), intrinsics,
+                           depth_sigma[keep])  # fmt: skip
+        term.free_depth = False
+        kept = _solve_tracks(term, free_depth, tracks.xi, prior, centre, cfg)
+        inflation = max(1.0, (tracks.sigma / kept.sigma) ** 2)
+        tracks = replace(kept, steps=tracks.steps + kept.steps)
+    xi, delta, prior, centre, track_sigma, translation = (tracks.xi, tracks.delta, tracks.prior, tracks.centre,
+                                                          tracks.sigma, tracks.translation)  # fmt: skip
+    final, steps = tracks.final, tracks.steps
     blur_sigma = math.nan
     weights = (("along", cfg.blur_length_weight), ("across", cfg.blur_orientation_weight))
     if blur is not None and not (blur.flow.shape[1] >= MIN_TRACKS and any(w for _, w in weights)):
@@ -664,7 +736,7 @@ def solve_fused(
         steps += more
         if translation:
             final = (normal, prior)
-    covariance = _covariance(*final, spread) * cfg.covariance_scale
+    covariance = _covariance(*final, spread) * cfg.covariance_scale * inflation
     return FusedFit(
         linear=xi[0:3].copy(),
         angular=xi[3:6].copy(),

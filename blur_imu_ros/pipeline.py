@@ -243,11 +243,13 @@ class PipelineStats:
 
 @dataclass
 class _Resolver:
-    """Sign history across a stream: the last estimate's velocity (6,) [v (m/s), w (rad/s)], optical frame, and
-    the last estimate the registrations measured (its velocity and (6,6) covariance), and the twist's rate (6,)
-    [a (m/s^2), alpha (rad/s^2)] that the last solve with both neighbours measured, with its frame's index."""
+    """Sign history across a stream: the last estimate's velocity (6,) [v (m/s), w (rad/s)], optical frame, with
+    its frame's index and mid-exposure stamp (s), the last estimate the registrations measured (its velocity and
+    (6,6) covariance), and the twist's rate (6,) [a (m/s^2), alpha (rad/s^2)] that the last solve with both
+    neighbours measured, with its frame's index."""
 
     last_velocity: np.ndarray | None = None
+    last_frame: tuple[int, float] | None = None
     last_registered: tuple[np.ndarray, np.ndarray] | None = None
     last_rate: tuple[int, np.ndarray] | None = None
 
@@ -465,12 +467,23 @@ class VisualImu:
 
     def _predicted_homography(self, before: Frame, after: Frame) -> np.ndarray | None:
         """Where ``after`` should see ``before``'s pixels if the camera kept turning as last estimated:
-        K R^T K^-1 with R = exp(w dt) (pixels of the network input), or None without an estimate yet."""
-        if self._resolver.last_velocity is None:
+        K R^T K^-1 with R = exp(w dt) (pixels of the network input), or None without an estimate yet.
+
+        w is the last estimate's angular velocity, carried to the middle of the interval [before, after] with the
+        angular acceleration that the same frame's solve measured (with both neighbours; otherwise w as it
+        is): the interval starts one frame interval after that frame, and a camera shaken at 1-2 Hz changes its
+        rate by several rad/s in that time. On violent development sequences (30 ms, 30 Hz, 36 px median blur)
+        the prediction's median error over the registrations went from 13.7 to 2.9 px (see docs/node.md).
+        """
+        resolver = self._resolver
+        if resolver.last_velocity is None:
             return None
-        k = before.intrinsics
-        kmat = k.matrix()
-        rot = cv2.Rodrigues(self._resolver.last_velocity[3:] * (after.mid_stamp - before.mid_stamp))[0]
+        angular = resolver.last_velocity[3:]
+        rate, last = resolver.last_rate, resolver.last_frame
+        if rate is not None and last is not None and rate[0] == last[0]:
+            angular = angular + rate[1][3:] * (0.5 * (before.mid_stamp + after.mid_stamp) - last[1])
+        kmat = before.intrinsics.matrix()
+        rot = cv2.Rodrigues(angular * (after.mid_stamp - before.mid_stamp))[0]
         homography: np.ndarray = kmat @ rot.T @ np.linalg.inv(kmat)
         return homography
 
@@ -535,6 +548,7 @@ class VisualImu:
             return []
         velocity = np.concatenate([estimate.linear_velocity, estimate.angular_velocity])
         self._resolver.last_velocity = velocity
+        self._resolver.last_frame = (estimate.frame_index, estimate.stamp)
         if estimate.mode != MODE_BLUR:
             self._resolver.last_registered = (velocity, estimate.covariance)
         self.stats.estimates_out += 1

@@ -149,6 +149,26 @@ def test_tracks_that_no_rigid_motion_explains_are_weighed_down_by_the_robust_los
     assert fit.track_sigma < 0.45  # the 0.3 px of the good tracks, not the outliers' spread (1.2 px)
 
 
+def test_a_consistent_group_of_wrong_tracks_is_dropped_and_its_spread_stays_in_the_covariance():
+    # LK locked one period of a lattice off: 45 % of the previous frame's tracks moved by the same 8 px, in
+    # tracks of 1 px noise; the Cauchy loss alone settles between the two motions
+    w = np.array([1.0, 3.3, 6.3])
+    previous = correspondences(0, w, -0.033, seed=11, noise=1.0)
+    following = correspondences(0, w, 0.033, seed=12, noise=1.0)
+    aliased = np.random.default_rng(13).random(len(previous.dt)) < 0.45
+    targets = previous.targets.copy()
+    targets[aliased] += [8.0, 0.0]
+    terms = [Correspondences(previous.points, targets, previous.depth, previous.dt), following]
+    kept = solve_fused(terms, K)
+    pulled = solve_fused(terms, K, config=FusedConfig(outlier_sigmas=0.0))
+    assert np.linalg.norm(pulled.angular - w) > 0.06 and pulled.tracks == 300  # 0.087 rad/s
+    assert (
+        np.linalg.norm(kept.angular - w) < 0.03 and 300 - kept.tracks >= 0.7 * aliased.sum()
+    )  # 0.022 rad/s, 43 of 60 dropped
+    clean = solve_fused([previous, following], K)
+    assert np.all(np.diag(kept.covariance) > np.diag(clean.covariance))  # dropping them gains no confidence
+
+
 def _with_wrong_depth(c: Correspondences, seed: int, depth_sigma: float) -> Correspondences:
     """The same tracks with their depths off by a factor exp(N(0, 0.5)) each, as a network's can be."""
     factor = np.exp(np.random.default_rng(seed).normal(0.0, 0.5, len(c.dt)))
@@ -479,6 +499,36 @@ def test_covariance_grows_as_neighbours_drop_out(sequence):
     for k in range(1, 7):
         # one interval shows the average over it, not the velocity at the frame: the rate prior's spread
         assert 10 * two[k] < one[k]
+
+
+def test_the_lk_prediction_carries_the_last_angular_velocity_with_the_acceleration_its_solve_measured(sequence):
+    """Registering frames 1 and 2 after frame 0's estimate: LK starts where w + alpha * lead turns the camera
+    over their interval, lead (s) from frame 0's mid-exposure to the interval's middle; an acceleration measured
+    on another frame is not carried."""
+    cfg = PipelineConfig(exposure_time=sequence.exposure_time)
+    vimu = VisualImu(config=cfg, model=OracleModel(sequence.height, sequence.width))
+    frames = [vimu.prepare(f.sample.image, f.stamp_ns * 1e-9, sequence.intrinsics) for f in sequence.frames[:3]]
+    w, alpha = np.array([0.5, -2.0, 1.0]), np.array([30.0, 10.0, -20.0])  # rad/s, rad/s^2
+    vimu._resolver.last_velocity = np.concatenate([[0.1, 0.0, 0.0], w])
+    vimu._resolver.last_frame = (0, frames[0].mid_stamp)
+    before, after = frames[1], frames[2]
+    dt = after.mid_stamp - before.mid_stamp
+    lead = 0.5 * (before.mid_stamp + after.mid_stamp) - frames[0].mid_stamp
+    assert lead == pytest.approx(1.5 / 30.0, rel=1e-3)
+    kmat = before.intrinsics.matrix()
+
+    def turned_by(rotation_vector: np.ndarray) -> np.ndarray:
+        rot = expm(np.cross(np.eye(3), rotation_vector))
+        return kmat @ rot.T @ np.linalg.inv(kmat)
+
+    for rate_frame, angular in ((0, w + alpha * lead), (5, w)):
+        vimu._resolver.last_rate = (rate_frame, np.concatenate([np.zeros(3), alpha]))
+        predicted = vimu._predicted_homography(before, after)
+        np.testing.assert_allclose(predicted, turned_by(angular * dt), rtol=1e-6, atol=1e-9)
+    # frame 0's acceleration moves the prediction of the image centre by 10.2 px
+    centre = np.array([kmat[0, 2], kmat[1, 2], 1.0])
+    moved = [h @ centre for h in (turned_by((w + alpha * lead) * dt), turned_by(w * dt))]
+    assert np.linalg.norm(moved[0][:2] / moved[0][2] - moved[1][:2] / moved[1][2]) > 10.0
 
 
 def test_a_frame_skipped_by_the_drop_policy_still_serves_as_a_neighbour(sequence):
