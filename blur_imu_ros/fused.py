@@ -106,25 +106,34 @@ class FusedConfig:
         0.114 / 0.090 / 0.046 and 0.92 / 0.59 / 0.34 (share 0.15; 0.125 / 0.086 / 0.048 and 0.88 / 0.63 / 0.34
         at 0.3), development photographic sequences 0.078 / 0.069 / 0.032 and 0.49 / 0.48 / 0.41 against
         0.075 / 0.067 / 0.022 and 0.42 / 0.39 / 0.34, the violent ones unchanged.
-    outlier_sigmas: after the first solve of the tracks alone, the tracks it leaves more than this many of their
-        sigmas off are dropped and that solve is repeated without them (0: never); the covariance keeps the
-        spread of all of them, scaled by (sigma of all / sigma of those kept)^2. The Cauchy loss weighs single
-        wrong tracks down, but not a consistent group of them: LK locked one period off on a periodic texture
-        moves a share of one side's tracks by the same wrong vector, and the fit settles between the two
-        motions with a sigma that makes both look plausible (a violent photographic frame: 20 of 90 tracks over 3
-        px off, w [0.53, 2.54, 4.52] for [1.07, 3.35, 6.30] rad/s; [0.92, 3.07, 5.85] with 64 tracks kept). Measured
-        with the shipped network (fused, w ratio to zero velocity, run_pipeline with one onnxruntime thread; the
-        sets of docs/node.md), 4 against none: development split 0.093 / 0.077 / 0.037 against 0.103 / 0.085 /
-        0.044 and v 0.85 / 0.52 / 0.34 against 0.91 / 0.56 / 0.33; violent 30 ms 0.156 / 0.185 / 0.162 against
-        0.138 / 0.179 / 0.155, 20 ms 0.094 / 0.138 / 0.159 against 0.096 / 0.139 / 0.160, twelve more of each
-        0.323 / 0.437 / 0.396 against 0.322 / 0.433 / 0.403 and 0.348 / 0.460 / 0.374 against 0.347 / 0.458 /
-        0.379; photographic violent 20 ms 0.386 / 0.425 / 0.502 against 0.367 / 0.434 / 0.510, 30 ms 0.438 /
-        0.409 / 0.466 against 0.353 / 0.388 / 0.446 (one sequence turning at 10 rad/s: 4.83 against 4.01 rad/s
-        RMS), twelve more at 30 ms 0.171 / 0.344 / 0.272 against 0.175 / 0.317 / 0.270; dim 40 ms 0.198 / 0.245 /
-        0.096 against 0.213 / 0.273 / 0.103. 5: the development split 0.096 / 0.084 / 0.040; 3 (dropped after
-        the final solve): 0.103 / 0.096 / 0.052. Without the covariance's factor the error over the reported
-        stddev on the violent 30 ms set went from 0.69 / 0.94 / 1.00 to 1.28 / 2.21 / 1.15 (with it 0.81 / 1.33
-        / 1.00; the development split 0.54 / 0.70 / 0.43 against 0.91 / 1.00 / 0.58).
+    outlier_sigmas: after the tracks' stages (the solve, the translation test, the free depths), the tracks that
+        their solution leaves more than this many of their sigmas off are dropped and the stages run again from
+        it (0: never); the covariance keeps the spread of all of them, scaled by (sigma of all / sigma of those
+        kept)^2. The Cauchy loss weighs single wrong tracks down, but not a consistent group of them: LK locked
+        one period off on a periodic texture moves a share of one side's tracks by the same wrong vector, and
+        the fit settles between the two motions with a sigma that makes both look plausible (a violent
+        photographic frame: 20 of 90 tracks over 3 px off, w [0.53, 2.54, 4.52] for [1.07, 3.35, 6.30] rad/s).
+        Measured with the shipped network (fused, w ratio to zero velocity, run_pipeline with one onnxruntime
+        thread; the sets of docs/node.md), 4 (with outlier_share 0.1) against none: development split 0.088 /
+        0.078 / 0.039 against 0.103 / 0.085 / 0.044 and v 0.85 / 0.50 / 0.32 against 0.91 / 0.56 / 0.33;
+        violent 30 ms 0.157 / 0.190 / 0.164 against 0.138 / 0.179 / 0.155, 20 ms 0.094 / 0.137 / 0.152 against
+        0.096 / 0.139 / 0.160, twelve more of each 0.323 / 0.435 / 0.396 against 0.322 / 0.433 / 0.403 and
+        0.348 / 0.459 / 0.380 against 0.347 / 0.458 / 0.379; photographic violent 30 ms 0.353 / 0.390 / 0.446
+        against 0.353 / 0.388 / 0.446, 20 ms 0.384 / 0.418 / 0.502 against 0.367 / 0.434 / 0.510, twelve more
+        at 30 ms 0.172 / 0.343 / 0.276 against 0.175 / 0.317 / 0.270; dim 40 ms 0.214 / 0.272 / 0.102 against
+        0.213 / 0.273 / 0.103. The violent and photographic sets' RMSE follows their few sequences that turn
+        at 8-11 rad/s; their frames over 1 rad/s within a quarter of the truth went up on every one (0.917
+        against 0.900 at 30 ms, 0.877 against 0.872 on the twelve photographic, dim 0.818 against 0.805). Error
+        over reported stddev: the development split 0.71 / 0.85 / 0.51 against 0.91 / 1.00 / 0.58, violent 30
+        ms 0.66 / 1.03 / 0.95 against 0.69 / 0.94 / 1.00.
+        Dropped in the first solve instead (the depths held): the development split 0.093 / 0.077 / 0.037, but
+        translation with depths off by exp(N(0, 0.5)) lost 9 % of its size (test_fused); 5: 0.096 / 0.084 / 0.040
+        (dropped in the first solve).
+    outlier_share: the stages run again only where at least this share of the tracks is dropped (in 20 % of the
+        development split's solves, 25 % of the violent 30 ms set's; with any share, 93-98 %, at 1.9 x the
+        solve's cost): 0.1 against 0, development split 0.088 / 0.078 / 0.039 against 0.087 / 0.079 / 0.039,
+        violent 30 ms 0.157 / 0.190 / 0.164 against 0.156 / 0.185 / 0.163, 20 ms 0.094 / 0.137 / 0.152 against
+        0.094 / 0.135 / 0.159; 0.2 kept none of the development split's gain (0.101 / 0.084 / 0.044).
     free_depth_iterations: Gauss-Newton steps of that solve, which starts from the solution with the depths
         held. It does not converge within them: with the depths free the twist creeps along the
         rotation-translation ambiguity by 0.01-0.03 m/s or rad/s per step after 8 steps, so the number of
@@ -163,6 +172,7 @@ class FusedConfig:
     min_test_sigma: float = 0.05
     free_depth_share: float = 0.15
     outlier_sigmas: float = 4.0
+    outlier_share: float = 0.1
     free_depth_iterations: int = 3
     network_depth_sigma: float = 1.0
     covariance_scale: float = 17.8
@@ -185,6 +195,10 @@ class FusedConfig:
                 "translation_penalty, min_test_sigma must be > 0",
             ),
             (self.free_depth_iterations >= 1, "free_depth_iterations must be >= 1"),
+            (
+                self.outlier_sigmas >= 0 and 0 <= self.outlier_share < 1,
+                "outlier_sigmas must be >= 0 (0: no tracks dropped) and outlier_share in [0, 1)",
+            ),
             (self.twist_model in TWIST_MODELS, f"twist_model must be one of {TWIST_MODELS}"),
         ]
         for ok, message in checks:
@@ -707,8 +721,9 @@ def solve_fused(
     tracks = _solve_tracks(term, free_depth, start, prior, centre, cfg)
     inflation = 1.0  # the covariance's factor: (sigma of all the tracks / sigma of those kept)^2
     keep = _within(term, tracks.xi, tracks.delta, cfg.outlier_sigmas * tracks.sigma) if cfg.outlier_sigmas else None
-    if keep is not None and MIN_TRACKS <= keep.sum() < n_tracks:  # the stages again without the tracks left off
-        n_tracks = int(keep.sum())
+    dropped = 0 if keep is None else n_tracks - int(keep.sum())
+    if dropped and dropped >= cfg.outlier_share * n_tracks and n_tracks - dropped >= MIN_TRACKS:
+        n_tracks -= dropped  # the stages again without the tracks their solution leaves off
         term = _InterFrame(Correspondences(points[keep], targets[keep], depth[keep], dt[keep]), intrinsics,
                            depth_sigma[keep])  # fmt: skip
         term.free_depth = False
