@@ -23,8 +23,8 @@ Each family's noise sigma is estimated from its own residuals at every step (med
 floored), so the weights follow what the frame shows: a blur field that the network reads badly, or
 tracks smeared by heavy blur, weigh less. IRLS with a Cauchy loss at ``robust_scale`` sigmas, Gauss-Newton
 steps (the inter-frame Jacobian is the motion field at the predicted point), optional zero-mean Gaussian
-priors on xi.
-The covariance is the inverse of the final weighted normal matrix.
+priors on xi; tracks the solution leaves far off are dropped and the tracks' stages solved again
+(``outlier_sigmas``). The covariance is the inverse of the final weighted normal matrix.
 """
 
 from __future__ import annotations
@@ -687,12 +687,13 @@ def solve_fused(
     (the adjacent frame's, measured with both neighbours; None: 0), so that the velocity at the frame is
     the interval's average carried over half the interval by the rate (twist_model "linear").
 
-    Stages: the correspondences alone (their sigma re-estimated at every step), solved again without those it
-    leaves more than outlier_sigmas of their sigmas off; the same with the
-    translation held at 0, kept unless translation lowers the robust cost by more than translation_penalty
-    times its BIC penalty (a rotating camera's tracks otherwise trade t_x and w_y noise); then, with a blur,
-    both families from that solution with each family's sigma measured there and held, so that a family
-    cannot shed its weight by drifting away from its own data. Raises ValueError when fewer than MIN_TRACKS
+    Stages: the correspondences alone (their sigma re-estimated at every step); the same with the translation
+    held at 0, kept unless translation lowers the robust cost by more than translation_penalty times its BIC
+    penalty (a rotating camera's tracks otherwise trade t_x and w_y noise); where translation stays, the
+    log-depths freed (free_depth_share). These run again without the tracks their solution leaves more than
+    outlier_sigmas of their sigmas off, where those are outlier_share of them or more. Then, with a blur, both
+    families from that solution with each family's sigma measured there and held, so that a family cannot
+    shed its weight by drifting away from its own data. Raises ValueError when fewer than MIN_TRACKS
     usable correspondences remain or the equations do not determine the twist.
     """
     cfg = config or FusedConfig()
