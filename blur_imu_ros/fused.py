@@ -255,9 +255,10 @@ class FusedFit:
     rate held, or 0).
 
     covariance (6,6): linear then angular, (m/s)^2 and (rad/s)^2. track_sigma / blur_sigma: the families'
-    estimated noise (px; NaN when absent); tracks / blur_pixels: how many of each entered the solve;
-    iterations: Gauss-Newton steps taken. translation_observed: False when the tracks showed no parallax
-    beyond their noise: the motion was solved as a rotation (linear 0, its covariance the full model's).
+    estimated noise (px; NaN when absent); tracks / blur_pixels: how many of each entered the final solve
+    (the tracks the outlier drop kept); iterations: Gauss-Newton steps taken. translation_observed: False when
+    the tracks showed no parallax beyond their noise: the motion was solved as a rotation (linear 0, its
+    covariance the full model's).
     """
 
     linear: np.ndarray
