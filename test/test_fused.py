@@ -162,9 +162,8 @@ def test_a_consistent_group_of_wrong_tracks_is_dropped_and_its_spread_stays_in_t
     kept = solve_fused(terms, K)
     pulled = solve_fused(terms, K, config=FusedConfig(outlier_sigmas=0.0))
     assert np.linalg.norm(pulled.angular - w) > 0.06 and pulled.tracks == 300  # 0.087 rad/s
-    assert (
-        np.linalg.norm(kept.angular - w) < 0.03 and 300 - kept.tracks >= 0.7 * aliased.sum()
-    )  # 0.022 rad/s, 43 of 60 dropped
+    assert np.linalg.norm(kept.angular - w) < 0.03  # 0.022 rad/s
+    assert 300 - kept.tracks >= 0.7 * aliased.sum()  # 43 of the 60 dropped
     clean = solve_fused([previous, following], K)
     assert np.all(np.diag(kept.covariance) > np.diag(clean.covariance))  # dropping them gains no confidence
 
