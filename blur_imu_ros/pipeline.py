@@ -472,8 +472,8 @@ class VisualImu:
         w is the last estimate's angular velocity, carried to the middle of the interval [before, after] with the
         angular acceleration that the same frame's solve measured (with both neighbours; otherwise w as it
         is): the interval starts one frame interval after that frame, and a camera shaken at 1-2 Hz changes its
-        rate by several rad/s in that time. On violent development sequences (30 ms, 30 Hz, 36 px median blur)
-        the prediction's median error over the registrations went from 13.7 to 2.9 px (see docs/node.md).
+        rate by several rad/s in that time. On twelve violent development sequences (30 ms at 30 Hz) the
+        prediction's median error over the registrations went from 14.4 to 3.8 px (docs/node.md).
         """
         resolver = self._resolver
         if resolver.last_velocity is None:
