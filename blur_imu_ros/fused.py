@@ -586,10 +586,10 @@ def _translation_statistic(xi: np.ndarray, normal: np.ndarray, prior: np.ndarray
     return float(xi[tested] @ block @ xi[tested])
 
 
-def _within(term: _InterFrame, xi: np.ndarray, delta: np.ndarray, distance: float) -> np.ndarray:
-    """Which tracks (N,) bool the twist xi with log-depths delta predicts within distance px (behind the camera:
-    not)."""
-    lengths = np.sqrt(np.square(term.residual(xi, delta)).sum(axis=0))
+def _within(residual: np.ndarray, distance: float) -> np.ndarray:
+    """Which tracks (N,) bool a solution's residual (2,N) px (_InterFrame.residual) puts within distance px
+    (behind the camera, NaN: not)."""
+    lengths = np.sqrt(np.square(residual).sum(axis=0))
     with np.errstate(invalid="ignore"):
         within: np.ndarray = lengths <= distance
     return within
@@ -722,7 +722,11 @@ def solve_fused(
     start = np.concatenate([np.zeros(3), _kabsch_rotation(term), centre[6:]])
     tracks = _solve_tracks(term, free_depth, start, prior, centre, cfg)
     inflation = 1.0  # the covariance's factor: (sigma of all the tracks / sigma of those kept)^2
-    keep = _within(term, tracks.xi, tracks.delta, cfg.outlier_sigmas * tracks.sigma) if cfg.outlier_sigmas else None
+    residual: np.ndarray | None = None  # the tracks' residual at their solution, once computed
+    keep = None
+    if cfg.outlier_sigmas:
+        residual = term.residual(tracks.xi, tracks.delta)
+        keep = _within(residual, cfg.outlier_sigmas * tracks.sigma)
     dropped = 0 if keep is None else n_tracks - int(keep.sum())
     if dropped and dropped >= cfg.outlier_share * n_tracks and n_tracks - dropped >= MIN_TRACKS:
         n_tracks -= dropped  # the stages again without the tracks their solution leaves off
@@ -732,6 +736,7 @@ def solve_fused(
         kept = _solve_tracks(term, free_depth, tracks.xi, prior, centre, cfg)
         inflation = max(1.0, (tracks.sigma / kept.sigma) ** 2)
         tracks = replace(kept, steps=tracks.steps + kept.steps)
+        residual = None
     xi, delta, prior, centre, track_sigma, translation = (tracks.xi, tracks.delta, tracks.prior, tracks.centre,
                                                           tracks.sigma, tracks.translation)  # fmt: skip
     final, steps = tracks.final, tracks.steps
@@ -740,7 +745,7 @@ def solve_fused(
     if blur is not None and not (blur.flow.shape[1] >= MIN_TRACKS and any(w for _, w in weights)):
         blur = None  # too few blur pixels, or no blur weight: the tracks alone
     if blur is not None:
-        track_sigma = _sigma(term.residual(xi, delta), cfg.min_track_sigma)
+        track_sigma = _sigma(term.residual(xi, delta) if residual is None else residual, cfg.min_track_sigma)
         families: list[tuple[_InterFrame | _Blur, float, float]] = [(term, track_sigma, 1.0)]
         jac = _blur_jacobian(blur)
         for component, weight in weights:
