@@ -663,7 +663,8 @@ class VisualImu:
             t0 = time.perf_counter()
             tracker = MEASURED_DEPTH_TRACKER if before.depth is not None else None  # TrackerConfig.coverage_grid
             after.registration = register(before.track_gray, after.track_gray, tracker,
-                                          self._predicted_homography(before, after))  # fmt: skip
+                                          self._predicted_homography(before, after),
+                                          after.mid_stamp - before.mid_stamp)  # fmt: skip
             after.registration_s = time.perf_counter() - t0
             if not after.registration.ok:
                 self.stats.registration_failures += 1

@@ -73,6 +73,16 @@ class TrackerConfig:
         0.45 / 0.65 / 0.67 against 0.66 / 0.77 / 0.84 at 30 ms, the development split 0.150 / 0.125 / 0.057
         against 0.150 / 0.124 / 0.057, more tracks through the forward-backward check (130 against 111 on
         the rotation bag).
+    short_interval / short_interval_lk_levels: frames less than short_interval s apart (faster than 40 fps) are
+        tracked from the prediction on short_interval_lk_levels pyramid levels: the prediction's error grows with
+        the interval, and the coarse level that reaches it at 30 fps is not needed at 60 fps and more. 1 level
+        against 2, fused w ratio to zero velocity on violent development sequences (seeds 900700-900705) at 60
+        fps (12 ms, 30 frames) 0.024 / 0.035 / 0.045 against 0.025 / 0.036 / 0.047, at 120 fps (6 ms, 40 frames)
+        0.015 / 0.031 / 0.030 against 0.016 / 0.032 / 0.032, photographic ones at 120 fps (900740-900745) 0.016 /
+        0.011 / 0.015 against 0.016 / 0.011 / 0.016, mixed ones at 120 fps (900720-900727) 0.325 / 0.286 / 0.363
+        against 0.326 / 0.285 / 0.360, the same with every other frame left to the neighbours (the node at 120 Hz
+        in); 1.02 against 1.43 ms per registration (320x224, one OpenCV thread). No level at 60 fps: 0.115 /
+        0.103 / 0.183; 1 level at 30 fps: violent 30 ms x 0.229 against 0.157.
     coverage_grid / coverage_min / coverage_floor: (columns, rows) of a grid whose cells the strongest corners
         leave with fewer than coverage_min corners, each then topped up with its own strongest corners down to
         coverage_floor x the image's strongest corner response (None: no top-up). The pipeline sets it where
@@ -121,6 +131,8 @@ class TrackerConfig:
     lk_levels: int = 4
     lk_iterations: int = 30
     predicted_lk_levels: int = 2
+    short_interval: float = 0.025
+    short_interval_lk_levels: int = 1
     shift_start_px: float = 10.0
     max_fb_error: float = 1.0
     min_tracks: int = 12
@@ -137,9 +149,11 @@ class TrackerConfig:
             (0 < self.corner_quality < 1, "corner_quality must be in (0, 1)"),
             (self.corner_distance > 0 and self.corner_block >= 3, "corner_distance must be > 0, corner_block >= 3"),
             (
-                self.lk_window >= 5 and min(self.lk_levels, self.predicted_lk_levels) >= 0,
-                "lk_window must be >= 5 px, lk_levels and predicted_lk_levels >= 0",
+                self.lk_window >= 5
+                and min(self.lk_levels, self.predicted_lk_levels, self.short_interval_lk_levels) >= 0,
+                "lk_window must be >= 5 px, lk_levels, predicted_lk_levels and short_interval_lk_levels >= 0",
             ),
+            (self.short_interval >= 0, "short_interval must be >= 0 s (0: never)"),
             (self.shift_start_px >= 0, "shift_start_px must be >= 0 px (0: no phase-correlation start)"),
             (self.max_fb_error > 0, "max_fb_error must be > 0 px"),
             (self.min_tracks >= 3, "min_tracks must be >= 3"),
@@ -282,10 +296,16 @@ def _tracked(
 
 
 def register(
-    gray_a: np.ndarray, gray_b: np.ndarray, config: TrackerConfig | None = None, predicted: np.ndarray | None = None
+    gray_a: np.ndarray,
+    gray_b: np.ndarray,
+    config: TrackerConfig | None = None,
+    predicted: np.ndarray | None = None,
+    interval: float | None = None,
 ) -> Registration:
     """Register frame a to frame b (uint8 gray, one size): their corresponding pixels, or a failure and why.
 
+    interval: the time (s) from frame a to frame b, if known; under TrackerConfig.short_interval LK starts from
+    the prediction on short_interval_lk_levels pyramid levels.
     predicted: optional 3x3 homography a -> b that LK starts from (track_corners); with none, or one that
     moves the image centre by more than TrackerConfig.shift_start_px, LK also starts from the two images'
     phase-correlation shift and the start whose tracks one homography explains more of is kept. No
@@ -296,6 +316,8 @@ def register(
     few tracks are tried once more with weaker corners (TrackerConfig.retry_corner_quality).
     """
     cfg = config or TrackerConfig()
+    if interval is not None and interval < cfg.short_interval:
+        cfg = dataclasses.replace(cfg, predicted_lk_levels=cfg.short_interval_lk_levels)
     images, guess, scale = (gray_a, gray_b), predicted, 1.0
     if cfg.half_resolution:
         # corners tracked in half-size images (pyrDown: half-size pixel i is the Gaussian-weighted mean about

@@ -333,6 +333,35 @@ def test_a_far_off_prediction_is_rescued_by_the_phase_correlation_start(monkeypa
         TrackerConfig(shift_start_px=-1.0).validate()
 
 
+def test_frames_closer_than_short_interval_are_tracked_from_the_prediction_on_fewer_pyramid_levels(monkeypatch):
+    """At 60 fps and more the prediction is close enough for one pyramid level (TrackerConfig.short_interval);
+    at 30 fps, or with no interval given, LK keeps predicted_lk_levels."""
+    import cv2
+
+    import blur_imu_ros.registration as registration
+
+    rng = np.random.default_rng(7)
+    texture = cv2.GaussianBlur((rng.random((240, 340)) * 255).astype(np.uint8), (0, 0), 1.5)
+    a, b = texture[8:232, 10:330], texture[5:229, 2:322]  # the scene moves by (+8, +3) px
+    near = np.array([[1.0, 0.0, 6.0], [0.0, 1.0, 2.0], [0.0, 0.0, 1.0]])  # predicted 2 px off
+    levels: list[int] = []
+    lucas_kanade = cv2.calcOpticalFlowPyrLK
+
+    def spy(*args, **kwargs):
+        levels.append(kwargs["maxLevel"])
+        return lucas_kanade(*args, **kwargs)
+
+    monkeypatch.setattr(registration.cv2, "calcOpticalFlowPyrLK", spy)
+    for interval, expected in ((1 / 30, 2), (None, 2), (1 / 60, 1), (1 / 120, 1)):
+        levels.clear()
+        reg = register(a, b, TrackerConfig(), near, interval)
+        assert reg.ok and reg.tracks >= 100
+        np.testing.assert_allclose(np.median(reg.points_b - reg.points_a, axis=0), [8.0, 3.0], atol=0.05)
+        assert levels == [expected, expected], (interval, levels)  # forward and backward
+    with pytest.raises(ValueError, match="short_interval"):
+        TrackerConfig(short_interval=-0.01).validate()
+
+
 def test_the_start_kept_is_the_one_whose_tracks_one_homography_explains():
     """Between the two LK starts the registration keeps the tracks that agree on one image motion: 100 tracks
     under a known homography and 60 scattered ones count 100, not 160."""
