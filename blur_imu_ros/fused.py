@@ -635,12 +635,19 @@ class _Tracks:
 
 
 def _solve_tracks(
-    term: _InterFrame, free_depth: bool, start: np.ndarray, prior: np.ndarray, centre: np.ndarray, cfg: FusedConfig
+    term: _InterFrame,
+    free_depth: bool,
+    start: np.ndarray,
+    prior: np.ndarray,
+    centre: np.ndarray,
+    cfg: FusedConfig,
+    translation_known: bool,
 ) -> _Tracks:
     """The correspondences alone from start (their sigma re-estimated at every step); the same with the translation
     held at 0, kept unless translation lowers the robust cost by more than translation_penalty times its BIC
-    penalty; where translation stays and moves the tracks enough (free_depth_share), the solve with every point's
-    log-depth free within its prior (free_depth: the term has such priors)."""
+    penalty (or translation_known: no test); where translation stays and moves the tracks enough
+    (free_depth_share), the solve with every point's log-depth free within its prior (free_depth: the term has
+    such priors)."""
     n_tracks = len(term.dt)
     at_prior = np.zeros(n_tracks)  # the log-depth offsets: the given depths
     tracks_alone: list[tuple[_InterFrame | _Blur, float, float]] = [(term, cfg.min_track_sigma, 1.0)]
@@ -653,7 +660,7 @@ def _solve_tracks(
     # the test weighs the tracks by their measured noise, not by the solve's floored sigma
     test_sigma = _sigma(term.residual(xi, delta), cfg.min_test_sigma)
     statistic = _translation_statistic(xi, normal, prior) * (track_sigma / test_sigma) ** 2
-    translation = statistic > _CLEAR_TRANSLATION * penalty
+    translation = translation_known or statistic > _CLEAR_TRANSLATION * penalty
     if not translation:  # not clearly there: the rotation-only solve, and the robust costs of both
         # a rotation leaves the log-depths at their prior (they do not move a pixel without translation)
         xi_rot, _, _, _, more = _gauss_newton([(term, track_sigma, 1.0)], xi * rotating, at_prior,
@@ -680,6 +687,7 @@ def solve_fused(
     blur: BlurSamples | None = None,
     config: FusedConfig | None = None,
     rate: np.ndarray | None = None,
+    adjacent_translation: bool = False,
 ) -> FusedFit:
     """The camera's twist from inter-frame correspondences (one set per neighbour) and, optionally, its blur.
 
@@ -687,6 +695,13 @@ def solve_fused(
     alpha (rad/s^2)] to hold where the correspondences lie on one side of the frame and cannot measure it
     (the adjacent frame's, measured with both neighbours; None: 0), so that the velocity at the frame is
     the interval's average carried over half the interval by the rate (twist_model "linear").
+    adjacent_translation: that adjacent frame's solve observed translation; where the correspondences lie on one
+    side, translation is then solved for without the test (one interval's parallax often stays under the test's
+    threshold, and a camera does not stop translating within a frame interval: on the benchmark's rgbd bag
+    the first frame's w error went from -0.059 / -0.067 / 0.022 to -0.030 / -0.051 / 0.017 rad/s, its v
+    error from 0.17 / -0.20 / -0.19 to 0.12 / -0.13 / -0.12 m/s; w over zero velocity on the development split
+    0.089 / 0.078 / 0.038 against 0.088 / 0.078 / 0.039, v 0.85 / 0.51 / 0.31 against 0.85 / 0.50 / 0.32, on its
+    violent, photographic, dim and 120 fps sequences within 0.002 of before).
 
     Stages: the correspondences alone (their sigma re-estimated at every step); the same with the translation
     held at 0, kept unless translation lowers the robust cost by more than translation_penalty times its BIC
@@ -720,7 +735,8 @@ def solve_fused(
         centre[6:] = rate
     free_depth, term.free_depth = term.free_depth, False
     start = np.concatenate([np.zeros(3), _kabsch_rotation(term), centre[6:]])
-    tracks = _solve_tracks(term, free_depth, start, prior, centre, cfg)
+    translation_known = adjacent_translation and not both_sides
+    tracks = _solve_tracks(term, free_depth, start, prior, centre, cfg, translation_known)
     inflation = 1.0  # the covariance's factor: (sigma of all the tracks / sigma of those kept)^2
     residual: np.ndarray | None = None  # the tracks' residual at their solution, once computed
     keep = None
@@ -733,7 +749,7 @@ def solve_fused(
         term = _InterFrame(Correspondences(points[keep], targets[keep], depth[keep], dt[keep]), intrinsics,
                            depth_sigma[keep])  # fmt: skip
         term.free_depth = False
-        kept = _solve_tracks(term, free_depth, tracks.xi, prior, centre, cfg)
+        kept = _solve_tracks(term, free_depth, tracks.xi, prior, centre, cfg, translation_known)
         inflation = max(1.0, (tracks.sigma / kept.sigma) ** 2)
         tracks = replace(kept, steps=tracks.steps + kept.steps)
         residual = None

@@ -246,12 +246,12 @@ class _Resolver:
     """Sign history across a stream: the last estimate's velocity (6,) [v (m/s), w (rad/s)], optical frame, with
     its frame's index and mid-exposure stamp (s), the last estimate the registrations measured (its velocity and
     (6,6) covariance), and the twist's rate (6,) [a (m/s^2), alpha (rad/s^2)] that the last solve with both
-    neighbours measured, with its frame's index."""
+    neighbours measured, with its frame's index and whether that solve observed translation."""
 
     last_velocity: np.ndarray | None = None
     last_frame: tuple[int, float] | None = None
     last_registered: tuple[np.ndarray, np.ndarray] | None = None
-    last_rate: tuple[int, np.ndarray] | None = None
+    last_rate: tuple[int, np.ndarray, bool] | None = None
 
 
 def _row_offset(frame: Frame, rows: np.ndarray) -> np.ndarray:
@@ -641,19 +641,21 @@ class VisualImu:
         terms = [self._correspondences(frame, motion, reg, other) for reg, other in sides]
         blur = self._blur_samples(motion) if self.config.estimator == "fused" else None
         # one neighbour cannot tell the velocity at the frame from its interval's average: an adjacent frame's
-        # rate, where both of that frame's neighbours measured it, carries the average to the frame
+        # rate, where both of that frame's neighbours measured it, carries the average to the frame (and that
+        # frame's translation, where it saw one, is solved for without the test)
         last_rate = self._resolver.last_rate
         adjacent = [other.index for other in (previous, following) if other is not None]
-        rate = last_rate[1] if last_rate is not None and last_rate[0] in adjacent else None
+        held = last_rate if last_rate is not None and last_rate[0] in adjacent else None
         try:
-            fit = solve_fused(terms, frame.intrinsics, blur, self.config.fused, rate)
+            fit = solve_fused(terms, frame.intrinsics, blur, self.config.fused, None if held is None else held[1],
+                              held is not None and held[2])  # fmt: skip
         except ValueError as err:
             if counted:
                 self.stats.registration_failures += 1
                 self.stats.last_registration_failure = str(err)
             return None
         if fit.rate_measured:
-            self._resolver.last_rate = (frame.index, fit.rate)
+            self._resolver.last_rate = (frame.index, fit.rate, fit.translation_observed)
         return self._fused_estimate(frame, motion, fit, len(sides))
 
     def _registration(self, before: Frame, after: Frame) -> Registration:

@@ -78,6 +78,28 @@ def test_one_neighbour_with_the_adjacent_frames_rate_gives_the_velocity_at_the_f
     np.testing.assert_allclose(average.angular, w + alpha * 0.0165, atol=0.01)
 
 
+def test_one_neighbour_keeps_the_translation_its_adjacent_frame_observed():
+    """One 33 ms interval of a camera translating at 0.2 m/s past points 4-8 m away: its parallax stays under the
+    translation test, so alone the tracks are solved as a rotation, which absorbs the translation; told that the
+    adjacent frame's solve over both of its neighbours saw translation, the same tracks give it back."""
+    rng = np.random.default_rng(3)
+    v, w = np.array([0.2, 0.05, 0.0]), np.array([0.2, -0.3, 0.1])
+    points, depth = rng.uniform([20, 20], [300, 204], size=(150, 2)), rng.uniform(4.0, 8.0, 150)
+    dt = np.full(150, 0.033)
+    targets = seen_after(points, depth, v, w, dt) + rng.normal(0, 0.2, (150, 2))
+    next_only = [Correspondences(points, targets, depth, dt)]
+    alone = solve_fused(next_only, K)
+    assert not alone.translation_observed
+    np.testing.assert_array_equal(alone.linear, 0.0)
+    assert np.abs(alone.angular - w).max() > 0.025  # the translation turned into rotation (0.032 rad/s)
+    kept = solve_fused(next_only, K, adjacent_translation=True)
+    assert kept.translation_observed
+    assert np.abs(kept.angular - w).max() < 0.01  # 0.003 rad/s
+    # with neighbours on both sides the test decides: a rotating camera's noisy tracks stay a rotation
+    rotating = [correspondences(0, w, -0.033, seed=3, noise=0.5), correspondences(0, w, 0.033, seed=4, noise=0.5)]
+    assert not solve_fused(rotating, K, adjacent_translation=True).translation_observed
+
+
 def test_se3_inverse_apply_matches_the_matrix_exponential():
     v, w, dt = np.array([0.4, -0.2, 0.9]), np.array([3.0, -6.0, 2.0]), np.array([0.033, -0.05, 1e-9, 0.0])
     points = np.array([[0.3, -0.2, 2.0], [-1.0, 0.5, 4.0], [0.1, 0.1, 1.0], [0.2, -0.4, 3.0]]).T
@@ -550,7 +572,7 @@ def test_the_lk_prediction_carries_the_last_angular_velocity_with_the_accelerati
         return kmat @ rot.T @ np.linalg.inv(kmat)
 
     for rate_frame, angular in ((0, w + alpha * lead), (5, w)):
-        vimu._resolver.last_rate = (rate_frame, np.concatenate([np.zeros(3), alpha]))
+        vimu._resolver.last_rate = (rate_frame, np.concatenate([np.zeros(3), alpha]), False)
         predicted = vimu._predicted_homography(before, after)
         np.testing.assert_allclose(predicted, turned_by(angular * dt), rtol=1e-6, atol=1e-9)
     # frame 0's acceleration moves the prediction of the image centre by 10.2 px
