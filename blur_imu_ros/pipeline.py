@@ -241,17 +241,26 @@ class PipelineStats:
     last_registration_failure: str = ""
 
 
+@dataclass(frozen=True)
+class _TwoSidedSolve:
+    """What a solve over both neighbours of frame ``frame_index`` measured for its one-neighbour neighbours: the
+    twist's rate (6,) [a (m/s^2), alpha (rad/s^2)] and whether it observed translation."""
+
+    frame_index: int
+    rate: np.ndarray
+    translation: bool
+
+
 @dataclass
 class _Resolver:
     """Sign history across a stream: the last estimate's velocity (6,) [v (m/s), w (rad/s)], optical frame, with
     its frame's index and mid-exposure stamp (s), the last estimate the registrations measured (its velocity and
-    (6,6) covariance), and the twist's rate (6,) [a (m/s^2), alpha (rad/s^2)] that the last solve with both
-    neighbours measured, with its frame's index and whether that solve observed translation."""
+    (6,6) covariance), and the last solve with both neighbours."""
 
     last_velocity: np.ndarray | None = None
     last_frame: tuple[int, float] | None = None
     last_registered: tuple[np.ndarray, np.ndarray] | None = None
-    last_rate: tuple[int, np.ndarray, bool] | None = None
+    last_two_sided: _TwoSidedSolve | None = None
 
 
 def _row_offset(frame: Frame, rows: np.ndarray) -> np.ndarray:
@@ -479,9 +488,9 @@ class VisualImu:
         if resolver.last_velocity is None:
             return None
         angular = resolver.last_velocity[3:]
-        rate, last = resolver.last_rate, resolver.last_frame
-        if rate is not None and last is not None and rate[0] == last[0]:
-            angular = angular + rate[1][3:] * (0.5 * (before.mid_stamp + after.mid_stamp) - last[1])
+        two_sided, last = resolver.last_two_sided, resolver.last_frame
+        if two_sided is not None and last is not None and two_sided.frame_index == last[0]:
+            angular = angular + two_sided.rate[3:] * (0.5 * (before.mid_stamp + after.mid_stamp) - last[1])
         kmat = before.intrinsics.matrix()
         rot = cv2.Rodrigues(angular * (after.mid_stamp - before.mid_stamp))[0]
         homography: np.ndarray = kmat @ rot.T @ np.linalg.inv(kmat)
@@ -493,8 +502,8 @@ class VisualImu:
         held, self._held = self._held, None
         assert held is not None and first.motion is not None and first.index == held.frame_index
         following = self._buffer[-2]
-        last_rate = self._resolver.last_rate
-        if last_rate is not None and last_rate[0] == following.index:
+        two_sided = self._resolver.last_two_sided
+        if two_sided is not None and two_sided.frame_index == following.index:
             again = self._registered_estimate(first, first.motion, None, following, counted=False)
             held = again if again is not None else held
         return [held]
@@ -643,19 +652,21 @@ class VisualImu:
         # one neighbour cannot tell the velocity at the frame from its interval's average: an adjacent frame's
         # rate, where both of that frame's neighbours measured it, carries the average to the frame (and that
         # frame's translation, where it saw one, is solved for without the test)
-        last_rate = self._resolver.last_rate
+        two_sided = self._resolver.last_two_sided
         adjacent = [other.index for other in (previous, following) if other is not None]
-        held = last_rate if last_rate is not None and last_rate[0] in adjacent else None
+        if two_sided is not None and two_sided.frame_index not in adjacent:
+            two_sided = None
         try:
-            fit = solve_fused(terms, frame.intrinsics, blur, self.config.fused, None if held is None else held[1],
-                              held is not None and held[2])  # fmt: skip
+            fit = solve_fused(terms, frame.intrinsics, blur, self.config.fused,
+                              None if two_sided is None else two_sided.rate,
+                              two_sided is not None and two_sided.translation)  # fmt: skip
         except ValueError as err:
             if counted:
                 self.stats.registration_failures += 1
                 self.stats.last_registration_failure = str(err)
             return None
         if fit.rate_measured:
-            self._resolver.last_rate = (frame.index, fit.rate, fit.translation_observed)
+            self._resolver.last_two_sided = _TwoSidedSolve(frame.index, fit.rate, fit.translation_observed)
         return self._fused_estimate(frame, motion, fit, len(sides))
 
     def _registration(self, before: Frame, after: Frame) -> Registration:

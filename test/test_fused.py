@@ -12,7 +12,14 @@ from scipy.linalg import expm
 
 from blur_imu_ros.fused import BlurSamples, Correspondences, FusedConfig, bilinear, se3_inverse_apply, solve_fused
 from blur_imu_ros.intrinsics import Intrinsics
-from blur_imu_ros.pipeline import MODE_BLUR, MODE_ONE_NEIGHBOUR, MODE_TWO_NEIGHBOURS, PipelineConfig, VisualImu
+from blur_imu_ros.pipeline import (
+    MODE_BLUR,
+    MODE_ONE_NEIGHBOUR,
+    MODE_TWO_NEIGHBOURS,
+    PipelineConfig,
+    VisualImu,
+    _TwoSidedSolve,
+)
 from blur_imu_ros.registration import MEASURED_DEPTH_TRACKER, TrackerConfig, phase_shift, register
 from blur_imu_ros.solver import flow_from_motion
 from blur_imu_ros.synth.render import SynthConfig
@@ -572,7 +579,7 @@ def test_the_lk_prediction_carries_the_last_angular_velocity_with_the_accelerati
         return kmat @ rot.T @ np.linalg.inv(kmat)
 
     for rate_frame, angular in ((0, w + alpha * lead), (5, w)):
-        vimu._resolver.last_rate = (rate_frame, np.concatenate([np.zeros(3), alpha]), False)
+        vimu._resolver.last_two_sided = _TwoSidedSolve(rate_frame, np.concatenate([np.zeros(3), alpha]), False)
         predicted = vimu._predicted_homography(before, after)
         np.testing.assert_allclose(predicted, turned_by(angular * dt), rtol=1e-6, atol=1e-9)
     # frame 0's acceleration moves the prediction of the image centre by 10.2 px
