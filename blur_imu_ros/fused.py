@@ -12,8 +12,9 @@ Two families of equations in xi:
 
 - **inter-frame** (:class:`Correspondences`): a pixel p of frame k with depth d, tracked to q in a
   neighbour seen dt seconds later (dt < 0 for the previous frame; per pixel, so that a rolling shutter's
-  row times enter), must satisfy q = proj(R^T (d K^-1 p - t)) with (R, t) = exp(dt xi^): exact rotation
-  and projection, no small-motion approximation. Residuals in px of the frame's image.
+  row times enter), must satisfy q = proj(R^T (d K^-1 p - t)) with (R, t) = exp((dt xi + (dt^2/2 + dt s0)
+  xi')^), s0 the instant frame k saw the pixel (a rolling shutter's row time): exact rotation and projection,
+  no small-motion approximation. Residuals in px of the frame's image.
 - **blur** (:class:`BlurSamples`): the frame's own blur flow f_i over the exposure tau is the motion
   field of the motion tau xi (paper Eq. 5-6; linear, as the motion inside one exposure is small), up to
   blur's sign, per pixel or for the whole field. The pixels are oriented to agree with the current
@@ -214,7 +215,9 @@ class Correspondences:
     (same camera); depth (N,) m of the points in frame k; dt (N,) s from the instant frame k saw each point
     to the instant the neighbour saw it (negative for the previous frame). depth_sigma: standard deviation
     of the depths' natural logarithm (0: exact): each point's log-depth is then solved with it as a
-    zero-mean prior about log(depth).
+    zero-mean prior about log(depth). seen_at (N,) s: the instant frame k saw each point, from frame k's
+    mid-exposure stamp (a rolling shutter's row times; None: 0, a global shutter), where the twist changing
+    over the window (twist_model "linear") is taken from.
     """
 
     points: np.ndarray
@@ -222,14 +225,20 @@ class Correspondences:
     depth: np.ndarray
     dt: np.ndarray
     depth_sigma: float = 0.0
+    seen_at: np.ndarray | None = None
+
+    def offsets(self) -> np.ndarray:
+        """seen_at (N,) s, zeros for a global shutter."""
+        return np.zeros(len(self.dt)) if self.seen_at is None else self.seen_at
 
     def usable(self) -> Correspondences:
-        """The correspondences with finite, positive depth and finite coordinates."""
+        """The correspondences with finite, positive depth and finite coordinates and times."""
         with np.errstate(invalid="ignore"):
             keep = (np.isfinite(self.depth) & (self.depth > 0) & np.isfinite(self.points).all(axis=1)
-                    & np.isfinite(self.targets).all(axis=1) & np.isfinite(self.dt) & (self.dt != 0))  # fmt: skip
+                    & np.isfinite(self.targets).all(axis=1) & np.isfinite(self.dt) & (self.dt != 0)
+                    & np.isfinite(self.offsets()))  # fmt: skip
         return Correspondences(self.points[keep], self.targets[keep], self.depth[keep], self.dt[keep],
-                               self.depth_sigma)  # fmt: skip
+                               self.depth_sigma, self.offsets()[keep])  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -363,7 +372,10 @@ class _InterFrame:
         k = intrinsics
         self.k = k
         self.dt = c.dt
-        self.times = np.stack([c.dt, 0.5 * c.dt**2])  # (2,N): the twist's and its rate's factors in the motion
+        # (2,N): the twist's and its rate's factors in the motion from the instant s0 = seen_at that frame k saw the
+        # point to s0 + dt: the integral of xi + s xi' over it, dt xi + (dt^2 / 2 + dt s0) xi'
+        offsets = c.offsets()
+        self.times = np.stack([c.dt, c.dt * (0.5 * c.dt + offsets)])
         self.targets = c.targets.T  # (2,N)
         self.focal = np.array([[k.fx], [k.fy]])
         self.centre = np.array([[k.cx], [k.cy]])
@@ -374,7 +386,7 @@ class _InterFrame:
         self.free_depth = bool((self.depth_precision > 0).any())
         # a global shutter sees each neighbour's points at one dt, in one run of the merged arrays: one pose per
         # run, applied as a matrix (a rolling shutter's row times keep a pose per point)
-        starts = np.concatenate([[0], np.flatnonzero(np.diff(c.dt)) + 1])
+        starts = np.concatenate([[0], np.flatnonzero(np.diff(self.times, axis=1).any(axis=0)) + 1])
         self.runs: list[slice] = []
         if len(starts) <= _MAX_POSE_RUNS:
             self.runs = [slice(a, b) for a, b in zip(starts, [*starts[1:], len(c.dt)], strict=True)]
@@ -720,7 +732,8 @@ def solve_fused(
         raise ValueError(f"only {n_tracks} inter-frame correspondences with a valid depth (need >= {MIN_TRACKS})")
     fields = ("points", "targets", "depth", "dt")
     points, targets, depth, dt = (np.concatenate([getattr(c, f) for c in usable]) for f in fields)
-    merged = Correspondences(points, targets, depth, dt)
+    seen_at = np.concatenate([c.offsets() for c in usable])
+    merged = Correspondences(points, targets, depth, dt, seen_at=seen_at)
     depth_sigma = np.concatenate([np.full(len(c.dt), c.depth_sigma) for c in usable])
     term = _InterFrame(merged, intrinsics, depth_sigma)
     velocity = [1.0 / sd**2 if sd else 0.0 for sd in (cfg.linear_prior, cfg.angular_prior)]
@@ -746,8 +759,8 @@ def solve_fused(
     dropped = 0 if keep is None else n_tracks - int(keep.sum())
     if dropped and dropped >= cfg.outlier_share * n_tracks and n_tracks - dropped >= MIN_TRACKS:
         n_tracks -= dropped  # the stages again without the tracks their solution leaves off
-        term = _InterFrame(Correspondences(points[keep], targets[keep], depth[keep], dt[keep]), intrinsics,
-                           depth_sigma[keep])  # fmt: skip
+        term = _InterFrame(Correspondences(points[keep], targets[keep], depth[keep], dt[keep], seen_at=seen_at[keep]),
+                           intrinsics, depth_sigma[keep])  # fmt: skip
         term.free_depth = False
         kept = _solve_tracks(term, free_depth, tracks.xi, prior, centre, cfg, translation_known)
         inflation = max(1.0, (tracks.sigma / kept.sigma) ** 2)

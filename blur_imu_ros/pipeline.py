@@ -694,8 +694,10 @@ class VisualImu:
             stride = self.model.metadata.output_stride
             depth = bilinear(motion.depth, (points[:, 0] + 0.5) / stride - 0.5, (points[:, 1] + 0.5) / stride - 0.5)
             depth_sigma = self.config.fused.network_depth_sigma
-        dt = (other.mid_stamp - frame.mid_stamp) + _row_offset(other, targets[:, 1]) - _row_offset(frame, points[:, 1])
-        return Correspondences(points, targets, depth, np.broadcast_to(dt, depth.shape).astype(np.float64), depth_sigma)
+        seen_at = _row_offset(frame, points[:, 1])
+        dt = (other.mid_stamp - frame.mid_stamp) + _row_offset(other, targets[:, 1]) - seen_at
+        return Correspondences(points, targets, depth, np.broadcast_to(dt, depth.shape).astype(np.float64), depth_sigma,
+                               seen_at)  # fmt: skip
 
     def _blur_samples(self, motion: FrameMotion) -> BlurSamples:
         """The blur flow's grid pixels for the fused solve: border crop as for the blur solve, every fourth pixel

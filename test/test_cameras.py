@@ -313,11 +313,28 @@ def test_rolling_shutter_recording_with_its_readout_time_matches_the_global_shut
 
 
 @pytest.mark.skipif(not default_model_path().is_file(), reason="the shipped model models/blur_imu_unet.onnx is absent")
+def test_fused_on_the_rolling_shutter_recording_with_its_readout_time_measures_as_its_global_shutter_twin(
+    tmp_path: Path,
+) -> None:
+    """Measure: per-axis omega RMSE against GT of the replay (node defaults, estimator fused, the shipped model).
+    Each tracked point is seen at its row's time, and the twist changing over the window is integrated from that
+    time. Measured: twin [0.005, 0.006, 0.011] rad/s, rolling shutter with readout_time 0.03 [0.004, 0.005,
+    0.010] (before the changing twist started at each row's time: [0.051, 0.094, 0.032], its turning frames'
+    tracks taken for translation: v RMSE [0.37, 0.15, 0.16] m/s), with readout_time 0 [0.039, 0.092, 0.100]."""
+    twin = np.array(_replay(TWIN, tmp_path, None)["rmse_angular"])
+    rolling = _replay(ROLLING, tmp_path, None, readout_time=0.03)
+    assert rolling["estimator"] == "fused"
+    assert np.all(np.array(rolling["rmse_angular"]) <= 1.1 * twin), (rolling["rmse_angular"], twin)
+    assert np.all(np.array(rolling["rmse_linear"]) <= 0.02), rolling["rmse_linear"]  # the camera only turns
+    ignored = np.array(_replay(ROLLING, tmp_path, None)["rmse_angular"])
+    assert np.linalg.norm(ignored) > 3 * np.linalg.norm(twin), (ignored, twin)
+
+
+@pytest.mark.skipif(not default_model_path().is_file(), reason="the shipped model models/blur_imu_unet.onnx is absent")
 def test_shipped_model_on_the_lens_recording_stays_within_10_percent_of_its_pinhole_twin(tmp_path: Path) -> None:
-    """Measure: per-axis omega RMSE against GT of the replay (node defaults: camera_info's D undone). Measured:
-    twin [1.016, 0.292, 0.938] rad/s, distorted [0.974, 0.281, 0.941], distorted read as pinhole
-    (input_rectified) [1.059, 0.355, 0.927]. The shipped model's own error (it underestimates |omega| about
-    tenfold on this recording) dominates this measure: the VO test above is the geometric check."""
+    """Measure: per-axis omega RMSE against GT of the replay (node defaults, estimator fused: camera_info's D
+    undone). Measured: twin [0.005, 0.006, 0.011] rad/s, distorted [0.005, 0.005, 0.009], distorted read as
+    pinhole (input_rectified) [0.434, 0.188, 0.026]."""
     twin = np.array(_replay(TWIN, tmp_path, None)["rmse_angular"])
     metrics = _replay(DISTORTED, tmp_path, None)
     assert metrics["lens_distortion"] == "undistorting: plumb_bob (-0.15, 0.02, 0, 0, 0)"

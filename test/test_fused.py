@@ -4,6 +4,7 @@ cases of the pipeline (one neighbour, failed registration, gaps, frames the drop
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 
 import numpy as np
@@ -247,6 +248,47 @@ def test_per_pixel_times_of_a_rolling_shutter_enter_the_inter_frame_terms():
     np.testing.assert_allclose(solve_fused([exact], K).angular, w, atol=1e-4)
     ignored = Correspondences(exact.points, exact.targets, exact.depth, np.full(len(dt), 0.033))
     assert np.abs(solve_fused([ignored], K).angular - w).max() > 0.1  # the row times matter
+
+
+def _rolling_shutter_side(w, alpha, interval, seed, readout=0.03, noise=0.2) -> Correspondences:
+    """A rotating camera's tracks into a neighbour interval s away, rows read out over ``readout`` s: each point is
+    seen at its row's time in both frames; the body angular velocity w + t alpha changes linearly in time (t from
+    frame k's mid-exposure), its pose a product of small matrix exponentials. Points on a wall 4-5 m away."""
+    rng = np.random.default_rng(seed)
+    points, depth = rng.uniform([20, 20], [300, 204], size=(100, 2)), rng.uniform(4.0, 5.0, 100)
+    seen = readout * (points[:, 1] / 224.0 - 0.5)
+    targets, dts = [], []
+    for p, d, s0 in zip(points, depth, seen, strict=True):
+        x = np.array([(p[0] - K.cx) / K.fx, (p[1] - K.cy) / K.fy, 1.0]) * d
+        t1 = interval + s0
+        for _ in range(4):  # the neighbour sees the point at the time of the row it lands on
+            steps = np.linspace(s0, t1, 11)
+            rotation = np.eye(3)
+            for a, b in itertools.pairwise(steps):
+                rotation = rotation @ expm(_twist_matrix(np.zeros(3), (w + 0.5 * (a + b) * alpha) * (b - a)))[:3, :3]
+            q = rotation.T @ x
+            target = [K.fx * q[0] / q[2] + K.cx, K.fy * q[1] / q[2] + K.cy]
+            t1 = interval + readout * (target[1] / 224.0 - 0.5)
+        targets.append(target)
+        dts.append(t1 - s0)
+    return Correspondences(points, np.array(targets) + rng.normal(0, noise, (100, 2)), depth, np.array(dts),
+                           seen_at=seen)  # fmt: skip
+
+
+def test_a_rolling_shutters_row_times_start_the_changing_twists_motion_where_each_row_was_seen():
+    """A rolling shutter sees a row s0 after the frame's mid-exposure: the motion to the neighbour is the integral
+    of the changing twist from s0, dt w + (dt^2 / 2 + dt s0) alpha. Measured: 0.0026 rad/s of error and no
+    translation; taking the motion from the frame's mid-exposure (seen_at None, the estimators before) let a
+    turning camera's tracks pass for 0.51 m/s of translation with 0.074 rad/s of error."""
+    w, alpha = np.array([0.5, 1.0, 1.5]), np.array([-6.0, 0.0, -10.0])
+    sides = [_rolling_shutter_side(w, alpha, interval, seed) for interval, seed in ((-0.033, 1), (0.033, 2))]
+    fit = solve_fused(sides, K)
+    assert not fit.translation_observed
+    assert np.abs(fit.angular - w).max() < 0.01
+    np.testing.assert_allclose(fit.angular_acceleration, alpha, atol=1.0)
+    from_the_middle = solve_fused([dataclasses.replace(c, seen_at=None) for c in sides], K)
+    assert from_the_middle.translation_observed
+    assert np.abs(from_the_middle.angular - w).max() > 0.05
 
 
 def _blur(v, w, tau, scale=1.0, per_pixel=True) -> BlurSamples:
