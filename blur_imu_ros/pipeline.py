@@ -429,11 +429,17 @@ class VisualImu:
 
     # ------------------------------------------------------------- ring buffer
     def push(
-        self, rgb: np.ndarray, stamp: float, intrinsics: Intrinsics, depth: np.ndarray | None = None
+        self,
+        rgb: np.ndarray,
+        stamp: float,
+        intrinsics: Intrinsics,
+        depth: np.ndarray | None = None,
+        distortion: Distortion | None = None,
     ) -> list[Estimate]:
         """Offline use: prepare, estimate and buffer one frame (depth: optional measured depth (H,W) m
-        registered to it); returns the estimates now resolved."""
-        frame = self.prepare(rgb, stamp, intrinsics, depth=depth)
+        registered to it; distortion: the raw image's lens, as prepare takes it); returns the estimates now
+        resolved."""
+        frame = self.prepare(rgb, stamp, intrinsics, distortion, depth)
         self.estimate_motion(frame)
         return self.push_frame(frame)
 

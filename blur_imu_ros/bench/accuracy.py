@@ -167,7 +167,7 @@ def compare_methods(
         progress("oracle")
         out.append(score(recordings, [oracle_run(r, config) for r in recordings]))
     else:
-        out.append(("oracle (GT flow + depth)", "unavailable: the recording cannot be re-rendered"))
+        out.append(("oracle (GT flow + depth)", "unavailable: no ground-truth flow and depth of these images"))
     return out
 
 

@@ -22,6 +22,7 @@ import numpy as np
 from ..baselines import VoConfig, visual_odometry
 from ..pipeline import Estimate, FlowDepthModel, PipelineConfig
 from ..training.validate import OracleModel, run_pipeline
+from ..undistort import Undistorter
 from .recordings import Recording
 
 GT_MAX_GAP = 0.2  # s, as blur-imu-replay's --gt-max-gap default
@@ -108,9 +109,14 @@ def travelled(recording: Recording):
 
 
 def vo_run(recording: Recording, config: VoConfig | None = None) -> MethodRun:
-    """Classical two-frame VO between neighbouring frames, scale from ground truth (counts its failures)."""
-    result = visual_odometry(recording.images, recording.mid_stamps, recording.sequence.intrinsics,
-                             travelled(recording), config)  # fmt: skip
+    """Classical two-frame VO between neighbouring frames, scale from ground truth (counts its failures); a
+    lens is undone as the node undoes it, a rolling shutter's frames are taken at their middle row's time."""
+    images, intrinsics = recording.images, recording.sequence.intrinsics
+    if recording.sequence.distortion is not None:
+        undistort = Undistorter()
+        pinhole = [undistort(image, intrinsics, recording.sequence.distortion)[:2] for image in images]
+        images, intrinsics = [image for image, _ in pinhole], pinhole[0][1]
+    result = visual_odometry(images, recording.mid_stamps, intrinsics, travelled(recording), config)
     return MethodRun(
         VO_METHOD,
         result.angular,

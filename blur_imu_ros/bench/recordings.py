@@ -61,8 +61,10 @@ class Recording:
 
     @property
     def mid_stamps(self) -> np.ndarray:
-        """(N,) s, the middle of each frame's exposure (where every method's estimate is stamped)."""
-        return np.array([f.stamp_ns * 1e-9 for f in self.sequence.frames]) + 0.5 * self.exposure_time
+        """(N,) s, the middle of each frame's exposure, of its middle row with a rolling shutter (where every
+        method's estimate is stamped)."""
+        stamps = np.array([f.stamp_ns * 1e-9 for f in self.sequence.frames])
+        return stamps + 0.5 * (self.exposure_time + self.sequence.readout_time)
 
     @property
     def images(self) -> list[np.ndarray]:
@@ -124,13 +126,36 @@ def _topic(bag: InputBag, named: str | None, types: tuple[str, ...]) -> str | No
     return next((t for t, ty in topics.items() if ty in types), None)
 
 
-def load_bag(path: Path) -> Recording:
-    """A recorded bag: decoded images, camera_info intrinsics, ground truth from its Imu/Twist topics.
-
-    Raises BagError when the bag lacks an image topic, camera_info, an exposure time or ground truth.
-    """
+def _with_rendered_truth(path: Path, frames: list[Frame], h: int, w: int) -> tuple[list[Frame], bool, str]:
+    """The bag's frames with the ground-truth flow and depth of a re-rendering (blur-imu-synth's sequence.yaml)
+    where it matches them, whether it did, and a note saying so."""
     from ..synth.oracle import rerender
 
+    try:
+        rendered, _ = rerender(path)
+    except (FileNotFoundError, KeyError, ValueError) as exc:
+        return frames, False, f"cannot re-render ({exc}): no oracle"
+    same = len(rendered.frames) == len(frames) and all(
+        r.stamp_ns == f.stamp_ns and r.sample.image.shape[:2] == (h, w)
+        for r, f in zip(rendered.frames, frames, strict=True)
+    )
+    if not same:
+        return frames, False, "re-rendering does not match the bag's frames: no oracle"
+    merged = [
+        Frame(f.stamp_ns, dataclasses.replace(r.sample, image=f.sample.image))
+        for r, f in zip(rendered.frames, frames, strict=True)
+    ]
+    return merged, True, "re-rendered for the oracle"
+
+
+def load_bag(path: Path) -> Recording:
+    """A recorded bag: decoded images, camera_info intrinsics and lens, the rolling shutter's readout time
+    (sequence.yaml's readout_time), ground truth from its Imu/Twist topics.
+
+    The sequence carries the lens and the readout time, which the pipeline undoes and uses as the node does;
+    such a recording has no oracle (its re-rendered flow and depth are not those of its images). Raises BagError
+    when the bag lacks an image topic, camera_info, an exposure time or ground truth.
+    """
     with InputBag(path) as bag:
         info = bag.sequence_info()
         named = info.get("topics") or {}
@@ -159,12 +184,7 @@ def load_bag(path: Path) -> Recording:
             lens = parse_distortion(camera.distortion_model, np.asarray(d).reshape(-1))
         except ValueError as exc:
             raise BagError(f"{path}: {exc}") from None
-        if lens is not None or info.get("readout_time"):
-            raise BagError(
-                f"{path}: the benchmark's methods take a pinhole, global-shutter camera, and this one has "
-                f"{'a ' + lens.describe() + ' lens' if lens else 'a rolling shutter'} "
-                "(test/test_cameras.py measures such recordings)"
-            )
+        readout = float(info.get("readout_time") or 0.0)
         images: list[tuple[int, np.ndarray]] = []
         for message in bag.messages(image_conns):
             msg = bag.deserialize(message)
@@ -181,23 +201,12 @@ def load_bag(path: Path) -> Recording:
     # a bag frame carries its image only (no ground truth to render); nothing reads more of it
     frames = [Frame(ns, BagImage(rgb)) for ns, rgb in images]  # type: ignore[arg-type]
     oracle = False
-    note = "no sequence.yaml: no oracle"
-    try:
-        rendered, _ = rerender(path)
-        same = len(rendered.frames) == len(frames) and all(
-            r.stamp_ns == f.stamp_ns and r.sample.image.shape[:2] == (h, w)
-            for r, f in zip(rendered.frames, frames, strict=True)
-        )
-        if same:
-            frames = [
-                Frame(f.stamp_ns, dataclasses.replace(r.sample, image=f.sample.image))
-                for r, f in zip(rendered.frames, frames, strict=True)
-            ]
-            oracle, note = True, "re-rendered for the oracle"
-        else:
-            note = "re-rendering does not match the bag's frames: no oracle"
-    except (FileNotFoundError, KeyError, ValueError) as exc:
-        note = f"cannot re-render ({exc}): no oracle"
+    camera_note = f"{lens.describe()} lens, undone as the node does; " if lens else ""
+    camera_note += f"rolling shutter read out in {readout * 1e3:g} ms; " if readout else ""
+    if camera_note:
+        note = "no oracle (its rendered flow and depth are not those of these images)"
+    else:
+        frames, oracle, note = _with_rendered_truth(path, frames, h, w)
     seq = Sequence(
         frames,
         intrinsics,
@@ -207,6 +216,8 @@ def load_bag(path: Path) -> Recording:
         float(info.get("fps", 0.0) or 0.0),
         int(info.get("seed", -1)),
         str(info.get("preset", "recorded")),
+        distortion=lens,
+        readout_time=readout,
     )
     kind = "compressed" if compressed else "raw"
     return Recording(
@@ -214,5 +225,5 @@ def load_bag(path: Path) -> Recording:
         seq,
         truth.build(),
         oracle,
-        f"bag {path.name}: {len(frames)} frames {w}x{h} ({kind}), exposure {tau * 1e3:.1f} ms; {note}",
+        f"bag {path.name}: {len(frames)} frames {w}x{h} ({kind}), exposure {tau * 1e3:.1f} ms; {camera_note}{note}",
     )

@@ -91,18 +91,20 @@ def run_pipeline(
 ) -> list[Estimate]:
     """All estimates of one sequence through VisualImu (push every frame, then finish).
 
-    config: the estimator settings (default PipelineConfig()); the exposure time is the sequence's own,
-    set on a copy, so one config serves many sequences. true_depth: each frame's rendered depth goes in as
-    a measured depth (the node's ``depth`` input), in place of the network's.
+    config: the estimator settings (default PipelineConfig()); the exposure and readout times are the
+    sequence's own, set on a copy, so one config serves many sequences, and its lens is undone as the node
+    does. true_depth: each frame's rendered depth goes in as a measured depth (the node's ``depth`` input),
+    in place of the network's.
     """
-    cfg = dataclasses.replace(config or PipelineConfig(), exposure_time=sequence.exposure_time)
+    cfg = dataclasses.replace(config or PipelineConfig(), exposure_time=sequence.exposure_time,
+                              readout_time=sequence.readout_time)  # fmt: skip
     vimu = VisualImu(config=cfg, model=model)
     out: list[Estimate] = []
     for frame in sequence.frames:
         if isinstance(model, OracleModel):
             model.queue.append((frame.sample.flow_fw, frame.sample.depth))
         depth = frame.sample.depth if true_depth else None
-        out += vimu.push(frame.sample.image, frame.stamp_ns * 1e-9, sequence.intrinsics, depth=depth)
+        out += vimu.push(frame.sample.image, frame.stamp_ns * 1e-9, sequence.intrinsics, depth, sequence.distortion)
     return out + vimu.finish()
 
 
