@@ -245,7 +245,9 @@ class Correspondences:
 class BlurSamples:
     """The frame's blur flow on its grid: pixel coordinates u, v (N,) px of the grid, flow (2,N) px of the
     grid over the exposure, depth (N,) m, the grid's intrinsics, the exposure time tau (s), and whether each
-    pixel's sign is its own (``per_pixel``) or the field's (``consistent``)."""
+    pixel's sign is its own (``per_pixel``) or the field's (``consistent``). seen_at (N,) s: the middle of each
+    pixel's exposure from frame k's mid-exposure stamp (a rolling shutter's row times; None: 0), where the
+    changing twist (twist_model "linear") is taken for its blur."""
 
     u: np.ndarray
     v: np.ndarray
@@ -254,6 +256,7 @@ class BlurSamples:
     intrinsics: Intrinsics
     exposure_time: float
     per_pixel: bool
+    seen_at: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -449,7 +452,8 @@ def _blur_jacobian(b: BlurSamples) -> np.ndarray:
 
 
 class _Blur:
-    """One component of the blur flow's equations, flow_i = +-A_i (tau xi), A the grid's motion-field matrix.
+    """One component of the blur flow's equations, flow_i = +-A_i (tau (xi + s_i xi')), A the grid's motion-field
+    matrix, s_i the middle of pixel i's exposure from frame k's (BlurSamples.seen_at; 0 for a global shutter).
 
     Each pixel's residual is split along its observed blur (``along``: the length, which a network can
     misread as a whole) and across it (``across``: the orientation, blind to length), each a family of
@@ -466,15 +470,22 @@ class _Blur:
         self.component = jac[:, 0] * unit[0] + jac[:, 1] * unit[1]  # (6,N): d (unit . predicted flow) / d xi
         self.length = length if component == "along" else np.zeros_like(length)
         self.per_pixel = b.per_pixel
+        self.seen_at = b.seen_at if b.seen_at is not None and b.seen_at.any() else None
 
     def linearise(self, xi: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray, None]:
         """Residual (1,N) px of the flow oriented to agree with the prediction and its Jacobian (12,1,N); the
         tracked points' log-depths (delta) do not enter."""
         dot = xi[:6] @ self.along
+        predicted = xi[:6] @ self.component
+        if self.seen_at is not None:  # each row's blur at the twist of its own time
+            dot = dot + self.seen_at * (xi[6:] @ self.along)
+            predicted = predicted + self.seen_at * (xi[6:] @ self.component)
         sign = np.where(dot < 0, -1.0, 1.0) if self.per_pixel else (-1.0 if dot.sum() < 0 else 1.0)
         jac = np.zeros((12, 1, len(dot)))
         jac[:6, 0] = self.component * sign
-        return (self.length - sign * (xi[:6] @ self.component))[None], jac, None
+        if self.seen_at is not None:
+            jac[6:, 0] = jac[:6, 0] * self.seen_at
+        return (self.length - sign * predicted)[None], jac, None
 
 
 def _median(values: np.ndarray) -> float:

@@ -654,7 +654,7 @@ class VisualImu:
         if not sides:
             return None
         terms = [self._correspondences(frame, motion, reg, other) for reg, other in sides]
-        blur = self._blur_samples(motion) if self.config.estimator == "fused" else None
+        blur = self._blur_samples(frame, motion) if self.config.estimator == "fused" else None
         # one neighbour cannot tell the velocity at the frame from its interval's average: an adjacent frame's
         # rate, where both of that frame's neighbours measured it, carries the average to the frame (and that
         # frame's translation, where it saw one, is solved for without the test)
@@ -705,11 +705,11 @@ class VisualImu:
         return Correspondences(points, targets, depth, np.broadcast_to(dt, depth.shape).astype(np.float64), depth_sigma,
                                seen_at)  # fmt: skip
 
-    def _blur_samples(self, motion: FrameMotion) -> BlurSamples:
+    def _blur_samples(self, frame: Frame, motion: FrameMotion) -> BlurSamples:
         """The blur flow's grid pixels for the fused solve: border crop as for the blur solve, every fourth pixel
         of its stride in each direction (the blur family weighs little against the tracks; its weights are per
         pixel at this density: a sixteenth of the pixels cost 0.35 ms less per frame than a quarter, with the
-        same estimates on the demo, test and violent recordings)."""
+        same estimates on the demo, test and violent recordings), with the time of each pixel's row."""
         cfg = self.config
         h, w = motion.depth.shape
         r0, c0 = round(cfg.border_crop * h), round(cfg.border_crop * w)
@@ -720,8 +720,11 @@ class VisualImu:
         with np.errstate(invalid="ignore"):
             keep = np.isfinite(flow).all(axis=0) & np.isfinite(depth) & (depth > 0)
         per_pixel = self.model.metadata.flow_sign == "per_pixel"
-        return BlurSamples(u.ravel()[keep].astype(np.float64), v.ravel()[keep].astype(np.float64), flow[:, keep],
-                           depth[keep], motion.grid_intrinsics, motion.exposure_time, per_pixel)  # fmt: skip
+        rows = v.ravel()[keep].astype(np.float64)
+        grid_stride = self.model.metadata.output_stride
+        seen_at = _row_offset(frame, (rows + 0.5) * grid_stride - 0.5)  # the grid row's centre in input rows
+        return BlurSamples(u.ravel()[keep].astype(np.float64), rows, flow[:, keep], depth[keep], motion.grid_intrinsics,
+                           motion.exposure_time, per_pixel, seen_at)  # fmt: skip
 
     def _fused_estimate(self, frame: Frame, motion: FrameMotion, fit: FusedFit, neighbours: int) -> Estimate:
         return Estimate(

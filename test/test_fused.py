@@ -309,6 +309,26 @@ def _blur(v, w, tau, scale=1.0, per_pixel=True) -> BlurSamples:
     )
 
 
+def test_a_rolling_shutters_rows_blur_with_the_twist_of_their_own_time():
+    """Each row of a rolling shutter is exposed about its own time s: its blur is the motion field of tau (w + s
+    alpha). A blur term weighing far more than the tracks (weights 1) gives back the turn with the rows' times
+    (0.0026 rad/s off) and not with every row at the frame's mid-exposure (0.032 rad/s off)."""
+    w, alpha, tau = np.array([0.5, 1.0, 1.5]), np.array([-6.0, 0.0, -60.0]), 0.03
+    grid = K.scale(0.25, 0.25)
+    rows, columns = np.mgrid[0:56, 0:80]
+    seen_at = 0.03 * (((rows + 0.5) * 4 - 0.5) / 224.0 - 0.5)  # the grid rows' centres read out over 30 ms
+    depth = np.full((56, 80), 4.5)
+    flow = np.stack([flow_from_motion(depth, grid, np.zeros(3), (w + s * alpha) * tau)[:, r]
+                     for r, s in enumerate(seen_at[:, 0])], axis=1)  # fmt: skip
+    blur = BlurSamples(columns.ravel().astype(float), rows.ravel().astype(float), flow.reshape(2, -1), depth.ravel(),
+                       grid, tau, True, seen_at.ravel())  # fmt: skip
+    sides = [_rolling_shutter_side(w, alpha, interval, seed, noise=0.0) for interval, seed in ((-0.033, 1), (0.033, 2))]
+    heavy = FusedConfig(blur_length_weight=1.0, blur_orientation_weight=1.0, tolerance=1e-7)
+    assert np.abs(solve_fused(sides, K, blur, heavy).angular - w).max() < 0.005
+    at_the_middle = solve_fused(sides, K, dataclasses.replace(blur, seen_at=None), heavy)
+    assert np.abs(at_the_middle.angular - w).max() > 0.02
+
+
 def test_the_blur_term_joins_the_solve_and_a_short_read_blur_cannot_outweigh_the_tracks():
     v, w = np.zeros(3), np.array([2.0, -4.0, 1.0])
     terms = [correspondences(v, w, 0.033, seed=6, noise=0.3)]
