@@ -30,6 +30,7 @@ from blur_imu_ros.replay import ReplayOptions, replay
 from blur_imu_ros.rolling_shutter import network_row_offsets
 from blur_imu_ros.synth.cameras import LensCanvas, hat_window_weights
 from blur_imu_ros.synth.oracle import rerender
+from blur_imu_ros.training.validate import run_pipeline
 from blur_imu_ros.undistort import (
     Distortion,
     Undistorter,
@@ -239,6 +240,8 @@ def test_benchmark_measures_real_camera_recordings_through_the_nodes_lens_and_ro
         assert np.all(np.array(fused[name].angular.rmse) <= 1.1 * twin), (name, fused[name].angular.rmse, twin)
     assert np.all(np.array(vo[DISTORTED.name].angular.rmse) <= 1.1 * np.array(vo[TWIN.name].angular.rmse))
     assert vo[ROLLING.name].failures == 0
+    with pytest.raises(ValueError, match="registered to the rectified image"):  # a raw image's depth is refused
+        run_pipeline(lens.sequence, model, true_depth=True)
 
 
 def _frames(bag: Path) -> tuple[list[np.ndarray], np.ndarray, IntrinsicsSource, np.ndarray, np.ndarray]:

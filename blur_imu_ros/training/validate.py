@@ -96,6 +96,11 @@ def run_pipeline(
     does. true_depth: each frame's rendered depth goes in as a measured depth (the node's ``depth`` input),
     in place of the network's.
     """
+    if sequence.distortion is not None and (true_depth or isinstance(model, OracleModel)):
+        raise ValueError(
+            "the rendered depth and flow of a sequence with a lens are the raw image's, and the pipeline takes "
+            "them registered to the rectified image: run true_depth and the oracle on pinhole sequences"
+        )
     cfg = dataclasses.replace(config or PipelineConfig(), exposure_time=sequence.exposure_time,
                               readout_time=sequence.readout_time)  # fmt: skip
     vimu = VisualImu(config=cfg, model=model)
