@@ -8,8 +8,15 @@ import pytest
 
 from blur_imu_ros.bench.recordings import BENCH_FIRST_SEED
 from blur_imu_ros.model import default_model_path
-from blur_imu_ros.pipeline import PipelineConfig
-from blur_imu_ros.training.validate import SPLITS, flow_depth_errors, main, pipeline_config, validation_sequences
+from blur_imu_ros.pipeline import Estimate, PipelineConfig
+from blur_imu_ros.training.validate import (
+    SPLITS,
+    flow_depth_errors,
+    main,
+    pipeline_config,
+    validation_sequences,
+    velocity_errors,
+)
 
 
 def test_development_and_validation_splits_render_different_scenes() -> None:
@@ -104,3 +111,21 @@ def test_long_blur_length_ratio_and_orientation_error_ignore_each_cells_sign() -
     c, s = np.cos(np.radians(30.0)), np.sin(np.radians(30.0))
     ratio, angle = _long_blur_figures(np.stack([c * truth[0] - s * truth[1], s * truth[0] + c * truth[1]]))
     assert ratio == pytest.approx(1.0) and angle == pytest.approx(30.0)
+
+
+def test_a_frame_without_an_estimate_counts_as_zero_velocity() -> None:
+    """As in the benchmark: an estimator that leaves a frame out is scored as standing still there, so it
+    cannot look ahead of one that answers it. The covariance check is over the estimates."""
+    seq = validation_sequences(1, 3, 48, 64, first_seed=SPLITS["development"], preset="rotation")[0]
+    truth = [f.sample.angular_velocity for f in seq.frames]
+
+    def estimate(index: int, error: float) -> Estimate:
+        sample = seq.frames[index].sample
+        return Estimate(0.0, 0.0, index, sample.angular_velocity + error, sample.linear_velocity.copy(),
+                        np.eye(6) * 0.01, None, 0.0, 0.0, 0.0)  # fmt: skip
+
+    errors = velocity_errors([[estimate(0, 0.1), estimate(2, 0.1)]], [seq])
+    assert (errors.estimates, errors.frames) == (2, 3)
+    expected = np.sqrt((2 * 0.1**2 + np.square(truth[1])) / 3)  # frame 1 answered as 0
+    np.testing.assert_allclose(errors.angular.rmse, expected)
+    np.testing.assert_allclose(errors.angular_normalised_rms, 1.0)  # 0.1 rad/s off at 0.1 stddev

@@ -181,26 +181,32 @@ class VelocityErrors:
 
 
 def velocity_errors(estimates: list[list[Estimate]], sequences: list[Sequence]) -> VelocityErrors:
-    """Per-axis errors of the estimates against the GT velocities at mid-exposure."""
-    est_w, est_v, gt_w, gt_v, sd = [], [], [], [], []
+    """Per-axis errors of the estimates against the GT velocities at mid-exposure, over every frame: a frame
+    without an estimate counts as zero velocity, as in the benchmark (an estimator that leaves its hardest
+    frames out is not ahead of one that answers them); the covariance check is over the estimates."""
+    est_w, est_v, gt_w, gt_v, z_w, z_v = [], [], [], [], [], []
     for ests, seq in zip(estimates, sequences, strict=True):
-        for e in ests:
-            s = seq.frames[e.frame_index].sample
-            est_w.append(e.angular_velocity)
-            est_v.append(e.linear_velocity)
+        by_frame = {e.frame_index: e for e in ests}
+        for index, frame in enumerate(seq.frames):
+            s, e = frame.sample, by_frame.get(index)
             gt_w.append(s.angular_velocity)
             gt_v.append(s.linear_velocity)
-            sd.append(np.sqrt(np.diag(e.covariance)))  # ROS order: linear, then angular
-    sd_a = np.array(sd).reshape(-1, 6)
-    z_w = (np.array(est_w) - np.array(gt_w)) / sd_a[:, 3:]
-    z_v = (np.array(est_v) - np.array(gt_v)) / sd_a[:, :3]
+            if e is None:
+                est_w.append(np.zeros(3))
+                est_v.append(np.zeros(3))
+                continue
+            est_w.append(e.angular_velocity)
+            est_v.append(e.linear_velocity)
+            sd = np.sqrt(np.diag(e.covariance))  # ROS order: linear, then angular
+            z_w.append((e.angular_velocity - s.angular_velocity) / sd[3:])
+            z_v.append((e.linear_velocity - s.linear_velocity) / sd[:3])
     return VelocityErrors(
         axis_metrics(np.array(est_w), np.array(gt_w), SIGN_MIN_ANGULAR),
         axis_metrics(np.array(est_v), np.array(gt_v), 0.2),
-        len(est_w),
-        sum(len(s.frames) for s in sequences),
-        np.sqrt(np.mean(z_w**2, axis=0)),
-        np.sqrt(np.mean(z_v**2, axis=0)),
+        sum(len(e) for e in estimates),
+        len(gt_w),
+        np.sqrt(np.mean(np.square(z_w), axis=0)),
+        np.sqrt(np.mean(np.square(z_v), axis=0)),
     )
 
 
