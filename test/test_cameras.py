@@ -218,6 +218,7 @@ def test_recordings_render_again_from_their_sequence_yaml(bag: Path) -> None:
         assert frame.mid_exposure_ns == twist.header.stamp.sec * 10**9 + twist.header.stamp.nanosec
 
 
+@pytest.mark.skipif(not default_model_path().is_file(), reason="the shipped model models/blur_imu_unet.onnx is absent")
 def test_benchmark_measures_real_camera_recordings_through_the_nodes_lens_and_row_times() -> None:
     """The accuracy benchmark's recordings keep the lens and the readout time, which its methods use as the node
     does: the fused estimator (shipped model) and classical VO measure as on the pinhole, global-shutter twin.
