@@ -233,12 +233,13 @@ class Correspondences:
 
     def usable(self) -> Correspondences:
         """The correspondences with finite, positive depth and finite coordinates and times."""
+        offsets = self.offsets()
         with np.errstate(invalid="ignore"):
             keep = (np.isfinite(self.depth) & (self.depth > 0) & np.isfinite(self.points).all(axis=1)
                     & np.isfinite(self.targets).all(axis=1) & np.isfinite(self.dt) & (self.dt != 0)
-                    & np.isfinite(self.offsets()))  # fmt: skip
+                    & np.isfinite(offsets))  # fmt: skip
         return Correspondences(self.points[keep], self.targets[keep], self.depth[keep], self.dt[keep],
-                               self.depth_sigma, self.offsets()[keep])  # fmt: skip
+                               self.depth_sigma, offsets[keep])  # fmt: skip
 
 
 @dataclass(frozen=True)

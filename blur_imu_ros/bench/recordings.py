@@ -20,6 +20,7 @@ from ..bagio import CAMERA_INFO_TYPES, IMAGE_TYPES, IMU_TYPES, TWIST_TYPES, BagE
 from ..decoding import decode_compressed, decode_image
 from ..evaluation import GroundTruth, GroundTruthCollector, Series
 from ..intrinsics import Intrinsics
+from ..pipeline import PipelineConfig
 from ..synth.render import SynthConfig
 from ..synth.sequence import Frame, Sequence, render_sequence
 from ..undistort import parse_distortion
@@ -63,8 +64,9 @@ class Recording:
     def mid_stamps(self) -> np.ndarray:
         """(N,) s, the middle of each frame's exposure, of its middle row with a rolling shutter (where every
         method's estimate is stamped)."""
-        stamps = np.array([f.stamp_ns * 1e-9 for f in self.sequence.frames])
-        return stamps + 0.5 * (self.exposure_time + self.sequence.readout_time)
+        stamps = np.array([f.stamp_ns * 1e-9 for f in self.sequence.frames])  # shutter opening (load_bag checks it)
+        middle = PipelineConfig(exposure_time=self.exposure_time, readout_time=self.sequence.readout_time)
+        return stamps + middle.stamp_to_middle
 
     @property
     def images(self) -> list[np.ndarray]:
