@@ -252,3 +252,37 @@ def test_keep_best_writes_the_weights_of_the_best_validation_figure(trained) -> 
     assert state["best"] == pytest.approx(min(figures))
     with pytest.raises(ValueError, match="not a validation figure"):
         Trainer(dataclasses.replace(cfg, keep_best="loss"))
+
+
+def test_depth_shape_loss_is_blind_to_the_scale_and_measures_the_log_depth_spread() -> None:
+    from blur_imu_ros.training.losses import blur_losses
+
+    config = NetConfig(widths=(8, 12, 16, 24, 32, 32))
+    rng = np.random.default_rng(3)
+    depth_gt = torch.tensor(rng.uniform(1.0, 5.0, (2, 6, 8)), dtype=torch.float32)
+    flow = torch.zeros(2, 2, 6, 8)
+    orientation = torch.zeros(2, config.orientation_bins, 6, 8)
+    length = torch.zeros(2, config.length_bins, 6, 8)
+    valid = torch.ones(2, 6, 8)
+
+    def parts(log_depth: torch.Tensor) -> dict:
+        return blur_losses(orientation, length, log_depth[:, None], flow, flow, depth_gt, valid, config)
+
+    scaled = parts(torch.log(depth_gt * 2.0))
+    assert float(scaled["depth"]) == pytest.approx(np.log(2.0), abs=1e-5)
+    assert float(scaled["depth_shape"]) == pytest.approx(0.0, abs=1e-10)
+    # half the cells 1.5x too far, the other half right: log-ratio variance (ln 1.5 / 2)^2
+    shaped = torch.log(depth_gt) + torch.where(torch.arange(8) < 4, float(np.log(1.5)), 0.0)
+    assert float(parts(shaped)["depth_shape"]) == pytest.approx((np.log(1.5) / 2) ** 2, rel=1e-4)
+    assert float(parts(shaped)["depth"]) == pytest.approx(np.log(1.5) / 2, rel=1e-4)
+
+
+def test_a_log_with_other_columns_is_refused_not_misaligned(tmp_path) -> None:
+    from blur_imu_ros.training.csv_log import append_row
+
+    log = tmp_path / "train_log.csv"
+    append_row(log, {"step": 50, "depth": 0.5})
+    append_row(log, {"step": 100, "depth": 0.4})
+    with pytest.raises(ValueError, match="new output folder"):
+        append_row(log, {"step": 150, "depth": 0.4, "depth_shape": 0.1})
+    assert log.read_text().splitlines() == ["step,depth", "50,0.5", "100,0.4"]

@@ -70,7 +70,13 @@ def blur_losses(
     valid_fraction: torch.Tensor,
     config: NetConfig,
 ) -> dict[str, torch.Tensor]:
-    """Classification losses on the blur, L1 log-depth, and a sign-invariant EPE on the readout."""
+    """Classification losses on the blur, L1 log-depth, its scale-free part, and a sign-invariant EPE on the
+    readout.
+
+    ``depth_shape`` is the variance over each sample's cells of log(predicted / true depth), averaged over the
+    samples with depth: zero for a depth map right up to one scale factor, so it weighs only the shape (which
+    wall is nearer), where L1 log-depth is mostly the scale.
+    """
     mask = (valid_fraction > 0.75).float()
     denom = mask.sum().clamp_min(1.0)
     length = flow_gt.norm(dim=1)
@@ -82,6 +88,13 @@ def blur_losses(
     loss_length = (soft_cross_entropy(length_logits, length_target(length, config)) * mask).sum() / denom
     depth_ok = mask * (depth_gt > 0).float()
     log_gt = torch.log(depth_gt.clamp_min(1e-3))
-    loss_depth = ((log_depth[:, 0] - log_gt).abs() * depth_ok).sum() / depth_ok.sum().clamp_min(1.0)
+    log_ratio = log_depth[:, 0] - log_gt
+    loss_depth = (log_ratio.abs() * depth_ok).sum() / depth_ok.sum().clamp_min(1.0)
+    cells = depth_ok.sum(dim=(1, 2))
+    mean = (log_ratio * depth_ok).sum(dim=(1, 2)) / cells.clamp_min(1.0)
+    variance = (((log_ratio - mean[:, None, None]) ** 2) * depth_ok).sum(dim=(1, 2)) / cells.clamp_min(1.0)
+    with_depth = (cells > 1).float()  # bootstrap crops carry no depth
+    loss_shape = (variance * with_depth).sum() / with_depth.sum().clamp_min(1.0)
     epe = (sign_invariant_epe(flow_pred, flow_gt) * mask).sum() / denom
-    return {"orientation": loss_orient, "length": loss_length, "depth": loss_depth, "epe": epe}
+    return {"orientation": loss_orient, "length": loss_length, "depth": loss_depth, "depth_shape": loss_shape,
+            "epe": epe}  # fmt: skip

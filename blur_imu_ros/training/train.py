@@ -30,7 +30,8 @@ from .losses import blur_losses, pool_to_grid, sign_invariant_epe
 from .network import BlurNet, NetConfig
 from .torch_solver import solve_motion
 
-VALIDATION_FIGURES = ("val_epe", "val_absrel", "val_rot_ratio_gt_sign")  # Trainer.validate's, lower is better
+# Trainer.validate's figures, lower is better
+VALIDATION_FIGURES = ("val_epe", "val_absrel", "val_depth_shape", "val_rot_ratio_gt_sign")
 
 
 @dataclass
@@ -55,6 +56,7 @@ class TrainConfig:
     weight_orientation: float = 1.0
     weight_length: float = 1.0
     weight_depth: float = 1.0
+    weight_depth_shape: float = 0.0  # the scale-free log-depth variance (losses.blur_losses: depth_shape)
     weight_epe: float = 0.05
     pose_start_step: int = 5000
     weight_pose: float = 0.05
@@ -254,6 +256,7 @@ class Trainer:
             cfg.weight_orientation * parts["orientation"]
             + cfg.weight_length * parts["length"]
             + cfg.weight_depth * parts["depth"]
+            + cfg.weight_depth_shape * parts["depth_shape"]
             + cfg.weight_epe * parts["epe"]
         )
         if self.step >= cfg.pose_start_step and bool(batch.has_motion.any()):
@@ -294,13 +297,16 @@ class Trainer:
         epe = float(sign_invariant_epe(flow_pred, flow_gt)[mask].mean())
         zero_epe = float(flow_gt.norm(dim=1)[mask].mean())
         absrel = float(((depth_pred - depth_gt).abs() / depth_gt.clamp_min(1e-3))[mask].mean())
+        log_ratio = torch.log(depth_pred.clamp_min(1e-3) / depth_gt.clamp_min(1e-3))
+        shape = float(np.mean([float(r[m].std()) for r, m in zip(log_ratio, mask, strict=True) if m.sum() > 1]))
         motion = solve_motion(
             flow_pred / stride, depth_pred, grid_intrinsics(batch.intrinsics, stride), mask.float(), batch.motion
         )
         rot_err = (motion[:, 3:] - batch.motion[:, 3:]).pow(2).mean().sqrt()
         rot_zero = batch.motion[:, 3:].pow(2).mean().sqrt()
         ratio = float(rot_err / rot_zero)
-        return {"val_epe": epe, "val_epe_zero": zero_epe, "val_absrel": absrel, "val_rot_ratio_gt_sign": ratio}
+        return {"val_epe": epe, "val_epe_zero": zero_epe, "val_absrel": absrel, "val_depth_shape": shape,
+                "val_rot_ratio_gt_sign": ratio}  # fmt: skip
 
     def request_stop(self, *_: object) -> None:
         self._stop = True
