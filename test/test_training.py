@@ -286,3 +286,11 @@ def test_a_log_with_other_columns_is_refused_not_misaligned(tmp_path) -> None:
     with pytest.raises(ValueError, match="new output folder"):
         append_row(log, {"step": 150, "depth": 0.4, "depth_shape": 0.1})
     assert log.read_text().splitlines() == ["step,depth", "50,0.5", "100,0.4"]
+
+
+def test_bf16_is_warned_against_on_a_cpu_without_avx512_only() -> None:
+    from blur_imu_ros.training.train import bf16_warning
+
+    assert "set bf16: false" in bf16_warning(True, "AVX2")
+    assert bf16_warning(True, "AVX512") is None
+    assert bf16_warning(False, "AVX2") is None

@@ -102,6 +102,18 @@ def learning_rate(cfg: TrainConfig, step: int) -> float:
     return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress)))
 
 
+def bf16_warning(bf16: bool, capability: str) -> str | None:
+    """A warning for ``bf16`` autocast on a CPU whose kernels are AVX2 or older (``capability`` from
+    torch.backends.cpu.get_cpu_capability()): without AVX-512 the bfloat16 convolutions are emulated, and a
+    training step of the shipped network ran ~10x slower than in float32 on a 2-core AMD EPYC (AVX2)."""
+    if bf16 and capability in ("AVX2", "NO AVX"):
+        return (
+            f"bf16: true on a CPU with {capability} kernels only: bfloat16 autocast is emulated there and runs"
+            " several times slower than float32; set bf16: false in the config"
+        )
+    return None
+
+
 def grid_intrinsics(intrinsics: torch.Tensor, stride: int) -> torch.Tensor:
     """(B,4) intrinsics at the input -> at the stride-s output grid (pixel centres kept)."""
     fx, fy, cx, cy = intrinsics.unbind(1)
@@ -365,6 +377,9 @@ def main(argv: list[str] | None = None) -> int:
         cfg.steps = args.steps
     if args.out is not None:
         cfg.out_dir = args.out
+    warning = bf16_warning(cfg.bf16, torch.backends.cpu.get_cpu_capability())
+    if warning:
+        print(f"blur-imu-train: {warning}", file=sys.stderr)
     try:
         trainer = Trainer(cfg)
     except (FileNotFoundError, ValueError) as exc:
