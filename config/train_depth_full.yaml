@@ -6,7 +6,7 @@
 train_dir: runs/data/depth_train
 val_dir: runs/data/val
 out_dir: runs/train_depth_full
-steps: 6000
+steps: 4500
 batch_size: 12
 crop: [224, 320]
 lr: 0.0003
