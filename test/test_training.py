@@ -294,3 +294,25 @@ def test_bf16_is_warned_against_on_a_cpu_without_avx512_only() -> None:
     assert "set bf16: false" in bf16_warning(True, "AVX2")
     assert bf16_warning(True, "AVX512") is None
     assert bf16_warning(False, "AVX2") is None
+
+
+def test_a_device_this_torch_cannot_use_is_refused_with_what_to_do() -> None:
+    from blur_imu_ros.training.train import training_device
+
+    assert training_device("cpu") == torch.device("cpu")
+    with pytest.raises(ValueError, match="not a torch device"):
+        training_device("gpu0")
+    with pytest.raises(ValueError, match="cpu or cuda"):
+        training_device("meta")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="install a CUDA build of torch"):
+            training_device("cuda")
+
+
+def test_the_train_command_takes_the_device_from_the_command_line(tmp_path, capsys) -> None:
+    from blur_imu_ros.training.train import main
+
+    config = tmp_path / "train.yaml"
+    config.write_text(f"train_dir: {tmp_path / 'none'}\nout_dir: {tmp_path / 'out'}\n")
+    assert main(["--config", str(config), "--device", "cuda:0" if not torch.cuda.is_available() else "meta"]) == 2
+    assert "blur-imu-train: device" in capsys.readouterr().err

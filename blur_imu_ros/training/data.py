@@ -37,6 +37,10 @@ class Batch:
         """Both batches in one (same crop size)."""
         return Batch(*(torch.cat([getattr(self, f), getattr(other, f)]) for f in self.__dataclass_fields__))
 
+    def to(self, device: torch.device) -> Batch:
+        """The same batch on ``device``."""
+        return Batch(*(getattr(self, f).to(device) for f in self.__dataclass_fields__))
+
 
 class SamplePool:
     """All samples of the shards in a folder, held in memory (uint8 / float16)."""

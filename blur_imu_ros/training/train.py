@@ -52,6 +52,9 @@ class TrainConfig:
     # ~1.15x on two (batch preparation is then a larger share); structure-tensor features, losses and
     # the pose solve stay float32.
     bf16: bool = False
+    # torch device of the network and batches ("cpu", "cuda", "cuda:1"); data preparation stays on the CPU,
+    # checkpoints are written so that either device resumes them.
+    device: str = "cpu"
     seed: int = 0
     weight_orientation: float = 1.0
     weight_length: float = 1.0
@@ -112,6 +115,22 @@ def bf16_warning(bf16: bool, capability: str) -> str | None:
             " several times slower than float32; set bf16: false in the config"
         )
     return None
+
+
+def training_device(name: str) -> torch.device:
+    """The torch device ``name`` names, refused with what to do where this torch build cannot use it."""
+    try:
+        device = torch.device(name)
+    except RuntimeError as exc:
+        raise ValueError(f"device {name!r} is not a torch device ({exc}); use cpu or cuda") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(
+            f"device {name!r}: this torch ({torch.__version__}) sees no CUDA GPU; install a CUDA build of torch "
+            "on a machine with an NVIDIA driver, or train with device: cpu"
+        )
+    if device.type not in ("cpu", "cuda"):
+        raise ValueError(f"device {name!r}: blur-imu-train runs on cpu or cuda")
+    return device
 
 
 def grid_intrinsics(intrinsics: torch.Tensor, stride: int) -> torch.Tensor:
@@ -184,7 +203,8 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         self.out = Path(cfg.out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
-        self.net = BlurNet(cfg.net)
+        self.device = training_device(cfg.device)
+        self.net = BlurNet(cfg.net).to(self.device)
         self.opt = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.step = 0
         self.rng = np.random.default_rng(cfg.seed)
@@ -258,7 +278,8 @@ class Trainer:
         batch = self.pool.batch(self.rng, cfg.batch_size - n_boot, cfg.crop, augment=True)
         if n_boot and self.bootstrap is not None:
             batch = batch.cat(linear_blur_batch(self.bootstrap, self.rng, n_boot, cfg.crop))
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
+        batch = batch.to(self.device)
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
             orientation, length, log_depth = self.net.forward_logits(batch.image)
         flow_pred = self.net.readout(orientation, length)
         stride = self.net.output_stride
@@ -296,7 +317,7 @@ class Trainer:
         assert self.val is not None
         self.net.eval()
         rng = np.random.default_rng(12345)
-        batch = self.val.batch(rng, min(len(self.val), self.cfg.val_samples), None, augment=False)
+        batch = self.val.batch(rng, min(len(self.val), self.cfg.val_samples), None, augment=False).to(self.device)
         flows, depths = [], []
         for i in range(0, len(batch.image), 8):
             f, d = self.net(batch.image[i : i + 8])
@@ -371,13 +392,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", default=None, help="YAML with TrainConfig keys (e.g. config/train.yaml)")
     parser.add_argument("--steps", type=int, default=None, help="train up to this step (overrides the config)")
     parser.add_argument("--out", default=None, help="output folder (overrides out_dir)")
+    parser.add_argument("--device", default=None, help="torch device, cpu or cuda (overrides device)")
     args = parser.parse_args(argv)
     cfg = TrainConfig.from_yaml(args.config) if args.config else TrainConfig()
     if args.steps is not None:
         cfg.steps = args.steps
     if args.out is not None:
         cfg.out_dir = args.out
-    warning = bf16_warning(cfg.bf16, torch.backends.cpu.get_cpu_capability())
+    if args.device is not None:
+        cfg.device = args.device
+    warning = bf16_warning(cfg.bf16 and cfg.device == "cpu", torch.backends.cpu.get_cpu_capability())
     if warning:
         print(f"blur-imu-train: {warning}", file=sys.stderr)
     try:
