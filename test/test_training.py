@@ -316,3 +316,4 @@ def test_the_train_command_takes_the_device_from_the_command_line(tmp_path, caps
     config.write_text(f"train_dir: {tmp_path / 'none'}\nout_dir: {tmp_path / 'out'}\n")
     assert main(["--config", str(config), "--device", "cuda:0" if not torch.cuda.is_available() else "meta"]) == 2
     assert "blur-imu-train: device" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
