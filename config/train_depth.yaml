@@ -1,5 +1,5 @@
 # blur-imu-train --config config/train_depth.yaml  (keys: blur_imu_ros.training.train.TrainConfig)
-# A fine-tune of the shipped model for the shape of its depth (docs/training.md, "Depth shape"): the same
+# A fine-tune of the shipped model for the shape of its depth (models/TRAINING_NOTES.md, "Depth shape"): the same
 # losses as its last run plus the scale-free log-depth variance (weight_depth_shape), from the ONNX model
 # itself (BatchNorm statistics frozen), on 6016 rendered rooms:
 #   blur-imu-synth samples --out runs/data/depth_train --count 6016 --seed 41 --shard-size 64
