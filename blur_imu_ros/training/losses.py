@@ -60,6 +60,15 @@ def sign_invariant_epe(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
     return torch.minimum((pred - gt).norm(dim=1), (pred + gt).norm(dim=1))
 
 
+def log_depth_spread(log_ratio: torch.Tensor, cells: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-sample variance (B,) of log(predicted / true depth) ``log_ratio`` (B,h,w) over the cells where
+    ``cells`` (B,h,w, 0 or 1) is 1, and the number of those cells (B,): the depth's error after its best scale."""
+    count = cells.sum(dim=(1, 2))
+    mean = (log_ratio * cells).sum(dim=(1, 2)) / count.clamp_min(1.0)
+    variance = (((log_ratio - mean[:, None, None]) ** 2) * cells).sum(dim=(1, 2)) / count.clamp_min(1.0)
+    return variance, count
+
+
 def blur_losses(
     orientation_logits: torch.Tensor,
     length_logits: torch.Tensor,
@@ -90,9 +99,7 @@ def blur_losses(
     log_gt = torch.log(depth_gt.clamp_min(1e-3))
     log_ratio = log_depth[:, 0] - log_gt
     loss_depth = (log_ratio.abs() * depth_ok).sum() / depth_ok.sum().clamp_min(1.0)
-    cells = depth_ok.sum(dim=(1, 2))
-    mean = (log_ratio * depth_ok).sum(dim=(1, 2)) / cells.clamp_min(1.0)
-    variance = (((log_ratio - mean[:, None, None]) ** 2) * depth_ok).sum(dim=(1, 2)) / cells.clamp_min(1.0)
+    variance, cells = log_depth_spread(log_ratio, depth_ok)
     with_depth = (cells > 1).float()  # bootstrap crops carry no depth
     loss_shape = (variance * with_depth).sum() / with_depth.sum().clamp_min(1.0)
     epe = (sign_invariant_epe(flow_pred, flow_gt) * mask).sum() / denom

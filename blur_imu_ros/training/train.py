@@ -26,7 +26,7 @@ from ..synth.textures import TextureConfig
 from .csv_log import append_row
 from .data import SamplePool, linear_blur_batch
 from .linear_blur import LinearBlurSource
-from .losses import blur_losses, pool_to_grid, sign_invariant_epe
+from .losses import blur_losses, log_depth_spread, pool_to_grid, sign_invariant_epe
 from .network import BlurNet, NetConfig
 from .torch_solver import solve_motion
 
@@ -331,7 +331,8 @@ class Trainer:
         zero_epe = float(flow_gt.norm(dim=1)[mask].mean())
         absrel = float(((depth_pred - depth_gt).abs() / depth_gt.clamp_min(1e-3))[mask].mean())
         log_ratio = torch.log(depth_pred.clamp_min(1e-3) / depth_gt.clamp_min(1e-3))
-        shape = float(np.mean([float(r[m].std()) for r, m in zip(log_ratio, mask, strict=True) if m.sum() > 1]))
+        variance, cells = log_depth_spread(log_ratio, mask.float())
+        shape = float(variance[cells > 1].sqrt().mean())
         motion = solve_motion(
             flow_pred / stride, depth_pred, grid_intrinsics(batch.intrinsics, stride), mask.float(), batch.motion
         )
