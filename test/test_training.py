@@ -317,3 +317,41 @@ def test_the_train_command_takes_the_device_from_the_command_line(tmp_path, caps
     assert main(["--config", str(config), "--device", "cuda:0" if not torch.cuda.is_available() else "meta"]) == 2
     assert "blur-imu-train: device" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("zoom", [0.7, 1.5])
+def test_a_zoomed_view_is_the_motion_field_of_its_motion_at_its_intrinsics(trained, zoom) -> None:
+    from blur_imu_ros.intrinsics import Intrinsics
+    from blur_imu_ros.solver import flow_from_motion
+    from blur_imu_ros.training.data import SamplePool
+
+    _, _, _, root = trained
+    pool = SamplePool(root / "data")
+
+    def field_error(batch) -> tuple[float, float]:
+        """Median |rendered flow - motion field| (px) over valid pixels, and the median rendered flow length."""
+        errors, lengths = [], []
+        for k in range(len(batch.flow)):
+            fx, fy, cx, cy = batch.intrinsics[k].tolist()
+            field = flow_from_motion(batch.depth[k].numpy().astype(np.float64), Intrinsics(fx, fy, cx, cy),
+                                     batch.motion[k, :3].numpy(), batch.motion[k, 3:].numpy())  # fmt: skip
+            flow, valid = batch.flow[k].numpy(), batch.valid[k].numpy() & np.isfinite(field).all(axis=0)
+            errors.append(np.linalg.norm(flow - field, axis=0)[valid])
+            lengths.append(np.linalg.norm(flow, axis=0)[valid])
+        return float(np.median(np.concatenate(errors))), float(np.median(np.concatenate(lengths)))
+
+    crop = (40, 56)
+    plain = pool.batch(np.random.default_rng(3), 8, crop, augment=True)
+    zoomed = pool.batch(np.random.default_rng(3), 8, crop, augment=True, zoom=(zoom, zoom))
+    plain_error, plain_length = field_error(plain)
+    zoomed_error, zoomed_length = field_error(zoomed)
+    assert zoomed.image.shape[-2:] == crop and zoomed.flow.shape[-2:] == crop
+    assert zoomed_length == pytest.approx(zoom * plain_length, rel=0.25)
+    # as rendered the flow is its motion field to within 0.1 % of its length (linearisation, float16
+    # storage); intrinsics left unscaled would put the zoomed view 30-40 % off
+    assert plain_error < 0.01 * plain_length and zoomed_error < 0.02 * zoomed_length, (plain_error, zoomed_error)
+
+
+def test_a_zoom_range_that_is_not_low_to_high_is_refused(tmp_path) -> None:
+    with pytest.raises(ValueError, match="zoom"):
+        Trainer(TrainConfig(out_dir=str(tmp_path / "out"), zoom=(1.5, 1.0)))

@@ -1,8 +1,10 @@
-"""Training batches from rendered sample shards: random crops, flips and photometric jitter.
+"""Training batches from rendered sample shards: random crops, zooms, flips and photometric jitter.
 
 Crops keep the full-resolution blur statistics (the flow is local) and vary the field of
-view and principal point; flips mirror the motion exactly; photometric jitter covers the
-exposure, gain and response curves of real cameras.
+view and principal point; a zoom resamples the crop as a camera of other focal lengths would see
+the same motion (the flow in px and the intrinsics scale, depth and motion stay), so that the
+same surfaces show blur of other lengths; flips mirror the motion exactly; photometric jitter
+covers the exposure, gain and response curves of real cameras.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
@@ -94,23 +97,39 @@ class SamplePool:
             self.probabilities = weight / weight.sum()
         return added
 
-    def batch(self, rng: np.random.Generator, size: int, crop: tuple[int, int] | None, augment: bool) -> Batch:
-        """Random samples, each randomly cropped (to ``crop`` = (h, w)) and augmented."""
+    def batch(
+        self,
+        rng: np.random.Generator,
+        size: int,
+        crop: tuple[int, int] | None,
+        augment: bool,
+        zoom: tuple[float, float] = (1.0, 1.0),
+    ) -> Batch:
+        """Random samples, each randomly cropped (to ``crop`` = (h, w)), zoomed and augmented.
+
+        zoom: range of the zoom factor (log-uniform; > 1 magnifies): a window of crop / zoom px of the frame
+        is resampled to ``crop`` (:func:`resample_view`); factors below crop / frame size are raised to it.
+        """
         idx = rng.choice(len(self), size, p=self.probabilities) if augment else rng.integers(0, len(self), size)
         a = self.arrays
         full_h, full_w = a["image"].shape[1:3]
         ch, cw = crop or (full_h, full_w)
+        smallest = max(ch / full_h, cw / full_w)
         images, flows, depths, valids, intr, motion = [], [], [], [], [], []
         for i in idx:
-            y0 = int(rng.integers(0, full_h - ch + 1)) if augment else (full_h - ch) // 2
-            x0 = int(rng.integers(0, full_w - cw + 1)) if augment else (full_w - cw) // 2
-            sl = (slice(y0, y0 + ch), slice(x0, x0 + cw))
+            factor = max(smallest, float(np.exp(rng.uniform(*np.log(zoom))))) if augment else 1.0
+            wh, ww = min(full_h, round(ch / factor)), min(full_w, round(cw / factor))
+            y0 = int(rng.integers(0, full_h - wh + 1)) if augment else (full_h - wh) // 2
+            x0 = int(rng.integers(0, full_w - ww + 1)) if augment else (full_w - ww) // 2
+            sl = (slice(y0, y0 + wh), slice(x0, x0 + ww))
             img = a["image"][i][sl]
             flo = a["flow_fw"][i][:, sl[0], sl[1]].astype(np.float32)
             dep = a["depth"][i][sl].astype(np.float32)
             val = a["valid"][i][sl]
             fx, fy, cx, cy = a["intrinsics"][i]
             cx, cy = cx - x0, cy - y0
+            if (wh, ww) != (ch, cw):
+                img, flo, dep, val, (fx, fy, cx, cy) = resample_view(img, flo, dep, val, (fx, fy, cx, cy), (ch, cw))
             t = a["translation"][i].astype(np.float32).copy()
             th = a["rotation"][i].astype(np.float32).copy()
             if augment and rng.random() < 0.5:  # mirror x: flow u, t_x, th_y, th_z change sign
@@ -132,6 +151,36 @@ class SamplePool:
             motion=torch.from_numpy(np.stack(motion).astype(np.float32)),
             has_motion=torch.ones(len(images), dtype=torch.bool),
         )
+
+
+def resample_view(
+    image: np.ndarray,
+    flow: np.ndarray,
+    depth: np.ndarray,
+    valid: np.ndarray,
+    intrinsics: tuple[float, float, float, float],
+    size: tuple[int, int],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[float, float, float, float]]:
+    """A view resampled to ``size`` = (h, w): what a camera with its focal lengths scaled by w / W and h / H
+    sees of the same motion. Image (H,W,3), flow (2,H,W) px and intrinsics (fx, fy, cx, cy) px scale;
+    depth (H,W) m, taken at the nearest pixel, stays; a pixel is valid where all the pixels it is drawn
+    from are (area averaging when shrinking, bilinear when magnifying)."""
+    h, w = size
+    sx, sy = w / image.shape[1], h / image.shape[0]
+    interpolation = cv2.INTER_AREA if sx < 1 else cv2.INTER_LINEAR
+
+    def resized(a: np.ndarray, how: int = interpolation) -> np.ndarray:
+        return cv2.resize(a, (w, h), interpolation=how)
+
+    flow = np.stack([resized(flow[0]) * sx, resized(flow[1]) * sy]).astype(np.float32)
+    fx, fy, cx, cy = intrinsics
+    return (
+        resized(image),
+        flow,
+        resized(depth, cv2.INTER_NEAREST),
+        resized(valid.astype(np.float32)) > 0.999,
+        (fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5),
+    )
 
 
 def linear_blur_batch(source: LinearBlurSource, rng: np.random.Generator, size: int, crop: tuple[int, int]) -> Batch:

@@ -44,6 +44,9 @@ class TrainConfig:
     steps: int = 16000
     batch_size: int = 12
     crop: tuple[int, int] = (128, 160)
+    # Range of the rendered samples' zoom factor (log-uniform; > 1 magnifies, as a longer focal length): the
+    # same surfaces under blur of other lengths in px (data.resample_view); (1, 1) leaves them as rendered.
+    zoom: tuple[float, float] = (1.0, 1.0)
     lr: float = 2e-3
     weight_decay: float = 1e-4
     warmup_steps: int = 300
@@ -92,8 +95,9 @@ class TrainConfig:
         unknown = set(raw) - {f.name for f in dataclasses.fields(cls)}
         if unknown:
             raise ValueError(f"unknown training settings {sorted(unknown)} in {path}")
-        if "crop" in raw:
-            raw["crop"] = tuple(raw["crop"])
+        for key in ("crop", "zoom"):
+            if key in raw:
+                raw[key] = tuple(raw[key])
         return cls(net=net, **raw)
 
 
@@ -198,6 +202,8 @@ class Trainer:
     def __init__(self, cfg: TrainConfig) -> None:
         if cfg.keep_best not in ("", *VALIDATION_FIGURES):
             raise ValueError(f"keep_best {cfg.keep_best!r} is not a validation figure; use one of {VALIDATION_FIGURES}")
+        if not (len(cfg.zoom) == 2 and 0 < cfg.zoom[0] <= cfg.zoom[1]):
+            raise ValueError(f"zoom {list(cfg.zoom)} must be [lowest, highest] factors > 0, e.g. [1.0, 1.5]")
         self.cfg = cfg
         torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
@@ -275,7 +281,7 @@ class Trainer:
         for group in self.opt.param_groups:
             group["lr"] = learning_rate(cfg, self.step)
         n_boot = round(cfg.batch_size * cfg.bootstrap_fraction) if self.bootstrap else 0
-        batch = self.pool.batch(self.rng, cfg.batch_size - n_boot, cfg.crop, augment=True)
+        batch = self.pool.batch(self.rng, cfg.batch_size - n_boot, cfg.crop, augment=True, zoom=cfg.zoom)
         if n_boot and self.bootstrap is not None:
             batch = batch.cat(linear_blur_batch(self.bootstrap, self.rng, n_boot, cfg.crop))
         batch = batch.to(self.device)
