@@ -1,6 +1,7 @@
 """A few training steps on rendered samples lower the loss, and the export meets the model contract."""
 
 import dataclasses
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -355,3 +356,15 @@ def test_a_zoomed_view_is_the_motion_field_of_its_motion_at_its_intrinsics(train
 def test_a_zoom_range_that_is_not_low_to_high_is_refused(tmp_path) -> None:
     with pytest.raises(ValueError, match="zoom"):
         Trainer(TrainConfig(out_dir=str(tmp_path / "out"), zoom=(1.5, 1.0)))
+
+
+CONFIGS = sorted((Path(__file__).resolve().parents[1] / "config").glob("train*.yaml"))
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
+def test_every_training_config_loads_with_its_crop_and_zoom_as_pairs(path) -> None:
+    cfg = TrainConfig.from_yaml(path)
+    assert isinstance(cfg.crop, tuple) and len(cfg.crop) == 2
+    assert isinstance(cfg.zoom, tuple) and 0 < cfg.zoom[0] <= cfg.zoom[1]
+    if path.name == "train_zoom.yaml":
+        assert cfg.zoom == (1.0, 1.6)
