@@ -115,9 +115,10 @@ class SamplePool:
         full_h, full_w = a["image"].shape[1:3]
         ch, cw = crop or (full_h, full_w)
         smallest = max(ch / full_h, cw / full_w)
+        zooming = augment and tuple(zoom) != (1.0, 1.0)  # no draw otherwise: unzoomed runs keep their batches
         images, flows, depths, valids, intr, motion = [], [], [], [], [], []
         for i in idx:
-            factor = max(smallest, float(np.exp(rng.uniform(*np.log(zoom))))) if augment else 1.0
+            factor = max(smallest, float(np.exp(rng.uniform(*np.log(zoom))))) if zooming else 1.0
             wh, ww = min(full_h, round(ch / factor)), min(full_w, round(cw / factor))
             y0 = int(rng.integers(0, full_h - wh + 1)) if augment else (full_h - wh) // 2
             x0 = int(rng.integers(0, full_w - ww + 1)) if augment else (full_w - ww) // 2
