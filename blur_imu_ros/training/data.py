@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 import torch
 
+from ..intrinsics import Intrinsics
 from ..synth.shards import Shard
 from .linear_blur import LinearBlurSource
 
@@ -127,10 +128,10 @@ class SamplePool:
             flo = a["flow_fw"][i][:, sl[0], sl[1]].astype(np.float32)
             dep = a["depth"][i][sl].astype(np.float32)
             val = a["valid"][i][sl]
-            fx, fy, cx, cy = a["intrinsics"][i]
-            cx, cy = cx - x0, cy - y0
+            k = Intrinsics(*(float(x) for x in a["intrinsics"][i])).crop(x0, y0)
             if (wh, ww) != (ch, cw):
-                img, flo, dep, val, (fx, fy, cx, cy) = resample_view(img, flo, dep, val, (fx, fy, cx, cy), (ch, cw))
+                img, flo, dep, val, k = resample_view(img, flo, dep, val, k, (ch, cw))
+            fx, fy, cx, cy = k.fx, k.fy, k.cx, k.cy
             t = a["translation"][i].astype(np.float32).copy()
             th = a["rotation"][i].astype(np.float32).copy()
             if augment and rng.random() < 0.5:  # mirror x: flow u, t_x, th_y, th_z change sign
@@ -159,11 +160,11 @@ def resample_view(
     flow: np.ndarray,
     depth: np.ndarray,
     valid: np.ndarray,
-    intrinsics: tuple[float, float, float, float],
+    intrinsics: Intrinsics,
     size: tuple[int, int],
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[float, float, float, float]]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Intrinsics]:
     """A view resampled to ``size`` = (h, w): what a camera with its focal lengths scaled by w / W and h / H
-    sees of the same motion. Image (H,W,3), flow (2,H,W) px and intrinsics (fx, fy, cx, cy) px scale;
+    sees of the same motion. Image (H,W,3), flow (2,H,W) px and intrinsics (px, Intrinsics.scale) scale;
     depth (H,W) m, taken at the nearest pixel, stays; a pixel is valid where all the pixels it is drawn
     from are (area averaging when shrinking, bilinear when magnifying)."""
     h, w = size
@@ -174,13 +175,12 @@ def resample_view(
         return cv2.resize(a, (w, h), interpolation=how)
 
     flow = np.stack([resized(flow[0]) * sx, resized(flow[1]) * sy]).astype(np.float32)
-    fx, fy, cx, cy = intrinsics
     return (
         resized(image),
         flow,
         resized(depth, cv2.INTER_NEAREST),
         resized(valid.astype(np.float32)) > 0.999,
-        (fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5),
+        intrinsics.scale(sx, sy),
     )
 
 
