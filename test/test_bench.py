@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 from node_harness import INTRINSICS, KnownMotionModel, texture
 
-from blur_imu_ros.bench.accuracy import SweepPoint, crossover, score, sweep_table
+from blur_imu_ros.bench.accuracy import (
+    MethodRuns,
+    SweepPoint,
+    crossover,
+    score,
+    score_methods,
+    sequence_table,
+    sweep_table,
+)
 from blur_imu_ros.bench.cli import build_parser
 from blur_imu_ros.bench.methods import MethodRun, oracle_run, vo_run
 from blur_imu_ros.bench.recordings import BagImage, Recording, load_bag, rendered_recording
@@ -92,6 +100,27 @@ def test_scores_pool_several_recordings():
     s = score([a, b], runs)
     assert s.angular.compared == 6
     np.testing.assert_allclose(s.angular.rmse, [np.sqrt(3 / 6), 0.0, np.sqrt(12 / 6)])
+
+
+def test_each_sequence_scores_on_its_own_and_its_row_shows_only_the_motion_it_has():
+    rotating = three_frames(np.tile([1.0, 0.0, 0.0], (3, 1)))
+    still = three_frames(np.tile([0.02, 0.0, 0.0], (3, 1)))  # below the 0.1 rad/s at which ω targets apply
+    fused = MethodRuns([MethodRun(n, np.tile(w, (3, 1)), np.zeros((3, 3)), 1.0)
+                        for n, w in (("a", [0.9, 0.0, 0.0]), ("b", [0.0, 0.0, 0.0]))])  # fmt: skip
+    zero = MethodRuns([MethodRun("zero velocity", np.zeros((3, 3)), np.zeros((3, 3)), 1.0) for _ in range(2)])
+    fused.runs[0].method = fused.runs[1].method = "this project's model, estimator fused"
+    table = [fused, ("this project's model, estimator frames", "unavailable: test"), zero]
+    recs = [rotating, still]
+    pooled = score_methods(recs, table)[0]
+    alone = [score_methods(recs, table, [i])[0] for i in range(2)]
+    assert pooled.angular.compared == 6 and alone[0].angular.compared == 3
+    assert alone[0].angular.rmse[0] == pytest.approx(0.1) and alone[1].angular.rmse[0] == pytest.approx(0.02)
+    assert pooled.angular.rmse[0] == pytest.approx(np.sqrt((0.01 + 0.0004) / 2))
+    text = sequence_table({"rotating": score_methods(recs, table, [0]), "still": score_methods(recs, table, [1])})
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]] for line in text.splitlines()[2:]}
+    assert rows["rotating"][2] == "0.100 / – / –"  # fused ω over zero velocity's (0/0 is no ratio)
+    assert rows["rotating"][3] == "–"  # frames did not run
+    assert rows["still"][2] == "–"  # 0.02 rad/s is not rotating: no ω ratio
 
 
 def test_crossover_names_the_first_exposure_where_an_estimator_is_ahead():

@@ -17,7 +17,19 @@ import numpy as np
 
 from ..evaluation import AxisMetrics, EvaluationOptions, axis_metrics, compare
 from ..pipeline import ESTIMATORS, FlowDepthModel, PipelineConfig
-from .methods import GT_MAX_GAP, ZERO_METHOD, MethodRun, oracle_run, pipeline_run, vo_run, zero_run
+from .methods import (
+    GT_MAX_GAP,
+    OWN_MODEL,
+    ROTATING,
+    TRANSLATING,
+    VO_METHOD,
+    ZERO_METHOD,
+    MethodRun,
+    oracle_run,
+    pipeline_run,
+    vo_run,
+    zero_run,
+)
 from .recordings import Recording, rendered_recording
 from .tables import DASH, axes, markdown_table, number, percent
 
@@ -132,14 +144,22 @@ HEADERS = ["method", "ω RMSE x / y / z (rad/s)", "v RMSE x / y / z (m/s)", "sig
            "no estimate", "note"]  # fmt: skip
 
 
-def compare_methods(
+@dataclass
+class MethodRuns:
+    """One method's runs on a list of recordings, one each; detail: the note of its rows (None: the score's)."""
+
+    runs: list[MethodRun]
+    detail: str | None = None
+
+
+def run_methods(
     recordings: list[Recording],
     models: list[ModelEntry],
     config: PipelineConfig | None = None,
     progress: Callable[[str], None] = lambda _: None,
-) -> list[Score | tuple[str, str]]:
-    """All methods on the recordings, in table order; (name, reason) where a model is unavailable."""
-    out: list[Score | tuple[str, str]] = []
+) -> list[MethodRuns | tuple[str, str]]:
+    """Every method run on each recording, in table order; (name, reason) where a model is unavailable."""
+    out: list[MethodRuns | tuple[str, str]] = []
     for entry in models:
         if entry.model is None:
             out.append((entry.name, entry.status))
@@ -148,27 +168,54 @@ def compare_methods(
             name = f"{entry.name}, estimator {estimator}"
             progress(name)
             cfg = dataclasses.replace(config or PipelineConfig(), estimator=estimator)
-            s = score(recordings, [pipeline_run(name, r, entry.model, cfg, entry.accuracy) for r in recordings])
-            s.detail = entry.status
-            out.append(s)
+            runs = [pipeline_run(name, r, entry.model, cfg, entry.accuracy) for r in recordings]
+            out.append(MethodRuns(runs, entry.status))
         if entry.accuracy and all(r.oracle for r in recordings):
             # the default estimator with the rendered depth as a measured depth: does the depth or the solve
             # limit its translation?
             name = f"{entry.name}, estimator {ESTIMATORS[0]}, GT depth"
             progress(name)
             cfg = dataclasses.replace(config or PipelineConfig(), estimator=ESTIMATORS[0])
-            s = score(recordings, [pipeline_run(name, r, entry.model, cfg, true_depth=True) for r in recordings])
-            s.detail = "the rendered depth as the depth input"
-            out.append(s)
+            runs = [pipeline_run(name, r, entry.model, cfg, true_depth=True) for r in recordings]
+            out.append(MethodRuns(runs, "the rendered depth as the depth input"))
     progress("classical VO")
-    out.append(score(recordings, [vo_run(r) for r in recordings]))
-    out.append(score(recordings, [zero_run(r) for r in recordings]))
+    out.append(MethodRuns([vo_run(r) for r in recordings]))
+    out.append(MethodRuns([zero_run(r) for r in recordings]))
     if all(r.oracle for r in recordings):
         progress("oracle")
-        out.append(score(recordings, [oracle_run(r, config) for r in recordings]))
+        out.append(MethodRuns([oracle_run(r, config) for r in recordings]))
     else:
         out.append(("oracle (GT flow + depth)", "unavailable: no ground-truth flow and depth of these images"))
     return out
+
+
+def score_methods(
+    recordings: list[Recording], table: list[MethodRuns | tuple[str, str]], which: list[int] | None = None
+) -> list[Score | tuple[str, str]]:
+    """The rows of a run_methods table, each method pooled over the recordings at the indices ``which``
+    (default: all of them)."""
+    picked = list(range(len(recordings))) if which is None else which
+    out: list[Score | tuple[str, str]] = []
+    for entry in table:
+        if isinstance(entry, tuple):
+            out.append(entry)
+            continue
+        s = score([recordings[i] for i in picked], [entry.runs[i] for i in picked])
+        if entry.detail is not None:
+            s.detail = entry.detail
+        out.append(s)
+    return out
+
+
+def compare_methods(
+    recordings: list[Recording],
+    models: list[ModelEntry],
+    config: PipelineConfig | None = None,
+    progress: Callable[[str], None] = lambda _: None,
+) -> list[Score | tuple[str, str]]:
+    """All methods on the recordings, pooled over them, in table order; (name, reason) where a model is
+    unavailable."""
+    return score_methods(recordings, run_methods(recordings, models, config, progress))
 
 
 def accuracy_table(rows: list[Score | tuple[str, str]]) -> str:
@@ -177,6 +224,36 @@ def accuracy_table(rows: list[Score | tuple[str, str]]) -> str:
         score_row(r) if isinstance(r, Score) else [r[0], DASH, DASH, DASH, DASH, DASH, r[1].split(";")[0]] for r in rows
     ]
     return markdown_table(HEADERS, body)
+
+
+SEQUENCE_COLUMNS = (  # (header, method, quantity) of the per-sequence table: ratios to zero velocity
+    ("fused ω", f"{OWN_MODEL}, estimator fused", "angular"),
+    ("frames ω", f"{OWN_MODEL}, estimator frames", "angular"),
+    ("VO ω", VO_METHOD, "angular"),
+    ("fused v", f"{OWN_MODEL}, estimator fused", "linear"),
+    ("frames v", f"{OWN_MODEL}, estimator frames", "linear"),
+    ("fused v, GT depth", f"{OWN_MODEL}, estimator fused, GT depth", "linear"),
+)
+
+
+def sequence_table(per_sequence: dict[str, list[Score | tuple[str, str]]]) -> str:
+    """One row per source: the ratios x / y / z of RMSE to zero velocity's of SEQUENCE_COLUMNS' methods, ω
+    where the source rotates (zero velocity's ω RMSE norm >= ROTATING) and v where it translates (>=
+    TRANSLATING); a dash elsewhere, or where the method did not run."""
+    body = []
+    for name, rows in per_sequence.items():
+        scores = {r.method: r for r in rows if isinstance(r, Score) and r.accuracy}
+        zero = scores[ZERO_METHOD]
+        moving = {"angular": zero.angular is not None and zero.angular.rmse_norm >= ROTATING,
+                  "linear": zero.linear is not None and zero.linear.rmse_norm >= TRANSLATING}  # fmt: skip
+        cells = [name, axes(None if zero.angular is None else zero.angular.rmse),
+                 axes(None if zero.linear is None else zero.linear.rmse)]  # fmt: skip
+        for _, method, quantity in SEQUENCE_COLUMNS:
+            metrics = getattr(scores[method], quantity) if method in scores else None
+            cells.append(axes(metrics.rmse_ratio if metrics is not None and moving[quantity] else None))
+        body.append(cells)
+    headers = ["sequence", "zero velocity ω RMSE (rad/s)", "zero velocity v RMSE (m/s)"]
+    return markdown_table(headers + [f"{h} / zero" for h, _, _ in SEQUENCE_COLUMNS], body)
 
 
 def rows_to_dict(rows: list[Score | tuple[str, str]]) -> list[dict]:

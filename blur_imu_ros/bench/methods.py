@@ -28,6 +28,9 @@ from .recordings import Recording
 GT_MAX_GAP = 0.2  # s, as blur-imu-replay's --gt-max-gap default
 VO_METHOD = "classical VO (2-frame, GT scale)"  # the baselines' row names
 ZERO_METHOD = "zero velocity"
+OWN_MODEL = "this project's model"  # the model row the targets are checked on
+ROTATING = 0.1  # rad/s: a source rotates (the ω targets apply) where zero velocity's ω RMSE norm reaches this
+TRANSLATING = 0.1  # m/s: a source translates (the v targets apply) where zero velocity's v RMSE norm reaches this
 
 
 @dataclass

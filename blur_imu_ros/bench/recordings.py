@@ -23,11 +23,11 @@ from ..intrinsics import Intrinsics
 from ..pipeline import PipelineConfig
 from ..synth.render import SynthConfig
 from ..synth.sequence import Frame, Sequence, render_sequence
+from ..training.validate import PRESET_CYCLE
 from ..undistort import parse_distortion
 
 BENCH_FIRST_SEED = 800_000
 """Rendered benchmark sequences use seeds from here on: above the training sets' and blur-imu-validate's."""
-PRESET_CYCLE = ("mixed", "rotation", "translation", "mixed")
 
 
 @dataclass

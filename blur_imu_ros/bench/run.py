@@ -31,6 +31,7 @@ def run(args: argparse.Namespace, argv: list[str] | None = None, progress: Calla
     """The sections ``args`` ask for, written to <output-dir>/<date>_<time>.md and .json; returns the .md."""
     from ..model import ModelError, ModelRunner, default_model_path
     from .accuracy import ModelEntry
+    from .methods import OWN_MODEL
     from .paper import paper_model
     from .scripts import ScriptMissing
 
@@ -67,7 +68,7 @@ def run(args: argparse.Namespace, argv: list[str] | None = None, progress: Calla
             paper = paper_model(Path(tmp), args.threads)
             progress(f"paper architecture: {paper.status}")
             models = [
-                ModelEntry("this project's model", runner, True, model_status),
+                ModelEntry(OWN_MODEL, runner, True, model_status),
                 ModelEntry("paper architecture (official)", paper.runner, paper.accuracy, paper.status),
             ]
             accuracy_section(report, s, args, models)

@@ -17,7 +17,7 @@ from .settings import Settings
 
 def accuracy_section(report: Report, s: Settings, args: argparse.Namespace, models) -> None:
     from ..bagio import BagError
-    from .accuracy import accuracy_table, compare_methods, rows_to_dict
+    from .accuracy import accuracy_table, compare_methods, rows_to_dict, run_methods, score_methods, sequence_table
     from .recordings import BENCH_FIRST_SEED, bag_sources, load_bag, validation_recordings
 
     report.add(
@@ -51,7 +51,8 @@ def accuracy_section(report: Report, s: Settings, args: argparse.Namespace, mode
     h, w = s.size
     log(f"accuracy: rendering {s.sequences} validation sequences")
     recs = validation_recordings(s.sequences, s.frames, h, w)
-    rows = compare_methods(recs, models, progress=lambda m: log(f"  {m}"))
+    table = run_methods(recs, models, progress=lambda m: log(f"  {m}"))
+    rows = score_methods(recs, table)
     listing = "; ".join(f"{r.name} {r.exposure_time * 1e3:.1f} ms" for r in recs)
     report.add(
         f"### Rendered validation sequences ({s.sequences} x {s.frames} frames, {w}x{h}, seeds {BENCH_FIRST_SEED}..)",
@@ -59,6 +60,15 @@ def accuracy_section(report: Report, s: Settings, args: argparse.Namespace, mode
         accuracy_table(rows),
     )
     data["rendered"] = rows_to_dict(rows)
+    per_sequence = {f"rendered {r.name}": score_methods(recs, table, [i]) for i, r in enumerate(recs)}
+    report.add(
+        "#### Per sequence",
+        "The same runs, each sequence on its own: RMSE over zero velocity's, x / y / z (ω where the sequence "
+        "rotates, v where it translates: zero velocity's RMSE norm at least 0.1 rad/s or 0.1 m/s). The "
+        "targets below are checked per sequence as well as pooled.",
+        sequence_table(per_sequence),
+    )
+    data.update({name: rows_to_dict(r) for name, r in per_sequence.items()})
 
 
 def sweep_section(report: Report, s: Settings, model) -> None:

@@ -15,7 +15,7 @@ QUICK_BAGS = ("static", "rotation_mono8.bag")
 class Settings:
     """Sizes of every section (the full run's defaults; ``quick()`` the --quick ones)."""
 
-    sequences: int = 4
+    sequences: int = 8  # two of each PRESET_CYCLE entry: the translation preset's targets on more than one room
     frames: int = 20
     size: tuple[int, int] = (240, 320)  # rendered validation / sweep frames (h, w)
     bags: tuple[str, ...] | None = None  # None: every bag in the folder

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .document import Report
-from .methods import VO_METHOD, ZERO_METHOD
+from .methods import OWN_MODEL, ROTATING, TRANSLATING, VO_METHOD, ZERO_METHOD
 
 WARM_FRAMES = 1000  # frames sent after which the node's memory counts as settled (the memory target's base)
 
@@ -58,31 +58,32 @@ def _heavy_blur_line(preset: str, points: list[dict]) -> str:
 def targets_section(report: Report) -> None:
     """The estimator targets, checked against this run's figures (only where the run measured them).
 
-    Per source: the fused estimator's ω RMSE per axis <= 0.10 x zero velocity where the camera rotates
-    (zero-velocity ω RMSE norm >= 0.1 rad/s) and <= 1.1 x classical VO; v RMSE <= 0.5 x zero velocity where
-    it translates (zero-velocity v RMSE norm >= 0.1 m/s) with the network's depth, and <= 0.1 x with the
-    rendered depth as a measured depth (the GT depth row); the direction right on >= 99 % of the frames
-    whose dominant angular component exceeds 1 rad/s. Per exposure-sweep preset: fused ahead of `frames`
-    and VO wherever the median blur is heavy.
+    Per source (each recorded bag, the rendered set pooled, and each of its sequences): the fused
+    estimator's ω RMSE per axis <= 0.10 x zero velocity where the camera rotates (zero-velocity ω RMSE norm
+    >= ROTATING) and <= 1.1 x classical VO; v RMSE <= 0.5 x zero velocity where it translates
+    (zero-velocity v RMSE norm >= TRANSLATING) with the network's depth, and <= 0.1 x with the rendered
+    depth as a measured depth (the GT depth row); the direction right on >= 99 % of the frames whose
+    dominant angular component exceeds 1 rad/s. Per exposure-sweep preset: fused ahead of `frames` and VO
+    wherever the median blur is heavy.
     """
     lines = []
     data = report.data
     for name, rows in data.get("accuracy", {}).items():
         if not isinstance(rows, list):
             continue
-        fused = _row(rows, "this project's model, estimator fused")
-        measured = _row(rows, "this project's model, estimator fused, GT depth")
+        fused = _row(rows, f"{OWN_MODEL}, estimator fused")
+        measured = _row(rows, f"{OWN_MODEL}, estimator fused, GT depth")
         vo, zero = _row(rows, VO_METHOD), _row(rows, ZERO_METHOD)
         if fused is None or zero is None:
             continue
         parts = []
-        if zero["angular"]["rmse_norm"] >= 0.1:
+        if zero["angular"]["rmse_norm"] >= ROTATING:
             ratio = np.array(fused["angular"]["rmse"]) / np.array(zero["angular"]["rmse"])
             parts.append(f"ω/zero {_axes(ratio)} (<= 0.10: **{'yes' if (ratio <= 0.10).all() else 'no'}**)")
             if vo is not None:
                 to_vo = np.array(fused["angular"]["rmse"]) / np.array(vo["angular"]["rmse"])
                 parts.append(f"ω/VO {_axes(to_vo)} (<= 1.1: **{'yes' if (to_vo <= 1.1).all() else 'no'}**)")
-        if fused.get("linear") and zero.get("linear") and zero["linear"]["rmse_norm"] >= 0.1:
+        if fused.get("linear") and zero.get("linear") and zero["linear"]["rmse_norm"] >= TRANSLATING:
             ratio = np.array(fused["linear"]["rmse"]) / np.array(zero["linear"]["rmse"])
             parts.append(f"v/zero {_axes(ratio)} (<= 0.5: **{'yes' if (ratio <= 0.5).all() else 'no'}**)")
             if measured is not None:
