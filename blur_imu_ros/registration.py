@@ -120,7 +120,16 @@ class TrackerConfig:
         violent set (30 ms 0.370 / 0.321 / 0.212).
     max_fb_error: forward-backward round-trip error above which a track is dropped (px).
     min_tracks: fewer good tracks than this make the registration a failure.
-    half_resolution: register() tracks in half-size images (window and distances in their pixels).
+    half_resolution: register() tracks in half-size images (window and distances in their pixels). Measured
+        and not kept (7448b1b): full size where the depth is measured (MEASURED_DEPTH_TRACKER with
+        predicted_lk_levels 3 and corner_block 15, the half-size reach and corner scale), fused v RMSE / zero
+        velocity with the rendered depth as the measured depth: development split 0.106 / 0.104 / 0.076
+        against 0.157 / 0.125 / 0.119 and six development translation sequences at 320x240 (seeds
+        900500-900505) 0.057 / 0.118 / 0.032 against 0.073 / 0.245 / 0.057, but the benchmark's eight
+        rendered sequences 0.118 / 0.083 / 0.083 against 0.098 / 0.108 / 0.076 (w 0.016 / 0.017 / 0.016 against
+        0.014 / 0.014 / 0.014 rad/s; its translation sequence 800002 0.044 / 0.040 / 0.054 against 0.017 /
+        0.023 / 0.046 m/s). With corner_block 7 a sharp 2 ms mixed sequence (800000) fitted the ambiguity's
+        wrong side on its frames 8-15 (w 0.163 / 0.073 / 0.026 against 0.007 / 0.009 / 0.008 rad/s).
     """
 
     max_corners: int = 150
