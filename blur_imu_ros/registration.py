@@ -118,6 +118,20 @@ class TrackerConfig:
         0.458 / 0.423 and photographic 20 ms 0.356 / 0.427 / 0.465. A 20 px threshold (34 of the 228): 30 ms
         0.278 / 0.209 / 0.273. The shift measured on the half-size images (0.29 ms) was worse on every
         violent set (30 ms 0.370 / 0.321 / 0.212).
+    refine_window: with half_resolution, each half-size track is refined at full size by LK on the finest level
+        only (this window, px of the full-size images), started where the half-size track ended and
+        forward-backward checked there; a refinement that fails the check or moves the track by 2 px or more
+        leaves the half-size end (0: no refinement). The half-size pyramid keeps its reach and its robustness
+        to blur, and the full-size pixels add the precision that parallax needs: on a texture under a known
+        5 % zoom the tracks' error drops from 0.094 to 0.058 px median and from 0.199 to 0.109 px at the 90th
+        percentile (test_fused). The pipeline refines where the depth is measured (:data:`MEASURED_DEPTH_TRACKER`).
+        Fused with the rendered depth as the measured depth, v RMSE / zero velocity (run_pipeline, one
+        onnxruntime thread), 13 px against none: development split 0.147 / 0.104 / 0.111 against 0.157 / 0.125
+        / 0.119 (w 0.021 / 0.014 / 0.015 against 0.023 / 0.015 / 0.016), six development translation sequences
+        at 320x240 (seeds 900500-900505) 0.055 / 0.209 / 0.048 against 0.073 / 0.245 / 0.057; 9 px 0.152 /
+        0.154 / 0.105 and 0.065 / 0.182 / 0.052, 17 px 0.157 / 0.099 / 0.103 and 0.063 / 0.231 / 0.052, 21 px
+        0.173 / 0.105 / 0.107 and 0.063 / 0.237 / 0.049. Not with the network's depth, whose errors the finer
+        parallax only brings out: development split w 0.096 / 0.082 / 0.041 against 0.089 / 0.078 / 0.038.
     max_fb_error: forward-backward round-trip error above which a track is dropped (px).
     min_tracks: fewer good tracks than this make the registration a failure.
     half_resolution: register() tracks in half-size images (window and distances in their pixels). Measured
@@ -147,6 +161,7 @@ class TrackerConfig:
     min_tracks: int = 12
     half_resolution: bool = True
     retry_corner_quality: float = 0.002
+    refine_window: int = 0
     coverage_grid: tuple[int, int] | None = None
     coverage_min: int = 4
     coverage_floor: float = 0.005
@@ -166,6 +181,7 @@ class TrackerConfig:
             (self.shift_start_px >= 0, "shift_start_px must be >= 0 px (0: no phase-correlation start)"),
             (self.max_fb_error > 0, "max_fb_error must be > 0 px"),
             (self.min_tracks >= 3, "min_tracks must be >= 3"),
+            (self.refine_window == 0 or self.refine_window >= 5, "refine_window must be 0 (none) or >= 5 px"),
             (
                 self.retry_corner_quality == 0 or 0 < self.retry_corner_quality < self.corner_quality,
                 "retry_corner_quality must be 0 (no retry) or in (0, corner_quality)",
@@ -304,6 +320,30 @@ def _tracked(
     return p_a, p_b
 
 
+_REFINE_REACH = 2.0  # px of the full-size images: a refinement that moves a track this far is not taken
+
+
+def _refined(
+    gray_a: np.ndarray, gray_b: np.ndarray, p_a: np.ndarray, p_b: np.ndarray, cfg: TrackerConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Half-size tracks refined at full size (TrackerConfig.refine_window); a track whose refinement fails
+    keeps its half-size end."""
+    lk = _LucasKanade(winSize=(cfg.refine_window, cfg.refine_window), maxLevel=0,
+                      criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, cfg.lk_iterations, 0.01))  # fmt: skip
+    start = p_a.reshape(-1, 1, 2).astype(np.float32)
+    fine, status, _ = cv2.calcOpticalFlowPyrLK(gray_a, gray_b, start, p_b.reshape(-1, 1, 2).astype(np.float32).copy(),
+                                               flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)  # fmt: skip
+    back, status_back, _ = cv2.calcOpticalFlowPyrLK(gray_b, gray_a, fine, start.copy(),
+                                                    flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)  # fmt: skip
+    fb = np.linalg.norm((back - start).reshape(-1, 2), axis=1)
+    fine = fine.reshape(-1, 2)
+    moved = np.linalg.norm(fine - p_b, axis=1)
+    good = (status.ravel() == 1) & (status_back.ravel() == 1) & (fb < cfg.max_fb_error) & (moved < _REFINE_REACH)
+    out = p_b.copy()
+    out[good] = fine[good]
+    return p_a, out
+
+
 def register(
     gray_a: np.ndarray,
     gray_b: np.ndarray,
@@ -342,12 +382,15 @@ def register(
         if _consensus(*shifted, cfg.max_fb_error) > _consensus(p_a, p_b, cfg.max_fb_error):
             p_a, p_b = shifted
     p_a, p_b = p_a * scale, p_b * scale
+    if cfg.refine_window and scale != 1.0 and len(p_a):
+        p_a, p_b = _refined(gray_a, gray_b, p_a, p_b, cfg)
     n = len(p_a)
     ok = n >= cfg.min_tracks
     reason = "" if ok else f"{n} good tracks < {cfg.min_tracks} (texture-poor or heavily blurred frames)"
     return Registration(p_a.astype(np.float64), p_b.astype(np.float64), ok, reason)
 
 
-MEASURED_DEPTH_TRACKER = TrackerConfig(coverage_grid=(4, 3))  # the pipeline's tracker where depth is measured
+# the pipeline's tracker where depth is measured (TrackerConfig.coverage_grid, refine_window)
+MEASURED_DEPTH_TRACKER = TrackerConfig(coverage_grid=(4, 3), refine_window=13)
 
 __all__ = ["MEASURED_DEPTH_TRACKER", "Registration", "TrackerConfig", "phase_shift", "register", "track_corners"]

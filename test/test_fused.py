@@ -380,6 +380,26 @@ def test_registration_puts_tracks_where_they_are_at_half_resolution():
     assert np.abs(slip).max() < 0.01, slip
 
 
+def test_refining_half_size_tracks_at_full_size_halves_their_spread_under_a_known_zoom():
+    import cv2
+
+    rng = np.random.default_rng(11)
+    texture = cv2.GaussianBlur((rng.random((224, 320)) * 255).astype(np.float32), (0, 0), 1.0)
+    a = cv2.normalize(texture, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    zoom = np.array([[1.05, 0.0, -0.05 * 160.0], [0.0, 1.05, -0.05 * 112.0]])  # x' = c + 1.05 (x - c)
+    b = cv2.warpAffine(a, zoom, (320, 224), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+    errors = {}
+    for window in (0, 13):
+        reg = register(a, b, TrackerConfig(refine_window=window))
+        assert reg.ok and reg.tracks >= 100
+        errors[window] = np.linalg.norm(reg.points_b - (reg.points_a @ zoom[:, :2].T + zoom[:, 2]), axis=1)
+    assert np.percentile(errors[13], 90) < 0.6 * np.percentile(errors[0], 90)  # 0.109 against 0.199 px
+    assert np.median(errors[13]) < 0.7 * np.median(errors[0])  # 0.058 against 0.094 px
+    assert MEASURED_DEPTH_TRACKER.refine_window and not TrackerConfig().refine_window
+    with pytest.raises(ValueError, match="refine_window"):
+        TrackerConfig(refine_window=3).validate()
+
+
 def test_registration_retries_with_weaker_corners_when_one_strong_feature_hides_the_texture():
     import cv2
 
