@@ -126,12 +126,21 @@ class TrackerConfig:
         5 % zoom the tracks' error drops from 0.094 to 0.058 px median and from 0.199 to 0.109 px at the 90th
         percentile (test_fused). The pipeline refines where the depth is measured (:data:`MEASURED_DEPTH_TRACKER`).
         Fused with the rendered depth as the measured depth, v RMSE / zero velocity (run_pipeline, one
-        onnxruntime thread), 13 px against none: development split 0.147 / 0.104 / 0.111 against 0.157 / 0.125
-        / 0.119 (w 0.021 / 0.014 / 0.015 against 0.023 / 0.015 / 0.016), six development translation sequences
-        at 320x240 (seeds 900500-900505) 0.055 / 0.209 / 0.048 against 0.073 / 0.245 / 0.057; 9 px 0.152 /
-        0.154 / 0.105 and 0.065 / 0.182 / 0.052, 17 px 0.157 / 0.099 / 0.103 and 0.063 / 0.231 / 0.052, 21 px
-        0.173 / 0.105 / 0.107 and 0.063 / 0.237 / 0.049. Not with the network's depth, whose errors the finer
-        parallax only brings out: development split w 0.096 / 0.082 / 0.041 against 0.089 / 0.078 / 0.038.
+        onnxruntime thread; minEigThreshold at OpenCV's 1e-4), 13 px against none: development split 0.147 /
+        0.104 / 0.111 against 0.157 / 0.125 / 0.119 (w 0.021 / 0.014 / 0.015 against 0.023 / 0.015 / 0.016), six
+        development translation sequences at 320x240 (seeds 900500-900505) 0.055 / 0.209 / 0.048 against 0.073
+        / 0.245 / 0.057; 9 px 0.152 / 0.154 / 0.105 and 0.065 / 0.182 / 0.052, 17 px 0.157 / 0.099 / 0.103 and
+        0.063 / 0.231 / 0.052, 21 px 0.173 / 0.105 / 0.107 and 0.063 / 0.237 / 0.049; with JPEG at quality 90
+        on every frame 0.126 / 0.105 / 0.105 against 0.141 / 0.111 / 0.112 and 0.052 / 0.205 / 0.047 against
+        0.071 / 0.242 / 0.055. Not with the network's depth, whose errors the finer parallax only brings out:
+        development split w 0.096 / 0.082 / 0.041 against 0.089 / 0.078 / 0.038.
+    refine_min_eigenvalue: calcOpticalFlowPyrLK's minEigThreshold in the refinement: a track whose full-size
+        window has less gradient than this keeps its half-size end (weak texture, where full-size pixels add
+        noise rather than precision). 0.004 against OpenCV's 1e-4 (13 px window, figures as above):
+        development split 0.145 / 0.101 / 0.108 against 0.147 / 0.104 / 0.111, the six translation sequences
+        0.056 / 0.210 / 0.047 against 0.055 / 0.209 / 0.048; 0.001: 0.147 / 0.103 / 0.110 and 0.055 / 0.210 /
+        0.048; 0.01: 0.145 / 0.101 / 0.105 and 0.062 / 0.213 / 0.051; 0.02: 0.147 / 0.103 / 0.108 and 0.064 /
+        0.215 / 0.053.
     max_fb_error: forward-backward round-trip error above which a track is dropped (px).
     min_tracks: fewer good tracks than this make the registration a failure.
     half_resolution: register() tracks in half-size images (window and distances in their pixels). Measured
@@ -162,6 +171,7 @@ class TrackerConfig:
     half_resolution: bool = True
     retry_corner_quality: float = 0.002
     refine_window: int = 0
+    refine_min_eigenvalue: float = 0.004
     coverage_grid: tuple[int, int] | None = None
     coverage_min: int = 4
     coverage_floor: float = 0.005
@@ -182,6 +192,7 @@ class TrackerConfig:
             (self.max_fb_error > 0, "max_fb_error must be > 0 px"),
             (self.min_tracks >= 3, "min_tracks must be >= 3"),
             (self.refine_window == 0 or self.refine_window >= 5, "refine_window must be 0 (none) or >= 5 px"),
+            (self.refine_min_eigenvalue > 0, "refine_min_eigenvalue must be > 0"),
             (
                 self.retry_corner_quality == 0 or 0 < self.retry_corner_quality < self.corner_quality,
                 "retry_corner_quality must be 0 (no retry) or in (0, corner_quality)",
@@ -332,7 +343,8 @@ def _refined(
                       criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, cfg.lk_iterations, 0.01))  # fmt: skip
     start = p_a.reshape(-1, 1, 2).astype(np.float32)
     fine, status, _ = cv2.calcOpticalFlowPyrLK(gray_a, gray_b, start, p_b.reshape(-1, 1, 2).astype(np.float32).copy(),
-                                               flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)  # fmt: skip
+                                               flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+                                               minEigThreshold=cfg.refine_min_eigenvalue, **lk)  # fmt: skip
     back, status_back, _ = cv2.calcOpticalFlowPyrLK(gray_b, gray_a, fine, start.copy(),
                                                     flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)  # fmt: skip
     fb = np.linalg.norm((back - start).reshape(-1, 2), axis=1)
