@@ -154,6 +154,13 @@ class FusedConfig:
         corner errs along the blur on both sides of the window). Calibrated with blur-imu-validate on the
         development split (12 x 20 frames, shipped network): with 17.8 the RMS of error / reported stddev is
         0.53-1.06 per axis (1 = honest; 13.9 would centre its mean).
+    measured_depth_covariance_scale: the covariance_scale the pipeline gives the solve where the depth is
+        measured: without the network's depth errors the same fit errs far less than its covariance says.
+        Calibrated with the rendered depth as the measured depth (run_pipeline, one onnxruntime thread) on
+        the development split (blur-imu-validate --split development --sequences 12 --measured-depth) and
+        six development translation sequences at 320x240 (seeds 900500-900505): with 17.8 their pooled mean
+        squared error / reported stddev (the node's stddev floors included) was 0.140, RMS per axis v 0.25 /
+        0.46 / 0.28, w 0.60 / 0.25 / 0.25: the covariance 7 times too large.
     """
 
     robust_scale: float = 2.4
@@ -177,6 +184,7 @@ class FusedConfig:
     free_depth_iterations: int = 3
     network_depth_sigma: float = 1.0
     covariance_scale: float = 17.8
+    measured_depth_covariance_scale: float = 2.5
 
     def validate(self) -> None:
         """Raise ValueError naming the bad setting."""
@@ -185,7 +193,10 @@ class FusedConfig:
             (self.min_track_sigma > 0 and self.min_blur_sigma > 0, "sigma floors must be > 0 px"),
             (self.max_iterations >= 1 and self.tolerance > 0, "max_iterations must be >= 1, tolerance > 0"),
             (self.linear_prior >= 0 and self.angular_prior >= 0, "priors must be >= 0 (0 = no prior)"),
-            (self.covariance_scale > 0, "covariance_scale must be > 0"),
+            (
+                self.covariance_scale > 0 and self.measured_depth_covariance_scale > 0,
+                "covariance_scale and measured_depth_covariance_scale must be > 0",
+            ),
             (
                 self.free_depth_share >= 0 and self.network_depth_sigma >= 0,
                 "free_depth_share and network_depth_sigma must be >= 0",

@@ -530,6 +530,29 @@ def test_coverage_tops_up_the_grid_cells_that_the_strongest_corners_leave_bare()
         TrackerConfig(coverage_grid=(4, 0)).validate()
 
 
+def test_a_measured_depth_reports_the_covariance_of_its_own_calibration(sequence, monkeypatch):
+    """FusedConfig.measured_depth_covariance_scale, not covariance_scale, scales the fit where the depth is
+    measured: the same frames, reported with the two factors, differ by their ratio once the floors are off."""
+
+    def estimates(measured_scale: float) -> list:
+        fused = FusedConfig(measured_depth_covariance_scale=measured_scale)
+        monkeypatch.setattr(PipelineConfig, "fused", property(lambda self: fused))
+        cfg = PipelineConfig(exposure_time=sequence.exposure_time, min_angular_stddev=1e-9, min_linear_stddev=1e-9)
+        model = OracleModel(sequence.height, sequence.width)
+        vimu = VisualImu(config=cfg, model=model)
+        out = []
+        for f in sequence.frames[:4]:
+            model.queue.append((f.sample.flow_fw, f.sample.depth))
+            out += vimu.push(f.sample.image, f.stamp_ns * 1e-9, sequence.intrinsics, depth=f.sample.depth)
+        return [e for e in out if e.mode == MODE_TWO_NEIGHBOURS]
+
+    shipped, other = estimates(FusedConfig().measured_depth_covariance_scale), estimates(17.8)
+    assert shipped and len(shipped) == len(other)
+    for a, b in zip(shipped, other, strict=True):
+        np.testing.assert_allclose(np.diag(a.covariance), np.diag(b.covariance) * 2.5 / 17.8, rtol=1e-6)
+        np.testing.assert_allclose(a.angular_velocity, b.angular_velocity, atol=1e-12)
+
+
 def test_measured_depth_registers_with_the_coverage_tracker(sequence):
     cfg = PipelineConfig(exposure_time=sequence.exposure_time)
     counts = {}

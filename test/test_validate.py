@@ -93,6 +93,18 @@ def test_validate_writes_model_and_oracle_figures(tmp_path, capsys) -> None:
     assert "| exposure (ms) | sequences |" in out
 
 
+def test_validate_with_the_rendered_depth_as_measured_depth_calibrates_its_own_factor(capsys) -> None:
+    from blur_imu_ros.training.validate import validate
+
+    result = validate(default_model_path(), 1, 3, 1, "development", measured_depth=True)
+    model = result["model_velocity"]
+    factor = np.mean(np.square(model["angular_normalised_error_rms"] + model["linear_normalised_error_rms"]))
+    measured = PipelineConfig().fused.measured_depth_covariance_scale
+    assert result["measured_depth"] and model["calibrated_covariance_scale"] == pytest.approx(measured * factor)
+    plain = validate(default_model_path(), 1, 3, 1, "development")
+    assert max(model["linear"]["rmse"]) < 0.5 * max(plain["model_velocity"]["linear"]["rmse"])  # the depth is right
+
+
 def _long_blur_figures(flow: np.ndarray) -> tuple[float, float]:
     """flow_depth_errors' per-cell length ratio and orientation error for one frame of uniform 6.3 px GT blur."""
     flow_gt = np.stack([np.full((32, 32), 6.0), np.full((32, 32), 2.0)])

@@ -243,6 +243,19 @@ def by_exposure(estimates: list[list[Estimate]], sequences: list[Sequence]) -> l
     return groups
 
 
+def _covariance_scale(config: PipelineConfig, measured_depth: bool) -> float:
+    """The covariance factor of the solve that config and the depth choose (see _covariance_scale_name)."""
+    if config.estimator == "blur":
+        return config.covariance_scale
+    return config.fused.measured_depth_covariance_scale if measured_depth else config.fused.covariance_scale
+
+
+def _covariance_scale_name(estimator: str, measured_depth: bool) -> str:
+    if estimator == "blur":
+        return "covariance_scale"
+    return "FusedConfig." + ("measured_depth_covariance_scale" if measured_depth else "covariance_scale")
+
+
 def validate(
     model_path: str | Path,
     count: int,
@@ -254,6 +267,7 @@ def validate(
     preset: str | None = None,
     exposure_time: float | None = None,
     fps: float = 30.0,
+    measured_depth: bool = False,
 ) -> dict:
     """Model and oracle figures on ``count`` sequences of a split; a JSON-ready dict.
 
@@ -261,7 +275,9 @@ def validate(
     exposure time is each sequence's own. texture_dirs: photo folders whose photos of this split
     (never seen by training renders) texture the surfaces; none: the renderer's default textures.
     preset / exposure_time (s) / fps: one motion preset, exposure and frame rate for every sequence
-    (default: presets cycling, exposures drawn, 30 Hz), e.g. to measure heavy blur.
+    (default: presets cycling, exposures drawn, 30 Hz), e.g. to measure heavy blur. measured_depth: the
+    model's estimates take each frame's rendered depth as a measured depth (an RGB-D camera's), in place of
+    the network's.
     """
     t0 = time.perf_counter()
     textures = TextureConfig(photo_dirs=texture_dirs, split=split) if texture_dirs else TextureConfig()
@@ -270,7 +286,7 @@ def validate(
     render_s = time.perf_counter() - t0
     recorded = RecordingModel(ModelRunner(model_path, num_threads=threads))
     base = config or PipelineConfig()
-    model_est = [run_pipeline(seq, recorded, base) for seq in sequences]
+    model_est = [run_pipeline(seq, recorded, base, true_depth=measured_depth) for seq in sequences]
     oracle = dataclasses.replace(base, estimator="blur")  # GT flow + depth: the limit of the blur method
     oracle_est = [run_pipeline(seq, OracleModel(seq.height, seq.width), oracle) for seq in sequences]
     fd = flow_depth_errors(recorded, sequences)
@@ -281,6 +297,7 @@ def validate(
         "frames_per_sequence": frames,
         "first_seed": SPLITS[split],
         "config": dataclasses.asdict(base),
+        "measured_depth": measured_depth,
         "presets": [s.preset for s in sequences],
         "fps": fps,
         "texture_dirs": list(texture_dirs),
@@ -304,11 +321,9 @@ def validate(
             "linear": v.linear.to_dict(),
             "angular_normalised_error_rms": v.angular_normalised_rms.tolist(),
             "linear_normalised_error_rms": v.linear_normalised_rms.tolist(),
-            # the blur estimator's covariance_scale, or the registration-based solve's (fused, frames)
-            "calibrated_covariance_scale": (
-                base.covariance_scale if base.estimator == "blur" else base.fused.covariance_scale
-            )
-            * v.covariance_factor,
+            # the blur estimator's covariance_scale, or the registration-based solve's (fused, frames), with a
+            # measured depth its measured_depth_covariance_scale
+            "calibrated_covariance_scale": _covariance_scale(base, measured_depth) * v.covariance_factor,
             "angular_magnitude_ratio": magnitude_ratio(ests, sequences),
             "by_exposure": by_exposure(ests, sequences),
         }
@@ -366,7 +381,12 @@ def markdown_table(result: dict) -> str:
         f"Validation: {result['sequences']} sequences x {result['frames_per_sequence']} frames at "
         f"{result.get('fps', 30.0):g} Hz, "
         f"{result.get('split', 'validation')} split, seeds {result['first_seed']}.., "
-        f"presets {', '.join(result['presets'])}.",
+        f"presets {', '.join(result['presets'])}."
+        + (
+            " The model's estimates take the rendered depth as a measured depth."
+            if result.get("measured_depth")
+            else ""
+        ),
         "",
         f"- flow end-point error (sign-invariant, output grid): **{result['flow_epe_px']:.2f} px** "
         f"(zero prediction: {result['flow_epe_zero_px']:.2f} px)",
@@ -385,7 +405,7 @@ def markdown_table(result: dict) -> str:
         + _axes(result["model_velocity"]["angular_normalised_error_rms"], 2)
         + ", v x/y/z "
         + _axes(result["model_velocity"]["linear_normalised_error_rms"], 2)
-        + f"; {'covariance_scale' if result['config']['estimator'] == 'blur' else 'FusedConfig.covariance_scale'} "
+        + f"; {_covariance_scale_name(result['config']['estimator'], result.get('measured_depth', False))} "
         f"that calibrates it: {result['model_velocity']['calibrated_covariance_scale']:.3g}",
         "",
         f"By exposure time (median |w_est| / |w_true| over frames with |w_true| > {MAGNITUDE_MIN_ANGULAR:g} rad/s; "
@@ -447,6 +467,11 @@ def main(argv: list[str] | None = None) -> int:
         help="one exposure time (ms) for every sequence (default: drawn per sequence)",
     )
     parser.add_argument("--fps", type=float, default=30.0, help="frame rate (Hz, default 30)")  # fmt: skip
+    parser.add_argument(
+        "--measured-depth",
+        action="store_true",
+        help="the rendered depth as a measured depth (an RGB-D camera's) in place of the network's",
+    )
     args = parser.parse_args(argv)
     try:
         config = pipeline_config(args.set)
@@ -458,7 +483,7 @@ def main(argv: list[str] | None = None) -> int:
                      "interval)")  # fmt: skip
     dirs = tuple(str(Path(d).resolve()) for d in args.texture_dir)
     result = validate(args.model, args.sequences, args.frames, args.threads, args.split, config, dirs, args.preset,
-                      exposure, args.fps)  # fmt: skip
+                      exposure, args.fps, args.measured_depth)  # fmt: skip
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
     print(markdown_table(result))
