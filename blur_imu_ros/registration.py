@@ -336,9 +336,9 @@ _REFINE_REACH = 2.0  # px of the full-size images: a refinement that moves a tra
 
 def _refined(
     gray_a: np.ndarray, gray_b: np.ndarray, p_a: np.ndarray, p_b: np.ndarray, cfg: TrackerConfig
-) -> tuple[np.ndarray, np.ndarray]:
-    """Half-size tracks refined at full size (TrackerConfig.refine_window); a track whose refinement fails
-    keeps its half-size end."""
+) -> np.ndarray:
+    """Where half-size tracks from p_a (full-size px) end in b, refined at full size
+    (TrackerConfig.refine_window); a track whose refinement fails keeps its half-size end p_b."""
     lk = _LucasKanade(winSize=(cfg.refine_window, cfg.refine_window), maxLevel=0,
                       criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, cfg.lk_iterations, 0.01))  # fmt: skip
     start = p_a.reshape(-1, 1, 2).astype(np.float32)
@@ -350,10 +350,13 @@ def _refined(
     fb = np.linalg.norm((back - start).reshape(-1, 2), axis=1)
     fine = fine.reshape(-1, 2)
     moved = np.linalg.norm(fine - p_b, axis=1)
+    h, w = gray_b.shape
+    inside = (fine[:, 0] >= 0) & (fine[:, 0] <= w - 1) & (fine[:, 1] >= 0) & (fine[:, 1] <= h - 1)
     good = (status.ravel() == 1) & (status_back.ravel() == 1) & (fb < cfg.max_fb_error) & (moved < _REFINE_REACH)
-    out = p_b.copy()
+    good &= inside
+    out: np.ndarray = p_b.copy()
     out[good] = fine[good]
-    return p_a, out
+    return out
 
 
 def register(
@@ -395,7 +398,7 @@ def register(
             p_a, p_b = shifted
     p_a, p_b = p_a * scale, p_b * scale
     if cfg.refine_window and scale != 1.0 and len(p_a):
-        p_a, p_b = _refined(gray_a, gray_b, p_a, p_b, cfg)
+        p_b = _refined(gray_a, gray_b, p_a, p_b, cfg)
     n = len(p_a)
     ok = n >= cfg.min_tracks
     reason = "" if ok else f"{n} good tracks < {cfg.min_tracks} (texture-poor or heavily blurred frames)"
