@@ -140,7 +140,8 @@ class TrackerConfig:
         development split 0.145 / 0.101 / 0.108 against 0.147 / 0.104 / 0.111, the six translation sequences
         0.056 / 0.210 / 0.047 against 0.055 / 0.209 / 0.048; 0.001: 0.147 / 0.103 / 0.110 and 0.055 / 0.210 /
         0.048; 0.01: 0.145 / 0.101 / 0.105 and 0.062 / 0.213 / 0.051; 0.02: 0.147 / 0.103 / 0.108 and 0.064 /
-        0.215 / 0.053.
+        0.215 / 0.053. Refined ends outside the image kept at their half-size ends since: 0.145 / 0.102 / 0.107
+        and 0.056 / 0.210 / 0.047.
     max_fb_error: forward-backward round-trip error above which a track is dropped (px).
     min_tracks: fewer good tracks than this make the registration a failure.
     half_resolution: register() tracks in half-size images (window and distances in their pixels). Measured
