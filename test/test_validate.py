@@ -105,6 +105,22 @@ def test_validate_with_the_rendered_depth_as_measured_depth_calibrates_its_own_f
     assert max(model["linear"]["rmse"]) < 0.5 * max(plain["model_velocity"]["linear"]["rmse"])  # the depth is right
 
 
+def test_validate_scores_each_sequence_as_well_as_the_split(tmp_path, capsys) -> None:
+    out = tmp_path / "v.json"
+    args = ["--sequences", "2", "--frames", "3", "--threads", "1", "--split", "development", "--json", str(out)]
+    assert main(args) == 0
+    result = json.loads(out.read_text())
+    per = result["model_velocity"]["by_sequence"]
+    assert [p["seed"] for p in per] == [SPLITS["development"], SPLITS["development"] + 1]
+    assert [p["preset"] for p in per] == result["presets"]
+    # two sequences of three frames each: the pooled mean square error is the mean of theirs
+    for key in ("angular", "linear"):
+        pooled = np.square(result["model_velocity"][key]["rmse"])
+        np.testing.assert_allclose(pooled, np.mean([np.square(p[key + "_rmse"]) for p in per], axis=0), rtol=1e-9)
+    printed = capsys.readouterr().out
+    assert "| seed | preset | exposure (ms) | w ratio x/y/z | v ratio x/y/z |" in printed
+
+
 def _long_blur_figures(flow: np.ndarray) -> tuple[float, float]:
     """flow_depth_errors' per-cell length ratio and orientation error for one frame of uniform 6.3 px GT blur."""
     flow_gt = np.stack([np.full((32, 32), 6.0), np.full((32, 32), 2.0)])

@@ -243,6 +243,25 @@ def by_exposure(estimates: list[list[Estimate]], sequences: list[Sequence]) -> l
     return groups
 
 
+def by_sequence(estimates: list[list[Estimate]], sequences: list[Sequence]) -> list[dict]:
+    """Each sequence's ω and v RMSE over zero velocity's (pooled figures can hide one room that fails)."""
+    out = []
+    for ests, seq in zip(estimates, sequences, strict=True):
+        v = velocity_errors([ests], [seq])
+        out.append(
+            {
+                "seed": seq.seed,
+                "preset": seq.preset,
+                "exposure_ms": round(1000 * seq.exposure_time, 1),
+                "angular_rmse": v.angular.rmse.tolist(),
+                "linear_rmse": v.linear.rmse.tolist(),
+                "angular_rmse_ratio": v.angular.rmse_ratio.tolist(),
+                "linear_rmse_ratio": v.linear.rmse_ratio.tolist(),
+            }
+        )
+    return out
+
+
 def _covariance_scale(config: PipelineConfig, measured_depth: bool) -> float:
     """The covariance factor of the solve that config and the depth choose (see _covariance_scale_name)."""
     if config.estimator == "blur":
@@ -326,6 +345,7 @@ def validate(
             "calibrated_covariance_scale": _covariance_scale(base, measured_depth) * v.covariance_factor,
             "angular_magnitude_ratio": magnitude_ratio(ests, sequences),
             "by_exposure": by_exposure(ests, sequences),
+            "by_sequence": by_sequence(ests, sequences),
         }
     return result
 
@@ -424,6 +444,11 @@ def markdown_table(result: dict) -> str:
             f"{_sign(model)} | {model['angular_magnitude_ratio']:.2f} | "
             f"{oracle['angular_magnitude_ratio']:.2f} |"
         )
+    lines += ["", "Per sequence (the model; RMSE over zero velocity's):", "",
+              "| seed | preset | exposure (ms) | w ratio x/y/z | v ratio x/y/z |", "|---|---|---|---|---|"]  # fmt: skip
+    for seq in result["model_velocity"]["by_sequence"]:
+        w, v = _axes(seq["angular_rmse_ratio"]), _axes(seq["linear_rmse_ratio"])
+        lines.append(f"| {seq['seed']} | {seq['preset']} | {seq['exposure_ms']:g} | {w} | {v} |")
     return "\n".join(lines)
 
 
