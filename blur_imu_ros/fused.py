@@ -160,7 +160,7 @@ class FusedConfig:
         the development split (blur-imu-validate --split development --sequences 12 --measured-depth) and
         six development translation sequences at 320x240 (seeds 900500-900505): with 17.8 their pooled mean
         squared error / reported stddev (the node's stddev floors included) was 0.140, RMS per axis v 0.25 /
-        0.46 / 0.28, w 0.60 / 0.25 / 0.25: the covariance 7 times too large. With 2.5: pooled 0.675 (RMS v
+        0.46 / 0.28, w 0.60 / 0.25 / 0.25: its variance 7 times too large. With 2.5: pooled 0.675 (RMS v
         0.53 / 1.09 / 0.59, w 1.34 / 0.44 / 0.49; without the floors 1.199), the development split alone 0.209
         (v 0.52 / 0.47 / 0.62, w 0.37 / 0.38 / 0.33: the floors outweigh the fit's w stddev there, so
         blur-imu-validate calls for 0.52), the benchmark's eight rendered sequences 0.148. The pooled factor is
