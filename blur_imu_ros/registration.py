@@ -132,7 +132,8 @@ class TrackerConfig:
         / 0.245 / 0.057; 9 px 0.152 / 0.154 / 0.105 and 0.065 / 0.182 / 0.052, 17 px 0.157 / 0.099 / 0.103 and
         0.063 / 0.231 / 0.052, 21 px 0.173 / 0.105 / 0.107 and 0.063 / 0.237 / 0.049; with JPEG at quality 90
         on every frame 0.126 / 0.105 / 0.105 against 0.141 / 0.111 / 0.112 and 0.052 / 0.205 / 0.047 against
-        0.071 / 0.242 / 0.055; violent development sequences (seeds 900010-900015, 5 / 20 / 30 ms) within
+        0.071 / 0.242 / 0.055; violent development sequences (seeds 900010-900015, 320x240, 5 and 20 ms at 30
+        Hz, 30 ms at 15 Hz) within
         0.02 rad/s of w either way. Not with the network's depth, whose errors the finer parallax only brings out:
         development split w 0.096 / 0.082 / 0.041 against 0.089 / 0.078 / 0.038.
     refine_min_eigenvalue: calcOpticalFlowPyrLK's minEigThreshold in the refinement: a track whose full-size
