@@ -133,9 +133,8 @@ class TrackerConfig:
         0.063 / 0.231 / 0.052, 21 px 0.173 / 0.105 / 0.107 and 0.063 / 0.237 / 0.049; with JPEG at quality 90
         on every frame 0.126 / 0.105 / 0.105 against 0.141 / 0.111 / 0.112 and 0.052 / 0.205 / 0.047 against
         0.071 / 0.242 / 0.055; violent development sequences (seeds 900010-900015, 320x240, 5 and 20 ms at 30
-        Hz, 30 ms at 15 Hz) within
-        0.02 rad/s of w either way. Not with the network's depth, whose errors the finer parallax only brings out:
-        development split w 0.096 / 0.082 / 0.041 against 0.089 / 0.078 / 0.038.
+        Hz, 30 ms at 15 Hz) within 0.02 rad/s of w either way. Not with the network's depth, whose errors the
+        finer parallax only brings out: development split w 0.096 / 0.082 / 0.041 against 0.089 / 0.078 / 0.038.
     refine_min_eigenvalue: calcOpticalFlowPyrLK's minEigThreshold in the refinement: a track whose full-size
         window has less gradient than this keeps its half-size end (weak texture, where full-size pixels add
         noise rather than precision). 0.004 against OpenCV's 1e-4 (13 px window, figures as above):
