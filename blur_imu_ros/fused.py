@@ -60,7 +60,11 @@ class FusedConfig:
     """Settings of the fused solve.
 
     robust_scale: Cauchy scale in units of each family's estimated sigma.
-    min_track_sigma / min_blur_sigma: floors of the families' sigmas (px of their images).
+    min_track_sigma / min_blur_sigma: floors of the families' sigmas (px of their images). Measured with a
+        measured depth (the rendered one, tracks refined at full size) and not kept, 0.1 / 0.05 against 0.2:
+        fused v RMSE / zero velocity on the development split 0.137 / 0.099 / 0.103 and 0.137 / 0.101 / 0.102
+        against 0.145 / 0.102 / 0.107, but a static camera's v 0.003 / 0.004 / 0.002 m/s against 0.001: a few
+        per cent, for a floor of its own and a covariance calibrated again.
     max_iterations / tolerance: Gauss-Newton steps of the first solve and the step size (m/s, rad/s) that
         ends them; refine_iterations: steps of the rotation-only and the blur stages, which start close.
         0.01 against 0.001: 6.6 instead of 8.9 steps per solve, w and v ratios on the development split, the
