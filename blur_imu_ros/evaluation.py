@@ -20,6 +20,9 @@ def json_list(values: np.ndarray) -> list[float | None]:
     return [float(v) if np.isfinite(v) else None for v in np.asarray(values, dtype=float).reshape(-1)]
 
 
+STAMP_TOLERANCE = 1e-6  # s: stamps this close are the same instant (Series.interpolate)
+
+
 @dataclass(frozen=True)
 class Series:
     """A 3-vector signal sampled at increasing stamps: stamps (N,) s, values (N,3)."""
@@ -55,17 +58,19 @@ class Series:
         """Values at ``query`` stamps (M,3) and a mask (M,) of the stamps that ground truth covers.
 
         Covered: inside [first, last] stamp with the two bracketing samples at most ``max_gap`` s apart
-        (a stamp equal to a sample is always covered).
+        (a stamp equal to a sample is always covered). Equal means within STAMP_TOLERANCE: float seconds at
+        the epoch's magnitude resolve about 0.2 us, so a frame's mid-exposure computed from its header stamp
+        and a ground-truth sample stamped at that instant can differ by that much.
         """
         q = np.asarray(query, dtype=float).reshape(-1)
         out = np.full((q.size, 3), np.nan)
         if len(self) == 0 or q.size == 0:
             return out, np.zeros(q.size, dtype=bool)
         t = self.stamps
-        right = np.clip(np.searchsorted(t, q, side="left"), 0, t.size - 1)
+        right = np.clip(np.searchsorted(t, q - STAMP_TOLERANCE, side="left"), 0, t.size - 1)
         left = np.clip(right - 1, 0, t.size - 1)
-        exact = t[right] == q
-        inside = (q >= t[0]) & (q <= t[-1])
+        exact = np.abs(t[right] - q) <= STAMP_TOLERANCE
+        inside = (q >= t[0] - STAMP_TOLERANCE) & (q <= t[-1] + STAMP_TOLERANCE)
         covered = inside & (exact | (t[right] - t[left] <= max_gap))
         for axis in range(3):
             out[:, axis] = np.interp(q, t, self.values[:, axis])

@@ -119,6 +119,19 @@ def test_estimates_outside_the_ground_truth_or_across_a_gap_are_not_compared() -
     assert np.isnan(ev.angular.truth[0]).all()
 
 
+def test_a_frame_stamped_at_the_last_sample_is_covered_despite_float_rounding_at_epoch_stamps() -> None:
+    """A frame's mid-exposure computed from its header stamp near 1.7e9 s can land a step of float rounding
+    (about 0.24 us there) past the ground-truth sample stamped at the same instant: still that instant."""
+    gt_t = 1.7e9 + np.arange(12) / 30.0
+    gt = Series(gt_t, ramp(gt_t - gt_t[0]))
+    frames = gt_t.copy()
+    frames[-1], frames[0] = np.nextafter(gt_t[-1], np.inf), np.nextafter(gt_t[0], -np.inf)  # one rounding step out
+    values, covered = gt.interpolate(frames, 0.2)
+    assert covered.all()
+    np.testing.assert_allclose(values, ramp(gt_t - gt_t[0]), atol=1e-5)
+    assert not gt.interpolate(np.array([gt_t[-1] + 1e-3, gt_t[0] - 1e-3]), 0.2)[1].any()  # 1 ms out: not covered
+
+
 def test_series_sorts_and_drops_repeated_and_non_finite_samples() -> None:
     s = Series.from_samples([0.2, 0.1, 0.1, 0.3, 0.4], [[2, 0, 0], [1, 0, 0], [9, 9, 9], [np.nan, 0, 0], [4, 0, 0]])
     np.testing.assert_allclose(s.stamps, [0.1, 0.2, 0.4])
