@@ -270,6 +270,7 @@ def _covariance_scale(config: PipelineConfig, measured_depth: bool) -> float:
 
 
 def _covariance_scale_name(estimator: str, measured_depth: bool) -> str:
+    """The setting _covariance_scale reads, as the printed table names it."""
     if estimator == "blur":
         return "covariance_scale"
     return "FusedConfig." + ("measured_depth_covariance_scale" if measured_depth else "covariance_scale")
