@@ -194,6 +194,11 @@ class FusedConfig:
     covariance_scale: float = 17.8
     measured_depth_covariance_scale: float = 2.5
 
+    def for_depth(self, measured: bool) -> FusedConfig:
+        """These settings for a solve whose depth is measured (measured_depth_covariance_scale as its
+        covariance_scale) or the network's (as they are)."""
+        return replace(self, covariance_scale=self.measured_depth_covariance_scale) if measured else self
+
     def validate(self) -> None:
         """Raise ValueError naming the bad setting."""
         checks = [

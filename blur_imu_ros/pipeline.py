@@ -662,11 +662,8 @@ class VisualImu:
         adjacent = [other.index for other in (previous, following) if other is not None]
         if two_sided is not None and two_sided.frame_index not in adjacent:
             two_sided = None
-        fused = self.config.fused
-        if frame.depth is not None:  # FusedConfig.measured_depth_covariance_scale
-            fused = replace(fused, covariance_scale=fused.measured_depth_covariance_scale)
         try:
-            fit = solve_fused(terms, frame.intrinsics, blur, fused,
+            fit = solve_fused(terms, frame.intrinsics, blur, self.config.fused.for_depth(frame.depth is not None),
                               None if two_sided is None else two_sided.rate,
                               two_sided is not None and two_sided.translation)  # fmt: skip
         except ValueError as err:

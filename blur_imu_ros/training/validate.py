@@ -266,7 +266,7 @@ def _covariance_scale(config: PipelineConfig, measured_depth: bool) -> float:
     """The covariance factor of the solve that config and the depth choose (see _covariance_scale_name)."""
     if config.estimator == "blur":
         return config.covariance_scale
-    return config.fused.measured_depth_covariance_scale if measured_depth else config.fused.covariance_scale
+    return config.fused.for_depth(measured_depth).covariance_scale
 
 
 def _covariance_scale_name(estimator: str, measured_depth: bool) -> str:
