@@ -77,8 +77,14 @@ class PipelineConfig:
     ambiguity_threshold: |margin| below which a direction is ambiguous.
     covariance_scale: variance factor on the least-squares covariance (model error is larger than
         the fit's residual suggests).
-    min_angular_stddev / min_linear_stddev: floors of the reported standard deviations
-        (rad/s, m/s), so covariances are never zero.
+    min_angular_stddev / min_linear_stddev: floors of the reported standard deviations (rad/s, m/s), added in
+        quadrature, so covariances are never zero. 0.005 against 0.02, error over reported stddev RMS per axis
+        (run_pipeline on the development split, 12 x 20 frames; the estimates themselves do not change):
+        fused with the network's depth w 0.76 / 0.89 / 0.61 and v 0.87 / 0.84 / 0.95 against 0.71 / 0.85 /
+        0.51 and 0.87 / 0.83 / 0.88; with the rendered depth as the measured depth w 0.68 / 0.73 / 0.61 and
+        v 0.71 / 0.63 / 0.79 against 0.37 / 0.38 / 0.33 and 0.52 / 0.47 / 0.62 (0.02 outweighed the fit's own
+        w stddev); the recorded bags (fused, both depths) 0.02-1.28 against 0.01-0.50, none overconfident;
+        the blur estimator, overconfident with either, w 6.9 / 11.5 / 20.0 against 6.4 / 9.7 / 13.1.
     readout_time: rolling shutter (s): row r's exposure starts readout_time * r / height after row 0's;
         estimates are stamped at the middle row's mid-exposure. 0: global shutter.
     """
@@ -96,8 +102,8 @@ class PipelineConfig:
     angular_velocity_prior: float = 1.5
     ambiguity_threshold: float = 0.02
     covariance_scale: float = 400.0
-    min_angular_stddev: float = 0.02
-    min_linear_stddev: float = 0.02
+    min_angular_stddev: float = 0.005
+    min_linear_stddev: float = 0.005
     readout_time: float = 0.0
 
     def validate(self) -> None:

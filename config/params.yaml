@@ -64,9 +64,9 @@ blur_imu_node:
     # factor on the least-squares covariance (range [1e-06, 1000000.0])
     covariance_scale: 400.0
     # floor of the reported angular stddev (rad/s) (range [1e-09, 1000.0])
-    min_angular_stddev: 0.02
+    min_angular_stddev: 0.005
     # floor of the reported linear stddev (m/s) (range [1e-09, 1000.0])
-    min_linear_stddev: 0.02
+    min_linear_stddev: 0.005
     # --- Outputs
     # frame_id of the outputs; empty: the image's (its optical frame)
     frame_id: ""
