@@ -163,12 +163,14 @@ class FusedConfig:
         Calibrated with the rendered depth as the measured depth (run_pipeline, one onnxruntime thread) on
         the development split (blur-imu-validate --split development --sequences 12 --measured-depth) and
         six development translation sequences at 320x240 (seeds 900500-900505): with 17.8 their pooled mean
-        squared error / reported stddev (the node's stddev floors included) was 0.140, RMS per axis v 0.25 /
-        0.46 / 0.28, w 0.60 / 0.25 / 0.25: its variance 7 times too large. With 2.5: pooled 0.675 (RMS v
+        squared error / reported stddev (the node's stddev floors of then, 0.02, included) was 0.140, RMS per
+        axis v 0.25 / 0.46 / 0.28, w 0.60 / 0.25 / 0.25: its variance 7 times too large. With 2.5: pooled 0.675 (RMS v
         0.53 / 1.09 / 0.59, w 1.34 / 0.44 / 0.49; without the floors 1.199), the development split alone 0.209
         (v 0.52 / 0.47 / 0.62, w 0.37 / 0.38 / 0.33: the floors outweigh the fit's w stddev there, so
         blur-imu-validate calls for 0.52), the benchmark's eight rendered sequences 0.148. The pooled factor is
-        kept under 1 (on the safe side) where a failing translation sequence (900503) is overconfident.
+        kept under 1 (on the safe side) where a failing translation sequence (900503) is overconfident. With
+        the floors of 0.005 since, the development split reads v 0.71 / 0.63 / 0.79, w 0.68 / 0.73 / 0.61
+        (PipelineConfig.min_angular_stddev).
     """
 
     robust_scale: float = 2.4
