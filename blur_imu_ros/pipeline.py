@@ -245,6 +245,7 @@ class PipelineStats:
     modes: dict[str, int] = field(default_factory=lambda: dict.fromkeys(MODES, 0))
     registration_failures: int = 0  # registrations with too few tracks (or a solve they could not support)
     last_registration_failure: str = ""
+    dense_registrations: int = 0  # registrations that held on the dense flow's samples (too few corners tracked)
 
 
 @dataclass(frozen=True)
@@ -691,6 +692,8 @@ class VisualImu:
                                           self._predicted_homography(before, after),
                                           after.mid_stamp - before.mid_stamp)  # fmt: skip
             after.registration_s = time.perf_counter() - t0
+            if after.registration.ok and after.registration.dense:
+                self.stats.dense_registrations += 1
             if not after.registration.ok:
                 self.stats.registration_failures += 1
                 self.stats.last_registration_failure = after.registration.reason

@@ -3,7 +3,9 @@
 Shi-Tomasi corners of frame a (``goodFeaturesToTrack``) are tracked into frame b with pyramidal
 Lucas-Kanade (``calcOpticalFlowPyrLK``) and tracked back; a track whose round trip misses its corner by
 more than ``max_fb_error`` px, or that leaves the image, is dropped. Both the fused estimator and the
-classical VO baseline use this one tracker.
+classical VO baseline use this one tracker. Where too few corners track (a texture-poor room, a flat wall
+with a few edges), :func:`register` falls back to dense DIS optical flow (``cv2.DISOpticalFlow``) sampled
+where the image has gradient (``TrackerConfig.dense_points``).
 
 A blurred frame is the time average of the scene over its exposure, so a registration of two blurred
 frames relates their mid-exposure poses.
@@ -145,6 +147,28 @@ class TrackerConfig:
         and 0.056 / 0.210 / 0.047.
     max_fb_error: forward-backward round-trip error above which a track is dropped (px).
     min_tracks: fewer good tracks than this make the registration a failure.
+    dense_points / dense_min_eigenvalue / dense_fb_error: where fewer than min_tracks corners track, the two
+        images' dense optical flow (DIS, OpenCV's medium preset, a -> b and b -> a) is sampled on a 3 px grid
+        at the pixels whose structure tensor's smaller eigenvalue (cv2.cornerMinEigenVal, 5 px block) is at
+        least dense_min_eigenvalue in a and where the flow ends in b (edges and corners: 3 grey levels of sensor
+        noise reach 1.2e-4 at the 95th percentile) and whose round trip a -> b -> a misses by less than
+        dense_fb_error px, the dense_points strongest of them (0: no dense fallback); all px of the images
+        registered. DIS's
+        variational refinement carries the motion along edges that the corner detector does not take, and
+        where they run in more than one direction the pair registers. Measured with the shipped network
+        (fused, w ratio to zero velocity, run_pipeline with one onnxruntime thread; 320x240; only the
+        registrations that fell back can change): dim 40 ms photographic sequences at 20 Hz (full well
+        300-1200 electrons, seeds 900300-900305, the bank's development photos) 0.186 / 0.226 / 0.087 against
+        0.198 / 0.314 / 0.345 without the fallback (RMSE norm 0.227 against 0.406 rad/s: the ten frames of a
+        room of flat, untextured polygons that had fallen back to the blur, 1.1-1.3 rad/s off, now
+        registered); twelve more (900320-900331) and violent 30 ms sequences (900010-900011): no registration
+        fell back, the same; violent photographic 30 ms (900400-900405) and the benchmark's violent 45 and 60
+        ms cells at 15 Hz (seeds 800100-800101, 100 px of blur): the same, heavy blur leaves no pixel over
+        the floor (2, 13 and 16 fallbacks tried). A fallback costs 4.9 ms (320x224 halved, one OpenCV thread);
+        the fast preset (1.3 ms): dim set 0.216 / 0.238 / 0.136. The grid's 60 % strongest pixels instead of
+        the floors (a's gradient alone): dim set 0.201 / 0.253 / 0.087; the violent photographic set's two
+        fallback frames then registered (RMSE norm 3.08 against 3.13 rad/s), the 45 and 60 ms cells' 4.60 and
+        4.71 against 4.55 and 4.81 rad/s.
     half_resolution: register() tracks in half-size images (window and distances in their pixels). Measured
         and not kept (7448b1b): full size where the depth is measured (MEASURED_DEPTH_TRACKER with
         predicted_lk_levels 3 and corner_block 15, the half-size reach and corner scale), fused v RMSE / zero
@@ -177,6 +201,9 @@ class TrackerConfig:
     coverage_grid: tuple[int, int] | None = None
     coverage_min: int = 4
     coverage_floor: float = 0.005
+    dense_points: int = 300
+    dense_min_eigenvalue: float = 2e-4
+    dense_fb_error: float = 0.5
 
     def validate(self) -> None:
         """Raise ValueError naming the bad setting."""
@@ -207,6 +234,10 @@ class TrackerConfig:
                 self.coverage_min >= 1 and 0 < self.coverage_floor < 1,
                 "coverage_min must be >= 1 and coverage_floor in (0, 1)",
             ),
+            (
+                self.dense_points >= 0 and self.dense_min_eigenvalue > 0 and self.dense_fb_error > 0,
+                "dense_points must be >= 0 (0: no dense fallback), dense_min_eigenvalue and dense_fb_error > 0",
+            ),
         ]
         for ok, message in checks:
             if not ok:
@@ -215,12 +246,14 @@ class TrackerConfig:
 
 @dataclass(frozen=True)
 class Registration:
-    """Corresponding pixels of frames a and b (float64 px, (N,2) each); ok False with the reason when too few."""
+    """Corresponding pixels of frames a and b (float64 px, (N,2) each); ok False with the reason when too few.
+    dense: the pixels are samples of the dense flow (TrackerConfig.dense_points), not tracked corners."""
 
     points_a: np.ndarray
     points_b: np.ndarray
     ok: bool
     reason: str = ""
+    dense: bool = False
 
     @property
     def tracks(self) -> int:
@@ -228,7 +261,7 @@ class Registration:
 
     def reversed(self) -> Registration:
         """The same correspondences seen from frame b."""
-        return Registration(self.points_b, self.points_a, self.ok, self.reason)
+        return Registration(self.points_b, self.points_a, self.ok, self.reason, self.dense)
 
 
 def _corners(gray: np.ndarray, config: TrackerConfig) -> np.ndarray | None:
@@ -308,6 +341,35 @@ def phase_shift(gray_a: np.ndarray, gray_b: np.ndarray) -> tuple[float, float]:
     return float(dx), float(dy)
 
 
+def dense_correspondences(
+    gray_a: np.ndarray, gray_b: np.ndarray, config: TrackerConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels of a and where b sees them, (N,2) float32 px each, from DIS dense optical flow both ways: the
+    forward flow on a 3 px grid where both images' structure tensors have gradient in two directions (a's at
+    the pixel, b's where the flow ends) and the backward flow brings the pixel back
+    (TrackerConfig.dense_points)."""
+    # no initial flow (None; OpenCV's stubs want an array, and a zero one is taken as a start: other flows)
+    flows = [cv2.DISOpticalFlow.create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM).calc(x, y, None)  # type: ignore[call-overload]
+             for x, y in ((gray_a, gray_b), (gray_b, gray_a))]  # fmt: skip
+    forward, backward = flows
+    h, w = gray_a.shape
+    ys, xs = np.mgrid[4 : h - 4 : 3, 4 : w - 4 : 3].reshape(2, -1)
+    strength = cv2.cornerMinEigenVal(gray_a, 5)[ys, xs]
+    keep = np.flatnonzero(strength >= config.dense_min_eigenvalue)
+    keep = keep[np.argsort(-strength[keep], kind="stable")]
+    p_a = np.stack([xs[keep], ys[keep]], axis=1).astype(np.float32)
+    p_b = p_a + forward[ys[keep], xs[keep]]
+    if not len(keep):
+        return p_a, p_b
+    at_b = np.dstack([backward, cv2.cornerMinEigenVal(gray_b, 5)])
+    back = cv2.remap(at_b, p_b[None, :, 0], p_b[None, :, 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                     borderValue=(float("nan"),) * 4)[0]  # fmt: skip
+    with np.errstate(invalid="ignore"):
+        round_trip = np.linalg.norm(p_b + back[:, :2] - p_a, axis=1)
+        good = (round_trip < config.dense_fb_error) & (back[:, 2] >= config.dense_min_eigenvalue)
+    return p_a[good][: config.dense_points], p_b[good][: config.dense_points]
+
+
 def _centre_displacement(homography: np.ndarray, shape: tuple[int, ...]) -> float:
     """How far (px) a homography moves the centre of an image of this shape."""
     centre = np.array([[[(shape[1] - 1) / 2.0, (shape[0] - 1) / 2.0]]])
@@ -379,7 +441,8 @@ def register(
     explains, and a MAGSAC++ fundamental-matrix check (0.9 ms of 2.2 per registration) measured no better
     than none (without vs with, fused: development split w ratio 0.149 / 0.124 / 0.057 either way; violent
     20 ms 4.67 vs 4.67 rad/s, 30 ms 5.21 vs 5.14; the benchmark's violent 30 ms cells 0.336 vs 0.382). Too
-    few tracks are tried once more with weaker corners (TrackerConfig.retry_corner_quality).
+    few tracks are tried once more with weaker corners (TrackerConfig.retry_corner_quality), then replaced by
+    samples of the dense flow (TrackerConfig.dense_points; Registration.dense).
     """
     cfg = config or TrackerConfig()
     if interval is not None and interval < cfg.short_interval:
@@ -398,16 +461,30 @@ def register(
         shifted = _tracked(*images, cfg, shift)
         if _consensus(*shifted, cfg.max_fb_error) > _consensus(p_a, p_b, cfg.max_fb_error):
             p_a, p_b = shifted
+    dense = len(p_a) < cfg.min_tracks and cfg.dense_points > 0
+    if dense:
+        corners = len(p_a)
+        p_a, p_b = dense_correspondences(*images, cfg)
     p_a, p_b = p_a * scale, p_b * scale
-    if cfg.refine_window and scale != 1.0 and len(p_a):
+    if cfg.refine_window and scale != 1.0 and len(p_a) and not dense:
         p_b = _refined(gray_a, gray_b, p_a, p_b, cfg)
     n = len(p_a)
     ok = n >= cfg.min_tracks
     reason = "" if ok else f"{n} good tracks < {cfg.min_tracks} (texture-poor or heavily blurred frames)"
-    return Registration(p_a.astype(np.float64), p_b.astype(np.float64), ok, reason)
+    if dense and not ok:
+        reason = f"{corners} good tracks and {n} dense-flow samples < {cfg.min_tracks} (texture-poor or blurred frames)"
+    return Registration(p_a.astype(np.float64), p_b.astype(np.float64), ok, reason, dense)
 
 
 # the pipeline's tracker where depth is measured (TrackerConfig.coverage_grid, refine_window)
 MEASURED_DEPTH_TRACKER = TrackerConfig(coverage_grid=(4, 3), refine_window=13)
 
-__all__ = ["MEASURED_DEPTH_TRACKER", "Registration", "TrackerConfig", "phase_shift", "register", "track_corners"]
+__all__ = [
+    "MEASURED_DEPTH_TRACKER",
+    "Registration",
+    "TrackerConfig",
+    "dense_correspondences",
+    "phase_shift",
+    "register",
+    "track_corners",
+]

@@ -409,13 +409,75 @@ def test_registration_retries_with_weaker_corners_when_one_strong_feature_hides_
     image[100:140, 150:190], image[110:130, 160:180] = 255, 0  # a black-and-white frame: its corners are far stronger
     image = np.clip(image, 0, 255).astype(np.uint8)
     a, b = image[8:232, 10:330], image[5:229, 2:322]  # the scene moves by (+8, +3) px
-    first_try = register(a, b, TrackerConfig(retry_corner_quality=0.0))
+    first_try = register(a, b, TrackerConfig(retry_corner_quality=0.0, dense_points=0))
     assert not first_try.ok and first_try.tracks < 12  # only the strong frame's corners pass the quality
     reg = register(a, b)
     assert reg.ok and reg.tracks >= 100
     np.testing.assert_allclose(np.median(reg.points_b - reg.points_a, axis=0), [8.0, 3.0], atol=0.05)
     with pytest.raises(ValueError, match="retry_corner_quality"):
         TrackerConfig(retry_corner_quality=0.05).validate()
+
+
+def _texture_poor_room(omega: np.ndarray, frames: int, dt: float) -> list[np.ndarray]:
+    """Images (224x320 RGB) of four flat, untextured polygons seen by a camera turning at omega (rad/s, optical
+    frame) for ``frames`` frames dt s apart (fx = fy = 250 px, 2 grey levels of noise): a room with few corners,
+    whose edges alone carry the motion."""
+    import cv2
+
+    rng = np.random.default_rng(8)  # a draw whose vertices give LK fewer than 12 tracks
+    scene = np.full((424, 520, 3), 60, np.uint8)  # the scene on a plane at infinity, 100 px beyond every border
+    for _ in range(4):
+        centre, radius, start, sides = rng.uniform([0, 0], [520, 424]), rng.uniform(60, 140), rng.uniform(0, 6.3), 4
+        angles = start + 2 * np.pi * np.arange(sides) / sides
+        corners = np.stack([centre[0] + radius * np.cos(angles), centre[1] + radius * np.sin(angles)], axis=1)
+        cv2.fillPoly(scene, [corners.astype(np.int32)], tuple(int(c) for c in rng.integers(80, 230, 3)))
+    scene = cv2.GaussianBlur(scene, (0, 0), 1.2)
+    k_scene = np.array([[250.0, 0.0, 159.5 + 100], [0.0, 250.0, 111.5 + 100], [0.0, 0.0, 1.0]])
+    k_image = np.array([[250.0, 0.0, 159.5], [0.0, 250.0, 111.5], [0.0, 0.0, 1.0]])
+    images = []
+    for i in range(frames):
+        turned, _ = cv2.Rodrigues(omega * dt * i)  # a static direction X is seen at R^T X
+        image = cv2.warpPerspective(scene, k_image @ turned.T @ np.linalg.inv(k_scene), (320, 224))
+        images.append(np.clip(image + rng.normal(0, 2, image.shape), 0, 255).astype(np.uint8))
+    return images
+
+
+def test_a_texture_poor_pair_registers_on_the_dense_flow_where_too_few_corners_track():
+    import cv2
+
+    omega, dt = np.array([0.3, -0.6, 0.4]), 1 / 30
+    a, b = (cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) for image in _texture_poor_room(omega, 2, dt))
+    corners_only = register(a, b, TrackerConfig(dense_points=0))
+    assert not corners_only.ok and corners_only.tracks < 12  # the polygons' vertices alone
+    reg = register(a, b)
+    assert reg.ok and reg.dense and reg.tracks >= 30  # 41 samples on the polygons' edges
+    turned, _ = cv2.Rodrigues(omega * dt)
+    k = np.array([[250.0, 0.0, 159.5], [0.0, 250.0, 111.5], [0.0, 0.0, 1.0]])
+    expected = cv2.perspectiveTransform(reg.points_a[None], k @ turned.T @ np.linalg.inv(k))[0]
+    assert np.median(np.linalg.norm(reg.points_b - expected, axis=1)) < 0.5  # px (0.32), of 6 px of motion
+    flat = np.full((224, 320), 128, np.uint8)  # no edge at all: no dense sample either
+    failed = register(flat, flat)
+    assert not failed.ok and not failed.tracks and "dense-flow samples" in failed.reason
+    with pytest.raises(ValueError, match="dense_points"):
+        TrackerConfig(dense_points=-1).validate()
+
+
+def test_a_texture_poor_room_gives_back_its_rotation_from_dense_registrations_and_counts_them():
+    omega, dt = np.array([0.3, -0.6, 0.4]), 1 / 30
+    images = _texture_poor_room(omega, 6, dt)
+    model = OracleModel(224, 320)
+    vimu = VisualImu(config=PipelineConfig(exposure_time=0.001, estimator="frames"), model=model)
+    estimates = []
+    for i, image in enumerate(images):
+        frame = vimu.prepare(image, 100.0 + i * dt, Intrinsics(250.0, 250.0, 159.5, 111.5))
+        model.queue.append((np.zeros((2, 224, 320), np.float32), np.full((224, 320), 3.0, np.float32)))
+        vimu.estimate_motion(frame)
+        estimates += vimu.push_frame(frame)
+    estimates += vimu.finish()
+    assert [e.mode for e in estimates] == [MODE_ONE_NEIGHBOUR] + [MODE_TWO_NEIGHBOURS] * 4 + [MODE_ONE_NEIGHBOUR]
+    assert vimu.stats.dense_registrations == 5 and vimu.stats.registration_failures == 0
+    errors = np.array([e.angular_velocity - omega for e in estimates])
+    assert np.sqrt((errors**2).sum(axis=1).mean()) < 0.1  # rad/s RMS (0.065), of |w| = 0.78
 
 
 def test_a_far_off_prediction_is_rescued_by_the_phase_correlation_start(monkeypatch):
@@ -519,7 +581,7 @@ def test_coverage_tops_up_the_grid_cells_that_the_strongest_corners_leave_bare()
     image[100:140, 100:140], image[110:130, 110:130] = 255, 0  # one strong feature
     image = np.clip(image, 0, 255).astype(np.uint8)
     a, b = image[8:232, 10:330], image[5:229, 2:322]  # the scene moves by (+8, +3) px
-    strongest = register(a, b, TrackerConfig(retry_corner_quality=0.0))
+    strongest = register(a, b, TrackerConfig(retry_corner_quality=0.0, dense_points=0))
     assert (_tracks_per_cell(strongest.points_a, a.shape) > 0).sum() <= 3  # all at the strong feature
     covered = register(a, b, TrackerConfig(retry_corner_quality=0.0, coverage_grid=(4, 3)))
     cells = _tracks_per_cell(covered.points_a, a.shape)

@@ -359,6 +359,7 @@ class BlurImuNode(Node):
             ("disambiguation", s.config.disambiguation),
             ("estimates by mode", ", ".join(f"{m} {n}" for m, n in self.vimu.stats.modes.items())),
             ("registration failures", str(self.vimu.stats.registration_failures)),
+            ("dense-flow registrations", str(self.vimu.stats.dense_registrations)),
             ("last registration failure", self.vimu.stats.last_registration_failure or "none"),
             ("intrinsics", source),
             ("lens distortion", self.intake.intrinsics.describe_lens(s.input_rectified)),
