@@ -153,9 +153,8 @@ class TrackerConfig:
         least dense_min_eigenvalue in a and where the flow ends in b (edges and corners: 3 grey levels of sensor
         noise reach 1.2e-4 at the 95th percentile) and whose round trip a -> b -> a misses by less than
         dense_fb_error px, the dense_points strongest of them (0: no dense fallback); all px of the images
-        registered. DIS's
-        variational refinement carries the motion along edges that the corner detector does not take, and
-        where they run in more than one direction the pair registers. Measured with the shipped network
+        registered. DIS's variational refinement carries the motion along edges that the corner detector
+        does not take, and where they run in more than one direction the pair registers. Measured with the shipped network
         (fused, w ratio to zero velocity, run_pipeline with one onnxruntime thread; 320x240; only the
         registrations that fell back can change): dim 40 ms photographic sequences at 20 Hz (full well
         300-1200 electrons, seeds 900300-900305, the bank's development photos) 0.186 / 0.226 / 0.087 against
