@@ -154,9 +154,9 @@ class TrackerConfig:
         noise reach 1.2e-4 at the 95th percentile) and whose round trip a -> b -> a misses by less than
         dense_fb_error px, the dense_points strongest of them (0: no dense fallback); all px of the images
         registered. DIS's variational refinement carries the motion along edges that the corner detector
-        does not take, and where they run in more than one direction the pair registers. Measured with the shipped network
-        (fused, w ratio to zero velocity, run_pipeline with one onnxruntime thread; 320x240; only the
-        registrations that fell back can change): dim 40 ms photographic sequences at 20 Hz (full well
+        does not take, and where they run in more than one direction the pair registers. Measured with the
+        shipped network (fused, w ratio to zero velocity, run_pipeline with one onnxruntime thread; 320x240;
+        only the registrations that fell back can change): dim 40 ms photographic sequences at 20 Hz (full well
         300-1200 electrons, seeds 900300-900305, the bank's development photos) 0.186 / 0.226 / 0.087 against
         0.198 / 0.314 / 0.345 without the fallback (RMSE norm 0.227 against 0.406 rad/s: the ten frames of a
         room of flat, untextured polygons that had fallen back to the blur, 1.1-1.3 rad/s off, now
