@@ -27,6 +27,23 @@ def test_development_and_validation_splits_render_different_scenes() -> None:
     assert SPLITS["development"] - BENCH_FIRST_SEED >= 10_000  # nor the benchmark's rendered sequences
 
 
+def test_a_dim_sensor_renders_the_same_scene_with_stronger_noise_and_is_refused_when_reversed() -> None:
+    import cv2
+
+    from blur_imu_ros.synth.sensor import SensorConfig
+
+    def noise(sensor: SensorConfig | None) -> float:
+        """Median |Laplacian| of the frame's gray image (grey levels): its pixel noise, the scene's edges aside."""
+        image = validation_sequences(1, 1, 96, 128, first_seed=SPLITS["development"], sensor=sensor)[0]
+        gray = cv2.cvtColor(image.frames[0].sample.image, cv2.COLOR_RGB2GRAY).astype(np.float32)
+        return float(np.median(np.abs(cv2.Laplacian(gray, cv2.CV_32F))))
+
+    dim, default = noise(SensorConfig(full_well=(300.0, 1200.0))), noise(None)
+    assert dim > 1.5 * default, (dim, default)
+    with pytest.raises(SystemExit):
+        main(["--full-well", "1200", "300", "--sequences", "1", "--frames", "1"])
+
+
 def test_one_preset_exposure_and_frame_rate_for_every_sequence() -> None:
     seqs = validation_sequences(2, 2, 48, 64, first_seed=SPLITS["development"], preset="violent",
                                 exposure_time=0.03, fps=15.0)  # fmt: skip

@@ -25,6 +25,7 @@ from ..evaluation import AxisMetrics, axis_metrics
 from ..model import ModelMetadata, ModelRunner, default_model_path
 from ..pipeline import Estimate, FlowDepthModel, PipelineConfig, VisualImu
 from ..synth.render import SynthConfig
+from ..synth.sensor import SensorConfig
 from ..synth.sequence import PRESETS, Sequence, render_sequence
 from ..synth.textures import TextureConfig
 
@@ -77,11 +78,13 @@ def validation_sequences(
     preset: str | None = None,
     exposure_time: float | None = None,
     fps: float = 30.0,
+    sensor: SensorConfig | None = None,
 ) -> list[Sequence]:
     """``count`` sequences of ``frames`` frames at ``fps``, presets cycling through PRESET_CYCLE (or all
     ``preset``), exposures drawn per sequence (or all ``exposure_time`` s), surfaces textured as ``textures``
-    says (default: the renderer's default textures)."""
-    cfg = SynthConfig(height=height, width=width, textures=textures or TextureConfig())
+    says (default: the renderer's default textures), sensors drawn from ``sensor`` (default: the renderer's
+    ranges)."""
+    cfg = SynthConfig(height=height, width=width, textures=textures or TextureConfig(), sensor=sensor or SensorConfig())
     presets = [preset or PRESET_CYCLE[k % len(PRESET_CYCLE)] for k in range(count)]
     return [render_sequence(first_seed + k, cfg, frames, fps, presets[k], exposure_time) for k in range(count)]
 
@@ -288,6 +291,7 @@ def validate(
     exposure_time: float | None = None,
     fps: float = 30.0,
     measured_depth: bool = False,
+    full_well: tuple[float, float] | None = None,
 ) -> dict:
     """Model and oracle figures on ``count`` sequences of a split; a JSON-ready dict.
 
@@ -297,12 +301,15 @@ def validate(
     preset / exposure_time (s) / fps: one motion preset, exposure and frame rate for every sequence
     (default: presets cycling, exposures drawn, 30 Hz), e.g. to measure heavy blur. measured_depth: the
     model's estimates take each frame's rendered depth as a measured depth (an RGB-D camera's), in place of
-    the network's.
+    the network's. full_well: the range (electrons at linear 1.0, drawn log-uniformly per sequence) of the
+    sensors' full well, e.g. (300, 1200) for dim light's strong shot noise (default: the renderer's
+    SensorConfig.full_well).
     """
     t0 = time.perf_counter()
     textures = TextureConfig(photo_dirs=texture_dirs, split=split) if texture_dirs else TextureConfig()
+    sensor = SensorConfig() if full_well is None else SensorConfig(full_well=full_well)
     sequences = validation_sequences(count, frames, first_seed=SPLITS[split], textures=textures, preset=preset,
-                                     exposure_time=exposure_time, fps=fps)  # fmt: skip
+                                     exposure_time=exposure_time, fps=fps, sensor=sensor)  # fmt: skip
     render_s = time.perf_counter() - t0
     recorded = RecordingModel(ModelRunner(model_path, num_threads=threads))
     base = config or PipelineConfig()
@@ -321,6 +328,7 @@ def validate(
         "presets": [s.preset for s in sequences],
         "fps": fps,
         "texture_dirs": list(texture_dirs),
+        "full_well": list(sensor.full_well),
         "exposures_s": [round(s.exposure_time, 4) for s in sequences],
         "render_seconds": round(render_s, 1),
         "inference_ms_median": 1000 * float(np.median(recorded.seconds)),
@@ -377,6 +385,14 @@ def _sign(figures: dict) -> str:
     return f"{100 * figures['sign_accuracy']:.1f} % (n={figures['sign_compared']})"
 
 
+def _full_well_note(result: dict) -> str:
+    """', full well LOW-HIGH electrons' where the sensors were not the renderer's default ones."""
+    full_well = result.get("full_well")
+    if not full_well or tuple(full_well) == SensorConfig().full_well:
+        return ""
+    return f", full well {full_well[0]:g}-{full_well[1]:g} electrons"
+
+
 def markdown_table(result: dict) -> str:
     """The validation table of the model card."""
 
@@ -402,7 +418,8 @@ def markdown_table(result: dict) -> str:
         f"Validation: {result['sequences']} sequences x {result['frames_per_sequence']} frames at "
         f"{result.get('fps', 30.0):g} Hz, "
         f"{result.get('split', 'validation')} split, seeds {result['first_seed']}.., "
-        f"presets {', '.join(result['presets'])}."
+        f"presets {', '.join(result['presets'])}"
+        f"{_full_well_note(result)}."
         + (
             " The model's estimates take the rendered depth as a measured depth."
             if result.get("measured_depth")
@@ -494,6 +511,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--fps", type=float, default=30.0, help="frame rate (Hz, default 30)")  # fmt: skip
     parser.add_argument(
+        "--full-well",
+        type=float,
+        nargs=2,
+        default=None,
+        metavar=("LOW", "HIGH"),
+        help="the sensors' full well range (electrons at linear 1.0, log-uniform per sequence; default "
+        f"{SensorConfig().full_well[0]:g} {SensorConfig().full_well[1]:g}); e.g. 300 1200 for dim light",
+    )
+    parser.add_argument(
         "--measured-depth",
         action="store_true",
         help="the rendered depth as a measured depth (an RGB-D camera's) in place of the network's",
@@ -507,9 +533,12 @@ def main(argv: list[str] | None = None) -> int:
     if not 1.0 <= args.fps <= 1000.0 or (exposure is not None and not 0 < exposure < 1.0 / args.fps):
         parser.error(f"--fps must be in [1, 1000] Hz and --exposure-ms in (0, {1e3 / args.fps:.1f}) ms (the frame "
                      "interval)")  # fmt: skip
+    if args.full_well is not None and not 0 < args.full_well[0] <= args.full_well[1]:
+        parser.error(f"--full-well {args.full_well[0]:g} {args.full_well[1]:g}: give 0 < LOW <= HIGH electrons")
     dirs = tuple(str(Path(d).resolve()) for d in args.texture_dir)
+    full_well = None if args.full_well is None else (args.full_well[0], args.full_well[1])
     result = validate(args.model, args.sequences, args.frames, args.threads, args.split, config, dirs, args.preset,
-                      exposure, args.fps, args.measured_depth)  # fmt: skip
+                      exposure, args.fps, args.measured_depth, full_well)  # fmt: skip
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
     print(markdown_table(result))
