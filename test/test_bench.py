@@ -21,7 +21,7 @@ from blur_imu_ros.bench.cli import build_parser
 from blur_imu_ros.bench.methods import MethodRun, oracle_run, vo_run
 from blur_imu_ros.bench.recordings import BagImage, Recording, load_bag, rendered_recording
 from blur_imu_ros.bench.settings import settings_from
-from blur_imu_ros.bench.stages import BENCH_LENS, STAGES, stage_costs
+from blur_imu_ros.bench.stages import BENCH_LENS, STAGES, dense_fallback_costs, dense_fallback_table, stage_costs
 from blur_imu_ros.evaluation import GroundTruth, Series
 from blur_imu_ros.synth.sequence import Frame, Sequence
 
@@ -170,6 +170,16 @@ def test_stage_costs_split_each_frame_into_its_stages():
     parts = np.sum([times.seconds[s] for s in STAGES if s != "total"], axis=0)
     np.testing.assert_allclose(parts, times.seconds["total"], rtol=1e-9, atol=1e-9)
     assert min(times.seconds["undistort"]) > 0
+
+
+def test_the_texture_poor_pair_is_timed_with_and_without_the_dense_fallback_and_only_the_fallback_registers_it():
+    costs = dense_fallback_costs(2)
+    corners, dense = costs["corners only"], costs["with the dense-flow fallback"]
+    assert not corners["registered"] and corners["correspondences"] < 12
+    assert dense["registered"] and dense["correspondences"] >= 30
+    assert all(c["p99_ms"] >= c["p50_ms"] > 0 for c in costs.values())
+    table = dense_fallback_table(costs)
+    assert "| with the dense-flow fallback |" in table and "no (too few)" in table
 
 
 def test_quick_settings_and_bad_options():

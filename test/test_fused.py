@@ -23,6 +23,7 @@ from blur_imu_ros.pipeline import (
 )
 from blur_imu_ros.registration import MEASURED_DEPTH_TRACKER, TrackerConfig, phase_shift, register
 from blur_imu_ros.solver import flow_from_motion
+from blur_imu_ros.synth.flat_room import flat_room_images, flat_room_intrinsics
 from blur_imu_ros.synth.render import SynthConfig
 from blur_imu_ros.synth.sequence import render_sequence
 from blur_imu_ros.training.validate import OracleModel
@@ -418,35 +419,11 @@ def test_registration_retries_with_weaker_corners_when_one_strong_feature_hides_
         TrackerConfig(retry_corner_quality=0.05).validate()
 
 
-def _texture_poor_room(omega: np.ndarray, frames: int, dt: float) -> list[np.ndarray]:
-    """Images (224x320 RGB) of four flat, untextured polygons seen by a camera turning at omega (rad/s, optical
-    frame) for ``frames`` frames dt s apart (fx = fy = 250 px, 2 grey levels of noise): a room with few corners,
-    whose edges alone carry the motion."""
-    import cv2
-
-    rng = np.random.default_rng(8)  # a draw whose vertices give LK fewer than 12 tracks
-    scene = np.full((424, 520, 3), 60, np.uint8)  # the scene on a plane at infinity, 100 px beyond every border
-    for _ in range(4):
-        centre, radius, start, sides = rng.uniform([0, 0], [520, 424]), rng.uniform(60, 140), rng.uniform(0, 6.3), 4
-        angles = start + 2 * np.pi * np.arange(sides) / sides
-        corners = np.stack([centre[0] + radius * np.cos(angles), centre[1] + radius * np.sin(angles)], axis=1)
-        cv2.fillPoly(scene, [corners.astype(np.int32)], tuple(int(c) for c in rng.integers(80, 230, 3)))
-    scene = cv2.GaussianBlur(scene, (0, 0), 1.2)
-    k_scene = np.array([[250.0, 0.0, 159.5 + 100], [0.0, 250.0, 111.5 + 100], [0.0, 0.0, 1.0]])
-    k_image = np.array([[250.0, 0.0, 159.5], [0.0, 250.0, 111.5], [0.0, 0.0, 1.0]])
-    images = []
-    for i in range(frames):
-        turned, _ = cv2.Rodrigues(omega * dt * i)  # a static direction X is seen at R^T X
-        image = cv2.warpPerspective(scene, k_image @ turned.T @ np.linalg.inv(k_scene), (320, 224))
-        images.append(np.clip(image + rng.normal(0, 2, image.shape), 0, 255).astype(np.uint8))
-    return images
-
-
 def test_a_texture_poor_pair_registers_on_the_dense_flow_where_too_few_corners_track():
     import cv2
 
     omega, dt = np.array([0.3, -0.6, 0.4]), 1 / 30
-    a, b = (cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) for image in _texture_poor_room(omega, 2, dt))
+    a, b = (cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) for image in flat_room_images(omega, 2, dt))
     corners_only = register(a, b, TrackerConfig(dense_points=0))
     assert not corners_only.ok and corners_only.tracks < 12  # the polygons' vertices alone
     reg = register(a, b)
@@ -464,12 +441,12 @@ def test_a_texture_poor_pair_registers_on_the_dense_flow_where_too_few_corners_t
 
 def test_a_texture_poor_room_gives_back_its_rotation_from_dense_registrations_and_counts_them():
     omega, dt = np.array([0.3, -0.6, 0.4]), 1 / 30
-    images = _texture_poor_room(omega, 6, dt)
+    images = flat_room_images(omega, 6, dt)
     model = OracleModel(224, 320)
     vimu = VisualImu(config=PipelineConfig(exposure_time=0.001, estimator="frames"), model=model)
     estimates = []
     for i, image in enumerate(images):
-        frame = vimu.prepare(image, 100.0 + i * dt, Intrinsics(250.0, 250.0, 159.5, 111.5))
+        frame = vimu.prepare(image, 100.0 + i * dt, flat_room_intrinsics())
         model.queue.append((np.zeros((2, 224, 320), np.float32), np.full((224, 320), 3.0, np.float32)))
         vimu.estimate_motion(frame)
         estimates += vimu.push_frame(frame)

@@ -109,7 +109,7 @@ def stage_frames(s: Settings) -> tuple[list[np.ndarray], object]:
 
 def stages_section(report: Report, s: Settings, runner, frames, intrinsics) -> None:
     from ..pipeline import ESTIMATORS, PipelineConfig
-    from .stages import BENCH_LENS, resized, stage_costs, stage_table
+    from .stages import BENCH_LENS, dense_fallback_costs, dense_fallback_table, resized, stage_costs, stage_table
 
     vga, k = resized(frames, intrinsics, 480, 640)
     report.add(
@@ -128,6 +128,17 @@ def stages_section(report: Report, s: Settings, runner, frames, intrinsics) -> N
                             distortion=BENCH_LENS)  # fmt: skip
         report.add(f"### estimator {estimator}: {times.fps:.1f} frames/s", stage_table(times))
         report.data["stages"][estimator] = times.to_dict()
+    log("registration of a texture-poor pair, with and without the dense-flow fallback")
+    costs = dense_fallback_costs(s.stage_frames)
+    report.add(
+        "### Registration of a texture-poor pair",
+        "Four flat, untextured polygons under a known turn (224x320, the size the pipeline registers; "
+        "`blur_imu_ros.synth.flat_room`): too few corners track, and the dense-flow fallback "
+        "(`TrackerConfig.dense_points`) registers the pair. Both timed alternately, "
+        f"{s.stage_frames} times each.",
+        dense_fallback_table(costs),
+    )
+    report.data["stages"]["dense_fallback"] = costs
 
 
 def scaling_section(report: Report, s: Settings, runner, frames, intrinsics) -> None:

@@ -8,7 +8,9 @@ motion-field least squares and the fitted flow for the direction check), registr
 from the previous frame, for the fused and frames estimators), resolve (the rest of
 :meth:`VisualImu.push_frame`: ring buffer and the photometric direction check or the fused solve) and message building
 (Imu, TwistStamped, TwistWithCovarianceStamped). Frames are rendered once and resized to each input size
-(intrinsics scaled to match), so the content is the same at every size.
+(intrinsics scaled to match), so the content is the same at every size. Apart from them, the registration of
+a texture-poor pair (:mod:`~blur_imu_ros.synth.flat_room`) with and without the dense-flow fallback that such
+frames take (registration.TrackerConfig.dense_points).
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ from ..decoding import decode_image, encode_image
 from ..intrinsics import Intrinsics
 from ..messages import build_messages, rclpy_types, rosbags_types
 from ..pipeline import FlowDepthModel, PipelineConfig, VisualImu
+from ..registration import TrackerConfig, register
+from ..synth.flat_room import flat_room_images
 from ..undistort import Distortion, Undistorter, output_scale
 from .tables import markdown_table, number, percentile_ms
 
@@ -140,6 +144,36 @@ def stage_costs(
         ):
             times.seconds[stage].append(seconds)
     return times
+
+
+def dense_fallback_costs(count: int) -> dict[str, dict[str, float]]:
+    """register() on a texture-poor 224x320 pair (the network input's size, as the pipeline registers), timed
+    ``count`` times after WARMUP, alternately with corners only (dense_points 0) and with the dense-flow
+    fallback (the default): p50 / p99 ms and the correspondences each returns."""
+    images = flat_room_images(np.array([0.3, -0.6, 0.4]), 2, 1 / 30)  # rad/s, 30 Hz
+    gray = [cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) for image in images]
+    configs = {"corners only": TrackerConfig(dense_points=0), "with the dense-flow fallback": TrackerConfig()}
+    seconds: dict[str, list[float]] = {name: [] for name in configs}
+    found = {}
+    for k in range(count + WARMUP):
+        for name, cfg in configs.items():
+            t0 = time.perf_counter()
+            reg = register(gray[0], gray[1], cfg)
+            if k >= WARMUP:
+                seconds[name].append(time.perf_counter() - t0)
+            found[name] = (reg.tracks, reg.ok)
+    costs = {}
+    for name, t in seconds.items():
+        tracks, registered = found[name]
+        costs[name] = {"p50_ms": percentile_ms(t, 50), "p99_ms": percentile_ms(t, 99), "correspondences": tracks,
+                       "registered": registered}  # fmt: skip
+    return costs
+
+
+def dense_fallback_table(costs: dict[str, dict[str, float]]) -> str:
+    rows = [[name, number(c["p50_ms"], 2), number(c["p99_ms"], 2), str(c["correspondences"]),
+             "yes" if c["registered"] else "no (too few)"] for name, c in costs.items()]  # fmt: skip
+    return markdown_table(["registration", "p50 (ms)", "p99 (ms)", "correspondences", "registered"], rows)
 
 
 def stage_table(times: StageTimes) -> str:
