@@ -163,8 +163,9 @@ class TrackerConfig:
         registered); twelve more (900320-900331) and violent 30 ms sequences (900010-900011): no registration
         fell back, the same; violent photographic 30 ms (900400-900405) and the benchmark's violent 45 and 60
         ms cells at 15 Hz (seeds 800100-800101, 100 px of blur): the same, heavy blur leaves no pixel over
-        the floor (2, 13 and 16 fallbacks tried). A fallback adds about 4 ms to the registration (blur-imu-bench's
-        stage costs, a texture-poor pair at 224x320: 7.5 against 3.5 ms p50); the fast preset (a third of the
+        the floor (2, 13 and 16 fallbacks tried). A fallback adds 4-6 ms to the registration (blur-imu-bench's
+        stage costs, a texture-poor pair at 224x320: 7.5 against 3.5 ms p50 at aaf06e9's parent, 10.1 against
+        4.4 at aaf06e9, bench/results/2026-12-25_100238.md); the fast preset (a third of the
         medium's time for the flow itself): dim set 0.216 / 0.238 / 0.136. The grid's 60 % strongest pixels instead of
         the floors (a's gradient alone): dim set 0.201 / 0.253 / 0.087; the violent photographic set's two
         fallback frames then registered (RMSE norm 3.08 against 3.13 rad/s), the 45 and 60 ms cells' 4.60 and
