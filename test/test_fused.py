@@ -429,7 +429,7 @@ def test_a_texture_poor_pair_registers_on_the_dense_flow_where_too_few_corners_t
     reg = register(a, b)
     assert reg.ok and reg.dense and reg.tracks >= 30  # 41 samples on the polygons' edges
     turned, _ = cv2.Rodrigues(omega * dt)
-    k = np.array([[250.0, 0.0, 159.5], [0.0, 250.0, 111.5], [0.0, 0.0, 1.0]])
+    k = flat_room_intrinsics().matrix()
     expected = cv2.perspectiveTransform(reg.points_a[None], k @ turned.T @ np.linalg.inv(k))[0]
     assert np.median(np.linalg.norm(reg.points_b - expected, axis=1)) < 0.5  # px (0.32), of 6 px of motion
     flat = np.full((224, 320), 128, np.uint8)  # no edge at all: no dense sample either

@@ -161,7 +161,8 @@ def dense_fallback_costs(count: int) -> dict[str, dict[str, float]]:
             reg = register(gray[0], gray[1], cfg)
             if k >= WARMUP:
                 seconds[name].append(time.perf_counter() - t0)
-            found[name] = (reg.tracks, reg.ok)
+            elif not k:
+                found[name] = (reg.tracks, reg.ok)  # the same pair: the same result every time
     costs = {}
     for name, t in seconds.items():
         tracks, registered = found[name]

@@ -37,8 +37,7 @@ def flat_room_images(
         corners = np.stack([centre[0] + radius * np.cos(angles), centre[1] + radius * np.sin(angles)], axis=1)
         cv2.fillPoly(scene, [corners.astype(np.int32)], tuple(int(c) for c in rng.integers(80, 230, 3)))
     blurred = cv2.GaussianBlur(scene, (0, 0), 1.2)
-    k = flat_room_intrinsics(height, width)
-    k_image = np.array([[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]])
+    k_image = flat_room_intrinsics(height, width).matrix()
     k_scene = k_image + np.array([[0.0, 0.0, _MARGIN], [0.0, 0.0, _MARGIN], [0.0, 0.0, 0.0]])
     images = []
     for i in range(frames):
