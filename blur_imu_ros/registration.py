@@ -39,7 +39,17 @@ class TrackerConfig:
         300 corners against 150 (fused, w ratio to zero velocity): development photographic sequences
         0.037 / 0.037 / 0.021 against 0.048 / 0.034 / 0.021, dim 40 ms ones 0.68 / 0.49 / 0.55 against
         0.83 / 0.57 / 0.79, the rgbd bag's w ratio (norm) 0.065 against 0.087, but the translation bag's
-        2.53 against 0.16 (the extra, weaker corners smear along its 20 ms blur): not kept.
+        2.53 against 0.16 (the extra, weaker corners smear along its 20 ms blur): not kept. Where the depth is
+        measured (:data:`MEASURED_DEPTH_TRACKER`) 300 at the same quality: the tracks' noise is what limits v
+        there (the same solve on ground-truth correspondences errs by 0.006-0.017 of zero velocity), and the
+        extra corners are as strong as the others. Fused v RMSE / zero velocity with the rendered depth as the
+        measured depth (run_pipeline, one onnxruntime thread), 300 against 150: development split 0.144 /
+        0.094 / 0.107 against 0.145 / 0.102 / 0.107, six development translation sequences (seeds
+        900500-900505) 0.053 / 0.209 / 0.047 against 0.057 / 0.210 / 0.049, w unchanged on both; the
+        benchmark's rgbd bag 0.134 / 0.042 / 0.027 against 0.144 / 0.063 / 0.054, its translation bag 0.025 /
+        0.017 / 0.016 against 0.045 / 0.020 / 0.018, its rendered set 0.063 / 0.067 / 0.066 against 0.061 /
+        0.078 / 0.068. 400: the development figures the same. A lower quality (0.01, 0.005) with them: mixed
+        (the rendered sequence 800003 z 0.165 and 0.160 against 0.141).
     The defaults track at half resolution (the network input's 320x224 halved): blurred frames carry little
     detail at full size, and on the rendered validation, 30 ms rotation and violent sequences and the demo
     bag the frames estimator's w error went down (e.g. 0.145 / 0.072 / 0.065 -> 0.097 / 0.058 / 0.063 of
@@ -477,8 +487,8 @@ def register(
     return Registration(p_a.astype(np.float64), p_b.astype(np.float64), ok, reason, dense)
 
 
-# the pipeline's tracker where depth is measured (TrackerConfig.coverage_grid, refine_window)
-MEASURED_DEPTH_TRACKER = TrackerConfig(coverage_grid=(4, 3), refine_window=13)
+# the pipeline's tracker where depth is measured (TrackerConfig.max_corners, coverage_grid, refine_window)
+MEASURED_DEPTH_TRACKER = TrackerConfig(max_corners=300, coverage_grid=(4, 3), refine_window=13)
 
 __all__ = [
     "MEASURED_DEPTH_TRACKER",

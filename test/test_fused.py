@@ -401,6 +401,21 @@ def test_refining_half_size_tracks_at_full_size_halves_their_spread_under_a_know
         TrackerConfig(refine_window=3).validate()
 
 
+def test_measured_depth_tracker_tracks_nearly_twice_the_corners_of_a_texture_rich_pair():
+    import cv2
+
+    rng = np.random.default_rng(11)
+    texture = cv2.GaussianBlur((rng.random((224, 320)) * 255).astype(np.float32), (0, 0), 1.0)
+    a = cv2.normalize(texture, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    zoom = np.array([[1.05, 0.0, -0.05 * 160.0], [0.0, 1.05, -0.05 * 112.0]])  # x' = c + 1.05 (x - c)
+    b = cv2.warpAffine(a, zoom, (320, 224), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+    default, measured = register(a, b), register(a, b, MEASURED_DEPTH_TRACKER)
+    assert default.tracks <= TrackerConfig().max_corners < measured.tracks
+    assert measured.tracks > 1.8 * default.tracks  # 265 against 133
+    errors = np.linalg.norm(measured.points_b - (measured.points_a @ zoom[:, :2].T + zoom[:, 2]), axis=1)
+    assert np.median(errors) < 0.08 and np.percentile(errors, 90) < 0.16  # 0.060 and 0.130 px
+
+
 def test_registration_retries_with_weaker_corners_when_one_strong_feature_hides_the_texture():
     import cv2
 
