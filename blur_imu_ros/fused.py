@@ -154,6 +154,18 @@ class FusedConfig:
         in the standard deviation of log(predicted / true) on the development sequences. 1.0 against 0.5 and
         2.0 (share 0.15): development split w 0.114 / 0.090 / 0.046 against 0.107 / 0.119 / 0.046 and
         0.121 / 0.086 / 0.048.
+    suspect_track_sigma: tracks whose estimated sigma (px of the image they are in) exceeds this disagree beyond
+        what tracking noise does: LK locked a period off on a periodic texture, or slid along the streaks of
+        40-60 px of blur, and the fit is a compromise between motions; the covariance is then multiplied by
+        (sigma / suspect_track_sigma)^2 on top of the sigma^2 it already carries (0: never), so that such an
+        estimate is not a confident wrong answer (FusedFit.disagreeing). Calibrated on development sets (fused,
+        run_pipeline, one onnxruntime thread; RMS of w error / reported stddev x / y / z): the frames whose
+        tracks' sigma is 4-8 px 1.63 / 3.44 / 1.81 without it (mean |w error| 3.3 rad/s), 0.87 / 1.94 / 0.89
+        with 3; over 8 px 1.90 / 2.89 / 2.34 (5.6 rad/s) and 0.54 / 0.88 / 0.69; photographic violent 30 ms
+        (seeds 900400-900405; 36 of its 120 frames over 3 px) 1.05 / 1.72 / 1.46 and 0.51 / 0.87 / 0.94; violent
+        30 ms (900010-900011; 3 of 40) the same to 0.01; the development split, violent 20 ms and dim 40 ms
+        sequences (900300-900305) unchanged (no frame over 3 px). 2: 0.58 /
+        1.29 / 0.59 and 0.36 / 0.59 / 0.46 (over-wide); 4: 1.16 / 2.58 / 1.19 and 0.72 / 1.17 / 0.92.
     covariance_scale: factor on the fit's covariance: the tracks' errors are not independent (a smeared
         corner errs along the blur on both sides of the window). Calibrated with blur-imu-validate on the
         development split (12 x 20 frames, shipped network): with 17.8 the RMS of error / reported stddev is
@@ -193,6 +205,7 @@ class FusedConfig:
     outlier_share: float = 0.1
     free_depth_iterations: int = 3
     network_depth_sigma: float = 1.0
+    suspect_track_sigma: float = 3.0
     covariance_scale: float = 17.8
     measured_depth_covariance_scale: float = 2.5
 
@@ -227,6 +240,7 @@ class FusedConfig:
                 "outlier_sigmas must be >= 0 (0: no tracks dropped) and outlier_share in [0, 1)",
             ),
             (self.twist_model in TWIST_MODELS, f"twist_model must be one of {TWIST_MODELS}"),
+            (self.suspect_track_sigma >= 0, "suspect_track_sigma must be >= 0 px (0: never inflate)"),
         ]
         for ok, message in checks:
             if not ok:
@@ -297,7 +311,8 @@ class FusedFit:
     estimated noise (px; NaN when absent); tracks / blur_pixels: how many of each entered the final solve
     (the tracks the outlier drop kept); iterations: Gauss-Newton steps taken. translation_observed: False when
     the tracks showed no parallax beyond their noise: the motion was solved as a rotation (linear 0, its
-    covariance the full model's).
+    covariance the full model's). disagreeing: the tracks' sigma exceeded FusedConfig.suspect_track_sigma and
+    the covariance was widened for it.
     """
 
     linear: np.ndarray
@@ -312,6 +327,7 @@ class FusedFit:
     iterations: int
     translation_observed: bool
     rate_measured: bool
+    disagreeing: bool = False
 
     @property
     def vector(self) -> np.ndarray:
@@ -825,6 +841,9 @@ def solve_fused(
         steps += more
         if translation:
             final = (normal, prior)
+    disagreeing = 0 < cfg.suspect_track_sigma < track_sigma
+    if disagreeing:  # FusedConfig.suspect_track_sigma
+        inflation *= (track_sigma / cfg.suspect_track_sigma) ** 2
     covariance = _covariance(*final, spread) * cfg.covariance_scale * inflation
     return FusedFit(
         linear=xi[0:3].copy(),
@@ -839,6 +858,7 @@ def solve_fused(
         iterations=steps,
         translation_observed=translation,
         rate_measured=rate_measured,
+        disagreeing=disagreeing,
     )
 
 

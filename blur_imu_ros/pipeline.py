@@ -246,6 +246,7 @@ class PipelineStats:
     registration_failures: int = 0  # registrations with too few tracks (or a solve they could not support)
     last_registration_failure: str = ""
     dense_registrations: int = 0  # registrations that held on the dense flow's samples (too few corners tracked)
+    disagreeing_tracks: int = 0  # fused / frames estimates whose tracks disagreed (FusedConfig.suspect_track_sigma)
 
 
 @dataclass(frozen=True)
@@ -680,6 +681,8 @@ class VisualImu:
             return None
         if fit.rate_measured:
             self._resolver.last_two_sided = _TwoSidedSolve(frame.index, fit.rate, fit.translation_observed)
+        if fit.disagreeing and counted:
+            self.stats.disagreeing_tracks += 1
         return self._fused_estimate(frame, motion, fit, len(sides))
 
     def _registration(self, before: Frame, after: Frame) -> Registration:

@@ -199,6 +199,31 @@ def test_a_consistent_group_of_wrong_tracks_is_dropped_and_its_spread_stays_in_t
     assert np.all(np.diag(kept.covariance) > np.diag(clean.covariance))  # dropping them gains no confidence
 
 
+def test_tracks_that_disagree_far_beyond_tracking_noise_widen_the_covariance():
+    # LK sliding along heavy streaks: each track gets a random 30-100 % of its true displacement
+    w = np.array([1.0, 6.0, 2.0])
+
+    def slid(dt: float, seed: int, least: float) -> Correspondences:
+        c = correspondences(np.zeros(3), w, dt, seed=seed, noise=0.3)
+        share = np.random.default_rng(seed + 10).uniform(least, 1.0, (len(c.dt), 1))
+        return Correspondences(c.points, c.points + share * (c.targets - c.points), c.depth, c.dt)
+
+    never = FusedConfig(suspect_track_sigma=0.0)
+    clean = [slid(-0.033, 1, 1.0), slid(0.033, 2, 1.0)]
+    fit = solve_fused(clean, K)
+    assert not fit.disagreeing and fit.track_sigma < 0.5
+    np.testing.assert_array_equal(fit.covariance, solve_fused(clean, K, config=never).covariance)
+    locked = [slid(-0.033, 1, 0.3), slid(0.033, 2, 0.3)]
+    fit, unwidened = solve_fused(locked, K), solve_fused(locked, K, config=never)
+    assert fit.disagreeing and fit.track_sigma > 3 * FusedConfig().suspect_track_sigma  # 9.4 px
+    np.testing.assert_allclose(np.diag(fit.covariance) / np.diag(unwidened.covariance),
+                               (fit.track_sigma / FusedConfig().suspect_track_sigma) ** 2)  # fmt: skip
+    assert np.linalg.norm(fit.angular - w) > 2.0  # the compromise is far off (0.61 / 3.87 / 1.29 rad/s) ...
+    z = np.abs(fit.angular - w) / np.sqrt(np.diag(fit.covariance)[3:])
+    z_unwidened = np.abs(unwidened.angular - w) / np.sqrt(np.diag(unwidened.covariance)[3:])
+    assert z.max() < 1.5 < 3.0 < z_unwidened.max()  # ... and says so: 1.07 against 3.34 stddevs on y
+
+
 def _with_wrong_depth(c: Correspondences, seed: int, depth_sigma: float) -> Correspondences:
     """The same tracks with their depths off by a factor exp(N(0, 0.5)) each, as a network's can be."""
     factor = np.exp(np.random.default_rng(seed).normal(0.0, 0.5, len(c.dt)))

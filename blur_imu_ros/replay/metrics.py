@@ -53,6 +53,7 @@ def replay_metrics(run: ReplayLoop, status: str, model_name: str, config: Pipeli
         "estimates_by_mode": dict(run.vimu.stats.modes),
         "registration_failures": run.vimu.stats.registration_failures,
         "dense_registrations": run.vimu.stats.dense_registrations,
+        "disagreeing_tracks": run.vimu.stats.disagreeing_tracks,
         "depth_topic": run.opt.depth_topic,
         "frames_with_depth": run.intake.frames_with_depth,
         "readout_time": config.readout_time,

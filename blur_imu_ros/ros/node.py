@@ -361,6 +361,7 @@ class BlurImuNode(Node):
             ("registration failures", str(self.vimu.stats.registration_failures)),
             ("last registration failure", self.vimu.stats.last_registration_failure or "none"),
             ("dense-flow registrations", str(self.vimu.stats.dense_registrations)),
+            ("estimates from disagreeing tracks", str(self.vimu.stats.disagreeing_tracks)),
             ("intrinsics", source),
             ("lens distortion", self.intake.intrinsics.describe_lens(s.input_rectified)),
             ("readout time (s)", f"{s.config.readout_time}"),
