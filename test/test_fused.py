@@ -389,16 +389,23 @@ def test_registration_tracks_a_shifted_texture_and_fails_on_a_flat_wall():
     assert not failed.ok and "good tracks" in failed.reason
 
 
-def test_registration_puts_tracks_where_they_are_at_half_resolution():
-    """A zoom moves each pixel by 5 % of its offset from the centre, so a track's displacement shows where it
-    is: half-size pixel i is full-size pixel 2i (pyrDown), and a half-pixel slip would cost 0.025 px."""
+def _zoomed_texture(smoothing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A random texture (224x320 uint8, Gaussian-smoothed by this many px), the same under a 5 % zoom about the
+    centre, and that zoom (2x3: x' = c + 1.05 (x - c))."""
     import cv2
 
     rng = np.random.default_rng(11)
-    texture = cv2.GaussianBlur((rng.random((224, 320)) * 255).astype(np.float32), (0, 0), 2.0)
+    texture = cv2.GaussianBlur((rng.random((224, 320)) * 255).astype(np.float32), (0, 0), smoothing)
     a = cv2.normalize(texture, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
-    zoom = np.array([[1.05, 0.0, -0.05 * 160.0], [0.0, 1.05, -0.05 * 112.0]])  # x' = c + 1.05 (x - c)
+    zoom = np.array([[1.05, 0.0, -0.05 * 160.0], [0.0, 1.05, -0.05 * 112.0]])
     b = cv2.warpAffine(a, zoom, (320, 224), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+    return a, b, zoom
+
+
+def test_registration_puts_tracks_where_they_are_at_half_resolution():
+    """A zoom moves each pixel by 5 % of its offset from the centre, so a track's displacement shows where it
+    is: half-size pixel i is full-size pixel 2i (pyrDown), and a half-pixel slip would cost 0.025 px."""
+    a, b, zoom = _zoomed_texture(2.0)
     reg = register(a, b, TrackerConfig(half_resolution=True))
     assert reg.ok and reg.tracks >= 40
     expected = reg.points_a @ zoom[:, :2].T + zoom[:, 2]
@@ -407,13 +414,7 @@ def test_registration_puts_tracks_where_they_are_at_half_resolution():
 
 
 def test_refining_half_size_tracks_at_full_size_halves_their_spread_under_a_known_zoom():
-    import cv2
-
-    rng = np.random.default_rng(11)
-    texture = cv2.GaussianBlur((rng.random((224, 320)) * 255).astype(np.float32), (0, 0), 1.0)
-    a = cv2.normalize(texture, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
-    zoom = np.array([[1.05, 0.0, -0.05 * 160.0], [0.0, 1.05, -0.05 * 112.0]])  # x' = c + 1.05 (x - c)
-    b = cv2.warpAffine(a, zoom, (320, 224), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+    a, b, zoom = _zoomed_texture(1.0)
     errors = {}
     for window in (0, 13):
         reg = register(a, b, TrackerConfig(refine_window=window))
@@ -427,13 +428,7 @@ def test_refining_half_size_tracks_at_full_size_halves_their_spread_under_a_know
 
 
 def test_measured_depth_tracker_tracks_nearly_twice_the_corners_of_a_texture_rich_pair():
-    import cv2
-
-    rng = np.random.default_rng(11)
-    texture = cv2.GaussianBlur((rng.random((224, 320)) * 255).astype(np.float32), (0, 0), 1.0)
-    a = cv2.normalize(texture, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
-    zoom = np.array([[1.05, 0.0, -0.05 * 160.0], [0.0, 1.05, -0.05 * 112.0]])  # x' = c + 1.05 (x - c)
-    b = cv2.warpAffine(a, zoom, (320, 224), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+    a, b, zoom = _zoomed_texture(1.0)
     default, measured = register(a, b), register(a, b, MEASURED_DEPTH_TRACKER)
     assert default.tracks <= TrackerConfig().max_corners < measured.tracks
     assert measured.tracks > 1.8 * default.tracks  # 265 against 133
