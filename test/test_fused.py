@@ -670,6 +670,18 @@ def run(sequence, drop=(), flat=(), **config):
     return out + vimu.finish(), vimu
 
 
+def test_estimates_from_disagreeing_tracks_are_counted_once_each(sequence, monkeypatch):
+    estimates, vimu = run(sequence)
+    assert vimu.stats.disagreeing_tracks == 0  # a rendered rotation: the tracks agree (sigma at its 0.2 px floor)
+    normal = {e.frame_index: e.covariance for e in estimates}
+    strict = dataclasses.replace(PipelineConfig().fused, suspect_track_sigma=0.02)  # below every fit's sigma
+    monkeypatch.setattr(PipelineConfig, "fused", property(lambda self: strict))
+    estimates, vimu = run(sequence)
+    assert vimu.stats.disagreeing_tracks == len(estimates) == 8  # the held first frame's second solve not again
+    for e in estimates:
+        assert np.all(np.diag(e.covariance)[3:] > 50 * np.diag(normal[e.frame_index])[3:])  # (>= 0.2 / 0.02)^2
+
+
 def truth(sequence, index: int) -> np.ndarray:
     return sequence.frames[index].sample.angular_velocity
 
