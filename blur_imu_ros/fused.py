@@ -164,8 +164,9 @@ class FusedConfig:
         with 3; over 8 px 1.90 / 2.89 / 2.34 (5.6 rad/s) and 0.54 / 0.88 / 0.69; photographic violent 30 ms
         (seeds 900400-900405; 36 of its 120 frames over 3 px) 1.05 / 1.72 / 1.46 and 0.51 / 0.87 / 0.94; violent
         30 ms (900010-900011; 3 of 40) the same to 0.01; the development split, violent 20 ms and dim 40 ms
-        sequences (900300-900305) unchanged (no frame over 3 px). 2: 0.58 /
-        1.29 / 0.59 and 0.36 / 0.59 / 0.46 (over-wide); 4: 1.16 / 2.58 / 1.19 and 0.72 / 1.17 / 0.92.
+        sequences (900300-900305) unchanged (no frame over 3 px). On the 4-8 and the over-8 px frames a threshold
+        of 2 gives 0.58 / 1.29 / 0.59 and 0.36 / 0.59 / 0.46 (wider than the errors), 4 gives 1.16 / 2.58 / 1.19
+        and 0.72 / 1.17 / 0.92.
     covariance_scale: factor on the fit's covariance: the tracks' errors are not independent (a smeared
         corner errs along the blur on both sides of the window). Calibrated with blur-imu-validate on the
         development split (12 x 20 frames, shipped network): with 17.8 the RMS of error / reported stddev is
