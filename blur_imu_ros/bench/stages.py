@@ -154,15 +154,14 @@ def dense_fallback_costs(count: int) -> dict[str, dict[str, float]]:
     gray = [cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) for image in images]
     configs = {"corners only": TrackerConfig(dense_points=0), "with the dense-flow fallback": TrackerConfig()}
     seconds: dict[str, list[float]] = {name: [] for name in configs}
-    found = {}
+    found: dict[str, tuple[int, bool]] = {}
     for k in range(count + WARMUP):
         for name, cfg in configs.items():
             t0 = time.perf_counter()
             reg = register(gray[0], gray[1], cfg)
             if k >= WARMUP:
                 seconds[name].append(time.perf_counter() - t0)
-            elif not k:
-                found[name] = (reg.tracks, reg.ok)  # the same pair: the same result every time
+            found.setdefault(name, (reg.tracks, reg.ok))  # the same pair: the same result every time
     costs = {}
     for name, t in seconds.items():
         tracks, registered = found[name]
