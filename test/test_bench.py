@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +22,14 @@ from blur_imu_ros.bench.cli import build_parser
 from blur_imu_ros.bench.methods import MethodRun, oracle_run, vo_run
 from blur_imu_ros.bench.recordings import BagImage, Recording, load_bag, rendered_recording
 from blur_imu_ros.bench.settings import settings_from
-from blur_imu_ros.bench.stages import BENCH_LENS, STAGES, dense_fallback_costs, dense_fallback_table, stage_costs
+from blur_imu_ros.bench.stages import (
+    BENCH_LENS,
+    STAGES,
+    back_and_forth,
+    dense_fallback_costs,
+    dense_fallback_table,
+    stage_costs,
+)
 from blur_imu_ros.evaluation import GroundTruth, Series
 from blur_imu_ros.synth.sequence import Frame, Sequence
 
@@ -271,3 +279,10 @@ def test_the_memory_target_counts_growth_from_the_settled_node():
     short = dict(sent=600, rss_100_mib=100.0, rss_end_mib=110.0, rss_series={"100": 100.0})
     assert "vs 100.0 MiB after 100 (+10.0%): within 5 %: **no**" in _memory_line(short)
     assert _memory_line(dict(sent=0, rss_100_mib=float("nan"), rss_end_mib=1.0, rss_series={})) == ""
+
+
+def test_stage_frames_play_back_and_forth_so_each_frame_follows_a_neighbour():
+    order = [back_and_forth(k, 4) for k in range(10)]
+    assert order == [0, 1, 2, 3, 2, 1, 0, 1, 2, 3]
+    assert all(abs(a - b) == 1 for a, b in itertools.pairwise(order))
+    assert [back_and_forth(k, 1) for k in range(3)] == [0, 0, 0]

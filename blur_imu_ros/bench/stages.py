@@ -8,7 +8,8 @@ motion-field least squares and the fitted flow for the direction check), registr
 from the previous frame, for the fused and frames estimators), resolve (the rest of
 :meth:`VisualImu.push_frame`: ring buffer and the photometric direction check or the fused solve) and message building
 (Imu, TwistStamped, TwistWithCovarianceStamped). Frames are rendered once and resized to each input size
-(intrinsics scaled to match), so the content is the same at every size. Apart from them, the registration of
+(intrinsics scaled to match), so the content is the same at every size, and played back and forth
+(:func:`back_and_forth`), so that each registration is between neighbouring frames. Apart from them, the registration of
 a texture-poor pair (:mod:`~blur_imu_ros.synth.flat_room`) with and without the dense-flow fallback that such
 frames take (registration.TrackerConfig.dense_points).
 """
@@ -96,6 +97,16 @@ def resized(frames: Sequence[np.ndarray], intrinsics: Intrinsics, height: int, w
     return out, intrinsics.scale(width / w, height / h)
 
 
+def back_and_forth(k: int, n: int) -> int:
+    """Index of the k-th frame when n frames are played forwards, backwards, forwards... (0 1 2 1 0 1 ...):
+    every frame follows one that is next to it in the recording, so registration times a continuous stream
+    (played round in a circle, the last frame would be registered to the first, a jump across the room)."""
+    if n < 2:
+        return 0
+    k %= 2 * (n - 1)
+    return k if k < n else 2 * (n - 1) - k
+
+
 def stage_costs(
     model: FlowDepthModel,
     frames: Sequence[np.ndarray],
@@ -105,7 +116,7 @@ def stage_costs(
     fps: float = 30.0,
     distortion: Distortion | None = None,
 ) -> StageTimes:
-    """Time each stage on ``count`` frames (cycling through ``frames``, all of one size) after a warm-up.
+    """Time each stage on ``count`` frames (``frames``, all of one size, played back and forth) after a warm-up.
 
     distortion: the frames' lens, undone as prepare() would (timed on its own as "undistort").
     """
@@ -117,7 +128,7 @@ def stage_costs(
     rotation = np.eye(3)
     times = StageTimes(frames[0].shape[:2])
     for k in range(count + WARMUP):
-        msg = messages[k % len(messages)]
+        msg = messages[back_and_forth(k, len(messages))]
         t0 = time.perf_counter()
         rgb = decode_image(msg)
         t1 = time.perf_counter()
