@@ -37,7 +37,7 @@ from .fused import BlurSamples, Correspondences, FusedConfig, FusedFit, bilinear
 from .intrinsics import Intrinsics
 from .model import ModelMetadata, ModelRunner, default_model_path
 from .preprocess import crop_resize, crop_to_aspect, normalize
-from .registration import MEASURED_DEPTH_TRACKER, Registration, register
+from .registration import EARLIER_FRAME_TRACKER, MEASURED_DEPTH_TRACKER, Registration, register
 from .rolling_shutter import network_row_offsets
 from .solver import MotionFit, check_sampling, check_usable, flow_from_motion, solve_motion_field
 from .undistort import Distortion, Undistorter, output_scale
@@ -303,7 +303,7 @@ class VisualImu:
         self.check_shape = (meta.input_height // 2, meta.input_width // 2)
         self.check_config(config)
         self.stats = PipelineStats()
-        self._buffer: deque[Frame] = deque(maxlen=3)
+        self._buffer: deque[Frame] = deque(maxlen=4)  # a frame, its neighbours and the one before (_earlier_side)
         self._resolver = _Resolver()
         self._held: Estimate | None = None  # a stream's first estimate, until its next frame's rate is measured
         self._next_index = 0
@@ -475,7 +475,7 @@ class VisualImu:
         self._buffer.append(frame)
         if self.config.disambiguation == "three_frame":
             if len(self._buffer) >= 2:
-                previous = self._buffer[-3] if len(self._buffer) == 3 else None
+                previous = self._buffer[-3] if len(self._buffer) >= 3 else None
                 resolved = self._resolve(self._buffer[-2], previous, frame)
                 if previous is None and resolved and resolved[0].mode == MODE_ONE_NEIGHBOUR:
                     self._held = resolved[0]  # solved now: the next registration's prediction starts from it
@@ -650,7 +650,8 @@ class VisualImu:
     def _registered_estimate(
         self, frame: Frame, motion: FrameMotion, previous: Frame | None, following: Frame | None, counted: bool = True
     ) -> Estimate | None:
-        """The solve over the registrations to the neighbours (and the blur for ``fused``); None without any.
+        """The solve over the registrations to the neighbours (and the blur for ``fused``); None without any. With a
+        measured depth the frame before the previous one joins them (_earlier_side).
 
         counted: whether a solve that fails counts as a registration failure (False where the frame's estimate
         is solved again and its first solve was counted)."""
@@ -661,6 +662,9 @@ class VisualImu:
             sides.append((into_following, following))
         if not sides:
             return None
+        neighbours = len(sides)
+        if previous is not None and sides[0][1] is previous and (earlier := self._earlier_side(frame, previous)):
+            sides.append(earlier)
         terms = [self._correspondences(frame, motion, reg, other) for reg, other in sides]
         blur = self._blur_samples(frame, motion) if self.config.estimator == "fused" else None
         # one neighbour cannot tell the velocity at the frame from its interval's average: an adjacent frame's
@@ -683,7 +687,28 @@ class VisualImu:
             self._resolver.last_two_sided = _TwoSidedSolve(frame.index, fit.rate, fit.translation_observed)
         if fit.disagreeing and counted:
             self.stats.disagreeing_tracks += 1
-        return self._fused_estimate(frame, motion, fit, len(sides))
+        return self._fused_estimate(frame, motion, fit, neighbours)
+
+    def _earlier_side(self, frame: Frame, previous: Frame) -> tuple[Registration, Frame] | None:
+        """With a measured depth, the frame before ``previous`` in the stream registered into ``frame`` (reversed:
+        from frame's pixels) and that frame; None without a measured depth, without such a frame, or where the
+        registration fails.
+
+        Twice the baseline of one interval for the translation, whose parallax against the tracks' noise is what
+        limits v once the depth is exact (docs/node.md, "Measured depth"). With the network's depth, which
+        limits v there, the same term made the development split worse (w 0.101 / 0.084 / 0.040 of zero
+        velocity against 0.089 / 0.078 / 0.038), so it is not used.
+        """
+        if frame.depth is None:
+            return None
+        buffered = list(self._buffer)
+        at = next((k for k, f in enumerate(buffered) if f is previous), 0)
+        if at == 0:
+            return None
+        earlier = buffered[at - 1]
+        reg = register(earlier.track_gray, frame.track_gray, EARLIER_FRAME_TRACKER,
+                       self._predicted_homography(earlier, frame), frame.mid_stamp - earlier.mid_stamp)  # fmt: skip
+        return (reg.reversed(), earlier) if reg.ok else None
 
     def _registration(self, before: Frame, after: Frame) -> Registration:
         """The registration of ``before`` into ``after`` (its next frame), computed once when a frame next to it

@@ -489,8 +489,14 @@ def register(
 
 # the pipeline's tracker where depth is measured (TrackerConfig.max_corners, coverage_grid, refine_window)
 MEASURED_DEPTH_TRACKER = TrackerConfig(max_corners=300, coverage_grid=(4, 3), refine_window=13)
+# the same for a frame registered to the one before its previous neighbour (pipeline, VisualImu._earlier_side):
+# LK starts from the predicted rotation alone. Over two intervals the prediction moves the image centre by more
+# than shift_start_px on most frames, and the phase-correlation start beside it doubled the cost (5.5 against
+# 2.5 ms median at 320x224 on the development split with the rendered depth) for the same estimates.
+EARLIER_FRAME_TRACKER = dataclasses.replace(MEASURED_DEPTH_TRACKER, shift_start_px=0.0)
 
 __all__ = [
+    "EARLIER_FRAME_TRACKER",
     "MEASURED_DEPTH_TRACKER",
     "Registration",
     "TrackerConfig",

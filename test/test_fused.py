@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
+import blur_imu_ros.pipeline as pipeline_module
 from blur_imu_ros.fused import BlurSamples, Correspondences, FusedConfig, bilinear, se3_inverse_apply, solve_fused
 from blur_imu_ros.intrinsics import Intrinsics
 from blur_imu_ros.pipeline import (
@@ -646,6 +647,47 @@ def test_measured_depth_registers_with_the_coverage_tracker(sequence):
         corners = register(frames[0].track_gray, frames[1].track_gray, MEASURED_DEPTH_TRACKER if measured else None)
         assert frames[1].registration.tracks == corners.tracks
     assert counts[True] > counts[False]
+
+
+def test_a_second_interval_on_one_side_gives_back_a_known_motion_from_exact_displacements():
+    """The terms a frame with a measured depth gets: its previous neighbour 33 ms before, the frame before that
+    67 ms before, its next neighbour 33 ms after."""
+    v, w = (0.3, -0.2, 0.5), (1.0, -0.5, 2.0)
+    terms = [correspondences(v, w, dt, seed=k) for k, dt in enumerate((-0.033, -0.067, 0.033))]
+    fit = solve_fused(terms, K, config=FusedConfig(tolerance=1e-7))
+    np.testing.assert_allclose(fit.angular, w, atol=1e-4)
+    np.testing.assert_allclose(fit.linear, v, atol=1e-4)
+    assert fit.rate_measured
+
+
+def test_a_measured_depth_also_registers_each_frame_to_the_one_before_its_previous_neighbour(sequence, monkeypatch):
+    """With a measured depth, every frame that has two earlier frames in the stream (here 2-5, the last one at the
+    stream's end) is also registered to the frame before its previous neighbour, over two intervals; its
+    neighbours, and so its mode, stay the same. Without one, only neighbours are registered."""
+    intervals: list[float] = []
+    original = pipeline_module.register
+
+    def spy(gray_a, gray_b, config=None, predicted=None, interval=None):
+        intervals.append(interval)
+        return original(gray_a, gray_b, config, predicted, interval)
+
+    monkeypatch.setattr(pipeline_module, "register", spy)
+    cfg = PipelineConfig(exposure_time=sequence.exposure_time)
+    spans = {}
+    for measured in (False, True):
+        model = OracleModel(sequence.height, sequence.width)
+        vimu = VisualImu(config=cfg, model=model)
+        intervals.clear()
+        out = []
+        for f in sequence.frames[:6]:
+            model.queue.append((f.sample.flow_fw, f.sample.depth))
+            out += vimu.push(f.sample.image, f.stamp_ns * 1e-9, sequence.intrinsics,
+                             depth=f.sample.depth if measured else None)  # fmt: skip
+        out += vimu.finish()
+        assert [e.mode for e in out] == [MODE_ONE_NEIGHBOUR] + [MODE_TWO_NEIGHBOURS] * 4 + [MODE_ONE_NEIGHBOUR]
+        spans[measured] = np.round(np.array(intervals) * 30.0)  # in frame intervals
+    np.testing.assert_array_equal(spans[False], [1, 1, 1, 1, 1])
+    assert sorted(spans[True].tolist()) == [1] * 5 + [2] * 4
 
 
 # ------------------------------------------------------------------ pipeline
