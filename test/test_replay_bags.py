@@ -264,7 +264,10 @@ def test_measured_depth_of_an_rgbd_bag_is_paired_with_every_frame(tmp_path: Path
     # the rendered depth replaces the network's: other estimates, translation still within its bound
     linear = [np.array([r.linear for r in runs[k].rows]) for k in runs]
     assert np.abs(linear[0] - linear[1]).max() > 1e-3
-    assert ratio(with_depth, "linear") < 0.76
+    # measured 2026-12-25 at c519c00 (each frame also registered to the frame before its previous neighbour):
+    # omega ratio 0.020, v ratio 0.058 (0.015 and 0.066 before it); bounds x 1.5 + 0.02 as above
+    assert ratio(with_depth, "angular") < 0.05
+    assert ratio(with_depth, "linear") < 0.11
 
 
 def variant_groups() -> list[list[Path]]:
