@@ -205,7 +205,6 @@ class Frame:
     depth: np.ndarray | None = None  # (H,W) measured depth at network input resolution (m, NaN = none)
     motion: FrameMotion | None = None
     registration: Registration | None = None  # from the previous frame of the stream into this one (on demand)
-    registration_s: float = 0.0  # s spent registering it to the previous frame
     readout_time: float = 0.0  # s, rolling-shutter readout of the raw image (0: global shutter)
     row_offsets: np.ndarray | None = None  # (H,) s, mid-exposure of each network-input row minus mid_stamp
 
@@ -247,6 +246,7 @@ class PipelineStats:
     last_registration_failure: str = ""
     dense_registrations: int = 0  # registrations that held on the dense flow's samples (too few corners tracked)
     disagreeing_tracks: int = 0  # fused / frames estimates whose tracks disagreed (FusedConfig.suspect_track_sigma)
+    registration_seconds: float = 0.0  # s spent registering frames to each other (the stage-cost benchmark's share)
 
 
 @dataclass(frozen=True)
@@ -706,8 +706,10 @@ class VisualImu:
         if at == 0:
             return None
         earlier = buffered[at - 1]
+        t0 = time.perf_counter()
         reg = register(earlier.track_gray, frame.track_gray, EARLIER_FRAME_TRACKER,
                        self._predicted_homography(earlier, frame), frame.mid_stamp - earlier.mid_stamp)  # fmt: skip
+        self.stats.registration_seconds += time.perf_counter() - t0
         return (reg.reversed(), earlier) if reg.ok else None
 
     def _registration(self, before: Frame, after: Frame) -> Registration:
@@ -719,7 +721,7 @@ class VisualImu:
             after.registration = register(before.track_gray, after.track_gray, tracker,
                                           self._predicted_homography(before, after),
                                           after.mid_stamp - before.mid_stamp)  # fmt: skip
-            after.registration_s = time.perf_counter() - t0
+            self.stats.registration_seconds += time.perf_counter() - t0
             if after.registration.ok and after.registration.dense:
                 self.stats.dense_registrations += 1
             if not after.registration.ok:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from node_harness import INTRINSICS, KnownMotionModel, texture
 
+import blur_imu_ros.pipeline as pipeline_module
 from blur_imu_ros.bench.accuracy import (
     MethodRuns,
     SweepPoint,
@@ -28,6 +29,7 @@ from blur_imu_ros.bench.stages import (
     back_and_forth,
     dense_fallback_costs,
     dense_fallback_table,
+    resized_depths,
     stage_costs,
 )
 from blur_imu_ros.evaluation import GroundTruth, Series
@@ -178,6 +180,28 @@ def test_stage_costs_split_each_frame_into_its_stages():
     parts = np.sum([times.seconds[s] for s in STAGES if s != "total"], axis=0)
     np.testing.assert_allclose(parts, times.seconds["total"], rtol=1e-9, atol=1e-9)
     assert min(times.seconds["undistort"]) > 0
+
+
+def test_stage_costs_with_a_measured_depth_time_the_registration_to_the_frame_before_the_previous(monkeypatch):
+    calls: list[float] = []
+    original = pipeline_module.register
+
+    def spy(*args, **kwargs):
+        calls.append(args[4])  # the interval, s
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(pipeline_module, "register", spy)
+    frames = [texture(k) for k in range(4)]
+    depths = resized_depths([np.full((120, 160), 2.0, np.float32)] * 4, *frames[0].shape[:2])
+    assert depths[0].shape == frames[0].shape[:2]
+    counts = {}
+    for depth in (None, depths):
+        calls.clear()
+        times = stage_costs(KnownMotionModel(), frames, INTRINSICS, 6, depths=depth)
+        assert times.frames == 6 and min(times.seconds["registration"]) > 0
+        counts[depth is not None] = np.round(np.array(calls) * 30).tolist()  # in frame intervals (30 Hz)
+    assert set(counts[False]) == {1}
+    assert counts[True].count(2) == len(counts[True]) - len(counts[False]) > 0
 
 
 def test_the_texture_poor_pair_is_timed_with_and_without_the_dense_fallback_and_only_the_fallback_registers_it():

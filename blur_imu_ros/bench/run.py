@@ -79,9 +79,9 @@ def run(args: argparse.Namespace, argv: list[str] | None = None, progress: Calla
             report.add(f"Sections {', '.join(needs_model)} need a model: {model_status}; pass --model.")
         elif needs_model:
             if "stages" in sections or "scaling" in sections:
-                frames, intrinsics = stage_frames(s)
+                frames, intrinsics, depths = stage_frames(s)
                 if "stages" in sections:
-                    stages_section(report, s, runner, frames, intrinsics)
+                    stages_section(report, s, runner, frames, intrinsics, depths)
                 if "scaling" in sections:
                     scaling_section(report, s, runner, frames, intrinsics)
             if "dds" in sections:

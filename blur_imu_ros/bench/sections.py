@@ -99,17 +99,25 @@ def sweep_section(report: Report, s: Settings, model) -> None:
         report.data["sweep"][preset] = [p.__dict__ for p in points]
 
 
-def stage_frames(s: Settings) -> tuple[list[np.ndarray], object]:
-    """Rendered frames (mixed motion) to resize to each benchmark size, and their intrinsics."""
+def stage_frames(s: Settings) -> tuple[list[np.ndarray], object, list[np.ndarray]]:
+    """Rendered frames (mixed motion) to resize to each benchmark size, their intrinsics and rendered depths (m)."""
     from .recordings import BENCH_FIRST_SEED, rendered_recording
 
     rec = rendered_recording(BENCH_FIRST_SEED + 200, "mixed", 8 if s.stage_frames >= 50 else 4, 240, 320, 0.01)
-    return rec.images, rec.sequence.intrinsics
+    return rec.images, rec.sequence.intrinsics, [f.sample.depth for f in rec.sequence.frames]
 
 
-def stages_section(report: Report, s: Settings, runner, frames, intrinsics) -> None:
+def stages_section(report: Report, s: Settings, runner, frames, intrinsics, depths) -> None:
     from ..pipeline import ESTIMATORS, PipelineConfig
-    from .stages import BENCH_LENS, dense_fallback_costs, dense_fallback_table, resized, stage_costs, stage_table
+    from .stages import (
+        BENCH_LENS,
+        dense_fallback_costs,
+        dense_fallback_table,
+        resized,
+        resized_depths,
+        stage_costs,
+        stage_table,
+    )
 
     vga, k = resized(frames, intrinsics, 480, 640)
     report.add(
@@ -128,6 +136,16 @@ def stages_section(report: Report, s: Settings, runner, frames, intrinsics) -> N
                             distortion=BENCH_LENS)  # fmt: skip
         report.add(f"### estimator {estimator}: {times.fps:.1f} frames/s", stage_table(times))
         report.data["stages"][estimator] = times.to_dict()
+    log("stage costs at 640x480, estimator fused with a measured depth")
+    times = stage_costs(runner, vga, k, s.stage_frames, PipelineConfig(), depths=resized_depths(depths, 480, 640))
+    report.add(
+        f"### estimator fused with a measured depth: {times.fps:.1f} frames/s",
+        "The rendered depth as the `depth` input, registered to rectified colour (so no undistortion): the "
+        "registrations keep up to 300 corners refined at full size (`MEASURED_DEPTH_TRACKER`), and each frame "
+        "is also registered to the frame before its previous neighbour.",
+        stage_table(times),
+    )
+    report.data["stages"]["fused_measured_depth"] = times.to_dict()
     log("registration of a texture-poor pair, with and without the dense-flow fallback")
     costs = dense_fallback_costs(s.stage_frames)
     report.add(

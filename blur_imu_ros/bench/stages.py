@@ -88,6 +88,11 @@ def image_message(rgb: np.ndarray):
     return Image(**fields)
 
 
+def resized_depths(depths: Sequence[np.ndarray], height: int, width: int) -> list[np.ndarray]:
+    """Depth maps (m) resized to height x width, each pixel the nearest one's depth (no blend across edges)."""
+    return [cv2.resize(d, (width, height), interpolation=cv2.INTER_NEAREST) for d in depths]
+
+
 def resized(frames: Sequence[np.ndarray], intrinsics: Intrinsics, height: int, width: int):
     """The frames resized to height x width and their intrinsics there."""
     h, w = frames[0].shape[:2]
@@ -115,10 +120,14 @@ def stage_costs(
     config: PipelineConfig | None = None,
     fps: float = 30.0,
     distortion: Distortion | None = None,
+    depths: Sequence[np.ndarray] | None = None,
 ) -> StageTimes:
     """Time each stage on ``count`` frames (``frames``, all of one size, played back and forth) after a warm-up.
 
-    distortion: the frames' lens, undone as prepare() would (timed on its own as "undistort").
+    distortion: the frames' lens, undone as prepare() would (timed on its own as "undistort"). depths: a
+    measured depth (m) per frame, registered to it as an RGB-D camera's aligned depth is (give no distortion
+    with it: the node takes rectified colour and depth); registration counts every registration the frame's
+    push makes (with a measured depth also the one to the frame before the previous neighbour).
     """
     cfg = dataclasses.replace(config or PipelineConfig())
     vimu = VisualImu(config=cfg, model=model)
@@ -129,13 +138,15 @@ def stage_costs(
     times = StageTimes(frames[0].shape[:2])
     for k in range(count + WARMUP):
         msg = messages[back_and_forth(k, len(messages))]
+        registered = vimu.stats.registration_seconds
         t0 = time.perf_counter()
         rgb = decode_image(msg)
         t1 = time.perf_counter()
         scale = output_scale(rgb.shape[:2], vimu.input_shape)
         pinhole, pinhole_intrinsics, _ = undistort(rgb, intrinsics, distortion, scale)
         t1u = time.perf_counter()
-        frame = vimu.prepare(pinhole, k / fps, pinhole_intrinsics)
+        index = back_and_forth(k, len(messages))
+        frame = vimu.prepare(pinhole, k / fps, pinhole_intrinsics, depth=None if depths is None else depths[index])
         t2 = time.perf_counter()
         motion = vimu.estimate_motion(frame)
         t3 = time.perf_counter()
@@ -147,7 +158,7 @@ def stage_costs(
         if k < WARMUP:
             continue
         solve = (t3 - t2) - motion.inference_s
-        register = frame.registration_s
+        register = vimu.stats.registration_seconds - registered
         for stage, seconds in zip(
             STAGES,
             (t1 - t0, t1u - t1, t2 - t1u, motion.inference_s, solve, register, t4 - t3 - register, t5 - t4, t5 - t0),
