@@ -137,7 +137,8 @@ def stage_costs(
     rotation = np.eye(3)
     times = StageTimes(frames[0].shape[:2])
     for k in range(count + WARMUP):
-        msg = messages[back_and_forth(k, len(messages))]
+        index = back_and_forth(k, len(messages))
+        msg = messages[index]
         registered = vimu.stats.registration_seconds
         t0 = time.perf_counter()
         rgb = decode_image(msg)
@@ -145,7 +146,6 @@ def stage_costs(
         scale = output_scale(rgb.shape[:2], vimu.input_shape)
         pinhole, pinhole_intrinsics, _ = undistort(rgb, intrinsics, distortion, scale)
         t1u = time.perf_counter()
-        index = back_and_forth(k, len(messages))
         frame = vimu.prepare(pinhole, k / fps, pinhole_intrinsics, depth=None if depths is None else depths[index])
         t2 = time.perf_counter()
         motion = vimu.estimate_motion(frame)
