@@ -52,7 +52,10 @@ ESTIMATORS = ("fused", "blur", "frames")
 MODE_TWO_NEIGHBOURS = "two_neighbours"  # registrations to both neighbours (+ the blur for fused)
 MODE_ONE_NEIGHBOUR = "one_neighbour"  # one registration (+ the blur for fused)
 MODE_BLUR = "blur"  # the frame's blur alone, sign from the photometric check
-MODES = (MODE_TWO_NEIGHBOURS, MODE_ONE_NEIGHBOUR, MODE_BLUR)
+# a frame the drop policy kept from the network: its registrations alone, with the measured depth or the depth of
+# the neighbour the network ran on (VisualImu._correspondences)
+MODE_NOT_INFERRED = "not_inferred"
+MODES = (MODE_TWO_NEIGHBOURS, MODE_ONE_NEIGHBOUR, MODE_BLUR, MODE_NOT_INFERRED)
 # The direction check reported for estimates whose direction of time comes from the registrations.
 _REGISTERED = DirectionCheck(sign=1, margin=1.0, error_forward=math.nan, error_backward=math.nan, ambiguous=False)
 
@@ -204,6 +207,9 @@ class Frame:
     track_gray: np.ndarray  # (H,W) uint8 gray copy at network input resolution, for the registration
     depth: np.ndarray | None = None  # (H,W) measured depth at network input resolution (m, NaN = none)
     motion: FrameMotion | None = None
+    # estimate the frame from its registrations though the network did not run on it (InferenceWorker sets it on
+    # the frames its drop policy skips, while the pushing keeps up): MODE_NOT_INFERRED
+    estimate_without_network: bool = False
     registration: Registration | None = None  # from the previous frame of the stream into this one (on demand)
     readout_time: float = 0.0  # s, rolling-shutter readout of the raw image (0: global shutter)
     row_offsets: np.ndarray | None = None  # (H,) s, mid-exposure of each network-input row minus mid_stamp
@@ -477,7 +483,7 @@ class VisualImu:
             if len(self._buffer) >= 2:
                 previous = self._buffer[-3] if len(self._buffer) >= 3 else None
                 resolved = self._resolve(self._buffer[-2], previous, frame)
-                if previous is None and resolved and resolved[0].mode == MODE_ONE_NEIGHBOUR:
+                if previous is None and resolved and resolved[0].mode != MODE_BLUR:  # one registration
                     self._held = resolved[0]  # solved now: the next registration's prediction starts from it
                     resolved = []
                 elif self._held is not None and previous is not None:
@@ -514,7 +520,7 @@ class VisualImu:
         """The held first estimate of the stream, solved again with its next frame's rate where that was
         measured (counted once, in the statistics of its first solve)."""
         held, self._held = self._held, None
-        assert held is not None and first.motion is not None and first.index == held.frame_index
+        assert held is not None and first.index == held.frame_index
         following = self._buffer[-2]
         two_sided = self._resolver.last_two_sided
         if two_sided is not None and two_sided.frame_index == following.index:
@@ -551,15 +557,16 @@ class VisualImu:
 
     def _resolve(self, frame: Frame, previous: Frame | None, following: Frame | None) -> list[Estimate]:
         motion = frame.motion
-        if motion is None:
+        registered = self.config.estimator != "blur"
+        if motion is None and not (registered and frame.estimate_without_network):
             self.stats.frames_without_motion += 1
             return []
         if self.config.disambiguation == "none":
             previous = following = None
         estimate = None
-        if self.config.estimator != "blur":
+        if registered:
             estimate = self._registered_estimate(frame, motion, previous, following)
-        if estimate is None and self.config.estimator != "frames":
+        if estimate is None and motion is not None and self.config.estimator != "frames":
             try:
                 estimate = self._blur_estimate(frame, motion, previous, following)
             except ValueError as err:  # the fallback's blur solve, run only now (estimate_motion checked its input)
@@ -648,17 +655,31 @@ class VisualImu:
         )
 
     def _registered_estimate(
-        self, frame: Frame, motion: FrameMotion, previous: Frame | None, following: Frame | None, counted: bool = True
+        self,
+        frame: Frame,
+        motion: FrameMotion | None,
+        previous: Frame | None,
+        following: Frame | None,
+        counted: bool = True,
     ) -> Estimate | None:
         """The solve over the registrations to the neighbours (and the blur for ``fused``); None without any. With a
         measured depth the frame before the previous one joins them (_earlier_side).
 
-        counted: whether a solve that fails counts as a registration failure (False where the frame's estimate
-        is solved again and its first solve was counted)."""
+        motion None: a frame the network did not run on, registered only to the neighbours whose depth serves
+        it (_depth_known), without a blur term. counted: whether a solve that fails counts as a registration
+        failure (False where the frame's estimate is solved again and its first solve was counted)."""
         sides: list[tuple[Registration, Frame]] = []
-        if previous is not None and (into_frame := self._registration(previous, frame)).ok:
+        if (
+            previous is not None
+            and self._depth_known(frame, previous)
+            and (into_frame := self._registration(previous, frame)).ok
+        ):
             sides.append((into_frame.reversed(), previous))
-        if following is not None and (into_following := self._registration(frame, following)).ok:
+        if (
+            following is not None
+            and self._depth_known(frame, following)
+            and (into_following := self._registration(frame, following)).ok
+        ):
             sides.append((into_following, following))
         if not sides:
             return None
@@ -666,7 +687,7 @@ class VisualImu:
         if previous is not None and sides[0][1] is previous and (earlier := self._earlier_side(frame, previous)):
             sides.append(earlier)
         terms = [self._correspondences(frame, motion, reg, other) for reg, other in sides]
-        blur = self._blur_samples(frame, motion) if self.config.estimator == "fused" else None
+        blur = self._blur_samples(frame, motion) if self.config.estimator == "fused" and motion is not None else None
         # one neighbour cannot tell the velocity at the frame from its interval's average: an adjacent frame's
         # rate, where both of that frame's neighbours measured it, carries the average to the frame (and that
         # frame's translation, where it saw one, is solved for without the test)
@@ -729,15 +750,29 @@ class VisualImu:
                 self.stats.last_registration_failure = after.registration.reason
         return after.registration
 
-    def _correspondences(self, frame: Frame, motion: FrameMotion, reg: Registration, other: Frame) -> Correspondences:
+    @staticmethod
+    def _depth_known(frame: Frame, other: Frame) -> bool:
+        """Whether a depth map gives the depth of frame's points tracked into ``other``: frame's own (measured or
+        the network's), or the network's of ``other`` where it sees them (_correspondences)."""
+        return frame.depth is not None or frame.motion is not None or other.motion is not None
+
+    def _correspondences(
+        self, frame: Frame, motion: FrameMotion | None, reg: Registration, other: Frame
+    ) -> Correspondences:
         """Frame's tracked pixels (network input px), their depth (the network's with its log-depth sigma, or
-        the measured, held exact) and the time to the other frame's view of them."""
+        the measured, held exact) and the time to the other frame's view of them.
+
+        A frame the network did not run on takes the depth of its points from the other frame's network depth
+        where that frame sees them: the same points, one frame interval away (at 120 Hz and 1 m/s along the
+        axis, 8 mm of a depth the network errs on by tens of per cent)."""
         points, targets = reg.points_a, reg.points_b
         if frame.depth is not None:  # measured: held exact
             depth, depth_sigma = bilinear(frame.depth, points[:, 0], points[:, 1]), 0.0
         else:
+            seen, at = (motion, points) if motion is not None else (other.motion, targets)
+            assert seen is not None  # _depth_known chose the sides
             stride = self.model.metadata.output_stride
-            depth = bilinear(motion.depth, (points[:, 0] + 0.5) / stride - 0.5, (points[:, 1] + 0.5) / stride - 0.5)
+            depth = bilinear(seen.depth, (at[:, 0] + 0.5) / stride - 0.5, (at[:, 1] + 0.5) / stride - 0.5)
             depth_sigma = self.config.fused.network_depth_sigma
         seen_at = _row_offset(frame, points[:, 1])
         dt = (other.mid_stamp - frame.mid_stamp) + _row_offset(other, targets[:, 1]) - seen_at
@@ -765,7 +800,8 @@ class VisualImu:
         return BlurSamples(u.ravel()[keep].astype(np.float64), rows, flow[:, keep], depth[keep], motion.grid_intrinsics,
                            motion.exposure_time, per_pixel, seen_at)  # fmt: skip
 
-    def _fused_estimate(self, frame: Frame, motion: FrameMotion, fit: FusedFit, neighbours: int) -> Estimate:
+    def _fused_estimate(self, frame: Frame, motion: FrameMotion | None, fit: FusedFit, neighbours: int) -> Estimate:
+        mode = MODE_TWO_NEIGHBOURS if neighbours == 2 else MODE_ONE_NEIGHBOUR
         return Estimate(
             stamp=frame.mid_stamp,
             image_stamp=frame.stamp,
@@ -775,9 +811,9 @@ class VisualImu:
             covariance=self._floored(fit.covariance),
             direction=_REGISTERED,
             residual_rms=fit.track_sigma,
-            inference_s=motion.inference_s,
-            solve_s=motion.solve_s,
-            mode=MODE_TWO_NEIGHBOURS if neighbours == 2 else MODE_ONE_NEIGHBOUR,
+            inference_s=0.0 if motion is None else motion.inference_s,
+            solve_s=0.0 if motion is None else motion.solve_s,
+            mode=MODE_NOT_INFERRED if motion is None else mode,
         )
 
 

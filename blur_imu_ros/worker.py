@@ -79,7 +79,8 @@ class WorkerStats:
     submitted: int = 0
     inferred: int = 0
     failed: int = 0
-    dropped: int = 0
+    dropped: int = 0  # skipped for inference (the newer frame taken instead)
+    skipped_unestimated: int = 0  # of those, left without an estimate: the pushing was behind the input
     pushed: int = 0
     peak_backlog: int = 0  # most frames received but not yet in the ring buffer at once
     max_pick_lag: int = 0  # most frames newer than the one picked for inference (0: always the newest)
@@ -148,6 +149,7 @@ class InferenceWorker:
             if self._pending is not None:
                 superseded = self._pending
                 self._settle(superseded)
+                superseded.frame.estimate_without_network = True  # unless the pushing falls behind (_pushable)
                 self.stats.dropped += 1
             self._pending = submission
             self._cond.notify_all()
@@ -209,11 +211,19 @@ class InferenceWorker:
         return self._last_pushed is None or self._last_pushed.settled
 
     def _pushable(self, three_frame: bool) -> list[Submission]:
-        """Pop the arrivals that may enter the ring buffer now, in order (condition held, pushing role held)."""
+        """Pop the arrivals that may enter the ring buffer now, in order (condition held, pushing role held).
+
+        A skipped frame is estimated from its registrations only while at most one frame per thread waits
+        behind it: otherwise the pushing falls behind the input, and it serves as a neighbour alone.
+        """
         out: list[Submission] = []
         while self._head_pushable(three_frame):
             self._last_pushed = self._arrivals.popleft()
             out.append(self._last_pushed)
+        for behind, submission in enumerate(reversed(out), start=len(self._arrivals)):
+            if submission.frame.estimate_without_network and behind > len(self.threads):
+                submission.frame.estimate_without_network = False
+                self.stats.skipped_unestimated += 1
         return out
 
     def _stream_idle(self) -> bool:

@@ -16,6 +16,7 @@ from blur_imu_ros.fused import BlurSamples, Correspondences, FusedConfig, biline
 from blur_imu_ros.intrinsics import Intrinsics
 from blur_imu_ros.pipeline import (
     MODE_BLUR,
+    MODE_NOT_INFERRED,
     MODE_ONE_NEIGHBOUR,
     MODE_TWO_NEIGHBOURS,
     PipelineConfig,
@@ -697,15 +698,25 @@ def sequence():
     return render_sequence(800_050, SynthConfig(height=224, width=320), 8, 30.0, "rotation", 0.008)
 
 
-def run(sequence, drop=(), flat=(), **config):
+@pytest.fixture(scope="module")
+def mixed_sequence():
+    """A rendered camera turning and translating (GT flow and depth available), 224x320 like the network input."""
+    return render_sequence(800_050, SynthConfig(height=224, width=320), 8, 30.0, "mixed", 0.008)
+
+
+def run(sequence, drop=(), flat=(), skip=(), measured_depth=False, **config):
+    """Every frame through VisualImu with the oracle as the network, except the frames in drop and skip, which
+    the network does not see (skip: marked as the worker marks the frames its drop policy skips)."""
     cfg = PipelineConfig(exposure_time=sequence.exposure_time, **config)
     model = OracleModel(sequence.height, sequence.width)
     vimu = VisualImu(config=cfg, model=model)
     out = []
     for i, f in enumerate(sequence.frames):
         image = np.full_like(f.sample.image, 128) if i in flat else f.sample.image
-        frame = vimu.prepare(image, f.stamp_ns * 1e-9, sequence.intrinsics)
-        if i not in drop:
+        frame = vimu.prepare(image, f.stamp_ns * 1e-9, sequence.intrinsics,
+                             depth=f.sample.depth if measured_depth else None)  # fmt: skip
+        frame.estimate_without_network = i in skip
+        if i not in drop and i not in skip:
             model.queue.append((f.sample.flow_fw, f.sample.depth))
             vimu.estimate_motion(frame)
         out += vimu.push_frame(frame)
@@ -732,7 +743,7 @@ def test_fused_estimates_every_frame_and_says_which_neighbours_it_had(sequence):
     estimates, vimu = run(sequence)
     assert [e.frame_index for e in estimates] == list(range(8))
     assert [e.mode for e in estimates] == [MODE_ONE_NEIGHBOUR] + [MODE_TWO_NEIGHBOURS] * 6 + [MODE_ONE_NEIGHBOUR]
-    assert vimu.stats.modes == {MODE_TWO_NEIGHBOURS: 6, MODE_ONE_NEIGHBOUR: 2, MODE_BLUR: 0}
+    assert vimu.stats.modes == {MODE_TWO_NEIGHBOURS: 6, MODE_ONE_NEIGHBOUR: 2, MODE_BLUR: 0, MODE_NOT_INFERRED: 0}
     errors = [np.linalg.norm(e.angular_velocity - truth(sequence, e.frame_index)) for e in estimates]
     speeds = [np.linalg.norm(truth(sequence, i)) for i in range(8)]
     assert np.sqrt(np.mean(np.square(errors))) < 0.1 * np.sqrt(np.mean(np.square(speeds)))
@@ -826,6 +837,52 @@ def test_a_frame_skipped_by_the_drop_policy_still_serves_as_a_neighbour(sequence
     assert 3 not in [e.frame_index for e in estimates] and vimu.stats.frames_without_motion == 1
     by_index = {e.frame_index: e for e in estimates}
     assert by_index[2].mode == by_index[4].mode == MODE_TWO_NEIGHBOURS  # frame 3's image registered
+
+
+def _twist(estimate) -> np.ndarray:
+    return np.concatenate([estimate.angular_velocity, estimate.linear_velocity])
+
+
+def test_a_frame_the_network_skipped_is_solved_from_its_registrations_with_its_neighbours_depth(mixed_sequence):
+    # frame 3 as the worker's drop policy leaves it (estimate_without_network): the depth of its tracked points
+    # where its neighbours see them, no blur term: what the frames estimator gives with the frame's own depth
+    estimates, vimu = run(mixed_sequence, skip=(3,))
+    by_index = {e.frame_index: e for e in estimates}
+    frames = {e.frame_index: e for e in run(mixed_sequence, estimator="frames")[0]}
+    fused = {e.frame_index: e for e in run(mixed_sequence)[0]}
+    skipped = by_index[3]
+    assert skipped.mode == MODE_NOT_INFERRED and skipped.inference_s == 0.0
+    assert vimu.stats.modes[MODE_NOT_INFERRED] == 1 and vimu.stats.frames_without_motion == 0
+    np.testing.assert_allclose(_twist(skipped), _twist(frames[3]), atol=3e-3)  # measured 0.0008
+    sample = mixed_sequence.frames[3].sample
+    assert np.abs(skipped.angular_velocity - sample.angular_velocity).max() < 0.07  # measured 0.046 of 1.2 rad/s
+    assert np.abs(skipped.linear_velocity - sample.linear_velocity).max() < 0.06  # measured 0.038 of 0.63 m/s
+    for k in (2, 4):  # the neighbours' own estimates as with every frame inferred
+        np.testing.assert_allclose(_twist(by_index[k]), _twist(fused[k]), atol=1e-3)
+
+
+def test_a_skipped_frame_with_a_measured_depth_is_solved_with_its_own_depth(mixed_sequence):
+    skipped = {e.frame_index: e for e in run(mixed_sequence, skip=(3,), measured_depth=True)[0]}[3]
+    assert skipped.mode == MODE_NOT_INFERRED
+    sample = mixed_sequence.frames[3].sample
+    assert np.abs(skipped.angular_velocity - sample.angular_velocity).max() < 0.015  # measured 0.006
+    assert np.abs(skipped.linear_velocity - sample.linear_velocity).max() < 0.012  # measured 0.004
+
+
+def test_a_skipped_frame_between_two_skipped_ones_has_no_depth_and_no_estimate(mixed_sequence):
+    estimates, vimu = run(mixed_sequence, skip=(3, 4, 5))
+    by_index = {e.frame_index: e for e in estimates}
+    assert 4 not in by_index and vimu.stats.frames_without_motion == 1
+    two_sided = {e.frame_index: e for e in run(mixed_sequence, skip=(3,))[0]}[3]
+    for k in (3, 5):  # one registration each, to the neighbour the network ran on: the covariance says so
+        assert by_index[k].mode == MODE_NOT_INFERRED
+        ratio = np.diag(by_index[k].covariance) / np.diag(two_sided.covariance)  # ROS order: v, then w
+        assert np.all(ratio[:3] > 2) and np.all(ratio[3:] > 20), ratio  # frame 3: 13 / 3.6 / 38, 74 / 622 / 372
+
+
+def test_the_blur_estimator_leaves_a_skipped_frame_without_an_estimate(mixed_sequence):
+    estimates, vimu = run(mixed_sequence, skip=(3,), estimator="blur")
+    assert 3 not in [e.frame_index for e in estimates] and vimu.stats.frames_without_motion == 1
 
 
 def test_a_failed_registration_falls_back_to_one_neighbour_then_to_the_blur(sequence):

@@ -43,6 +43,7 @@ class RecordingImu(VisualImu):
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
         self.pushed: list[int] = []
+        self.to_estimate_without_network: list[int] = []  # pushed frames marked estimate_without_network
         self.push_threads: set[int] = set()
         self.pushing = 0
         self.most_pushing_at_once = 0
@@ -51,6 +52,8 @@ class RecordingImu(VisualImu):
         self.pushing += 1
         self.most_pushing_at_once = max(self.most_pushing_at_once, self.pushing)
         self.pushed.append(frame.index)
+        if frame.estimate_without_network:
+            self.to_estimate_without_network.append(frame.index)
         self.push_threads.add(threading.get_ident())
         time.sleep(0.001)  # widen the window in which a second pushing thread would overlap
         try:
@@ -184,6 +187,25 @@ def test_worker_infers_the_newest_frame_and_pushes_skipped_ones_in_arrival_order
     assert all(_matches_known_motion(e) for e in r.sink.received)
     assert r.sink.ended and "max_frame_gap" in r.sink.ended[0]
     assert r.worker.backlog == 0
+
+
+@pytest.mark.parametrize("skipped", [1, 3])
+def test_skipped_frames_are_estimated_without_the_network_while_at_most_one_frame_per_thread_waits(rig, skipped):
+    # frame 0 is inferred while frames 1..skipped + 1 arrive: all but the last are skipped, and pushed in one
+    # batch once frame 0 settles; those with more than one frame (one thread) behind them serve as neighbours only
+    r = rig()
+    r.model.gate = threading.Event()
+    r.submit(0)
+    assert r.model.entered.wait(5)
+    for i in range(1, skipped + 2):
+        r.submit(i)
+    r.model.gate.set()
+    assert wait_until(lambda: r.model.calls == 2, 5)
+    r.model.gate.set()  # the last frame's inference
+    assert r.worker.wait_idle(5)
+    assert r.sink.of("dropped") == list(range(1, skipped + 1))
+    assert r.vimu.to_estimate_without_network == [skipped]
+    assert r.worker.stats.skipped_unestimated == skipped - 1
 
 
 def test_three_frame_estimate_leaves_when_the_next_frame_arrives_not_after_its_inference(rig) -> None:

@@ -344,6 +344,11 @@ class BlurImuNode(Node):
         )
         extra = [
             ("backlog (frames)", str(self.worker.backlog)),
+            (
+                "skipped frames left without an estimate",
+                f"{self.worker.stats.skipped_unestimated} (more than one frame per inference thread waited behind "
+                "them)",
+            ),
             ("inference threads", f"{len(self.worker.threads)} x {s.num_threads} onnxruntime thread(s)"),
             ("opencv threads", str(cv2.getNumThreads())),
             ("executor", self.spun_by),
