@@ -265,6 +265,39 @@ class _TwoSidedSolve:
     translation: bool
 
 
+@dataclass(frozen=True)
+class _BorrowedDepth:
+    """The depth of a frame the network did not run on, from the neighbours it ran on: a neighbour's network
+    depth where it sees the frame's points, one frame interval away (at 120 Hz and 1 m/s along the optical
+    axis, 8 mm of a depth the network errs on by tens of per cent). The points tracked into a neighbour without
+    it take ``source``'s, mapped by ``homography`` (3,3) from the frame's pixels to the source's (network input
+    px), fitted to their correspondences; the network's depth is smooth, so the parallax it leaves out moves the
+    samples little."""
+
+    source: Frame
+    homography: np.ndarray
+
+    @staticmethod
+    def of(sides: list[tuple[Registration, Frame]]) -> _BorrowedDepth | None:
+        """From the first of the registered neighbours [(registration from the frame's pixels, neighbour)] that
+        has the network's output; None without one."""
+        for reg, other in sides:
+            if other.motion is not None:
+                homography, _ = cv2.findHomography(reg.points_a, reg.points_b, 0)  # least squares
+                if homography is not None:
+                    return _BorrowedDepth(other, homography)
+        return None
+
+    def seen(self, points: np.ndarray, targets: np.ndarray, other: Frame) -> tuple[FrameMotion, np.ndarray]:
+        """The network output that gives the depth of the frame's points (N,2) px which ``other`` sees at targets
+        (N,2) px, and where (N,2) px: other's at targets, or the source's where the homography maps them."""
+        if other.motion is not None:
+            return other.motion, targets
+        assert self.source.motion is not None  # of() picks a source with it
+        mapped = cv2.perspectiveTransform(points.reshape(-1, 1, 2), self.homography).reshape(-1, 2)
+        return self.source.motion, mapped
+
+
 @dataclass
 class _Resolver:
     """Sign history across a stream: the last estimate's velocity (6,) [v (m/s), w (rad/s)], optical frame, with
@@ -665,28 +698,24 @@ class VisualImu:
         """The solve over the registrations to the neighbours (and the blur for ``fused``); None without any. With a
         measured depth the frame before the previous one joins them (_earlier_side).
 
-        motion None: a frame the network did not run on, registered only to the neighbours whose depth serves
-        it (_depth_known), without a blur term. counted: whether a solve that fails counts as a registration
-        failure (False where the frame's estimate is solved again and its first solve was counted)."""
+        motion None: a frame the network did not run on, solved without a blur term, the depth of its points from
+        a neighbour's network depth (_BorrowedDepth) unless it has a measured one; None where neither neighbour
+        has one. counted: whether a solve that fails counts as a registration failure (False where the frame's
+        estimate is solved again and its first solve was counted)."""
         sides: list[tuple[Registration, Frame]] = []
-        if (
-            previous is not None
-            and self._depth_known(frame, previous)
-            and (into_frame := self._registration(previous, frame)).ok
-        ):
+        if previous is not None and (into_frame := self._registration(previous, frame)).ok:
             sides.append((into_frame.reversed(), previous))
-        if (
-            following is not None
-            and self._depth_known(frame, following)
-            and (into_following := self._registration(frame, following)).ok
-        ):
+        if following is not None and (into_following := self._registration(frame, following)).ok:
             sides.append((into_following, following))
+        borrowed = None
+        if motion is None and frame.depth is None and (borrowed := _BorrowedDepth.of(sides)) is None:
+            return None
         if not sides:
             return None
         neighbours = len(sides)
         if previous is not None and sides[0][1] is previous and (earlier := self._earlier_side(frame, previous)):
             sides.append(earlier)
-        terms = [self._correspondences(frame, motion, reg, other) for reg, other in sides]
+        terms = [self._correspondences(frame, motion, reg, other, borrowed) for reg, other in sides]
         blur = self._blur_samples(frame, motion) if self.config.estimator == "fused" and motion is not None else None
         # one neighbour cannot tell the velocity at the frame from its interval's average: an adjacent frame's
         # rate, where both of that frame's neighbours measured it, carries the average to the frame (and that
@@ -750,27 +779,26 @@ class VisualImu:
                 self.stats.last_registration_failure = after.registration.reason
         return after.registration
 
-    @staticmethod
-    def _depth_known(frame: Frame, other: Frame) -> bool:
-        """Whether a depth map gives the depth of frame's points tracked into ``other``: frame's own (measured or
-        the network's), or the network's of ``other`` where it sees them (_correspondences)."""
-        return frame.depth is not None or frame.motion is not None or other.motion is not None
-
     def _correspondences(
-        self, frame: Frame, motion: FrameMotion | None, reg: Registration, other: Frame
+        self,
+        frame: Frame,
+        motion: FrameMotion | None,
+        reg: Registration,
+        other: Frame,
+        borrowed: _BorrowedDepth | None = None,
     ) -> Correspondences:
         """Frame's tracked pixels (network input px), their depth (the network's with its log-depth sigma, or
-        the measured, held exact) and the time to the other frame's view of them.
-
-        A frame the network did not run on takes the depth of its points from the other frame's network depth
-        where that frame sees them: the same points, one frame interval away (at 120 Hz and 1 m/s along the
-        axis, 8 mm of a depth the network errs on by tens of per cent)."""
+        the measured, held exact) and the time to the other frame's view of them; borrowed: where the depth of
+        a frame without motion comes from."""
         points, targets = reg.points_a, reg.points_b
         if frame.depth is not None:  # measured: held exact
             depth, depth_sigma = bilinear(frame.depth, points[:, 0], points[:, 1]), 0.0
         else:
-            seen, at = (motion, points) if motion is not None else (other.motion, targets)
-            assert seen is not None  # _depth_known chose the sides
+            if motion is not None:
+                seen, at = motion, points
+            else:
+                assert borrowed is not None  # _registered_estimate returns None without it
+                seen, at = borrowed.seen(points, targets, other)
             stride = self.model.metadata.output_stride
             depth = bilinear(seen.depth, (at[:, 0] + 0.5) / stride - 0.5, (at[:, 1] + 0.5) / stride - 0.5)
             depth_sigma = self.config.fused.network_depth_sigma

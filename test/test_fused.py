@@ -704,9 +704,10 @@ def mixed_sequence():
     return render_sequence(800_050, SynthConfig(height=224, width=320), 8, 30.0, "mixed", 0.008)
 
 
-def run(sequence, drop=(), flat=(), skip=(), measured_depth=False, **config):
+def run(sequence, drop=(), flat=(), skip=(), late=(), measured_depth=False, **config):
     """Every frame through VisualImu with the oracle as the network, except the frames in drop and skip, which
-    the network does not see (skip: marked as the worker marks the frames its drop policy skips)."""
+    the network does not see (skip: marked as the worker marks the frames its drop policy skips); the frames in
+    late are inferred after their push, as the node's pushes can overtake the inference."""
     cfg = PipelineConfig(exposure_time=sequence.exposure_time, **config)
     model = OracleModel(sequence.height, sequence.width)
     vimu = VisualImu(config=cfg, model=model)
@@ -716,10 +717,13 @@ def run(sequence, drop=(), flat=(), skip=(), measured_depth=False, **config):
         frame = vimu.prepare(image, f.stamp_ns * 1e-9, sequence.intrinsics,
                              depth=f.sample.depth if measured_depth else None)  # fmt: skip
         frame.estimate_without_network = i in skip
-        if i not in drop and i not in skip:
+        if i not in drop and i not in skip and i not in late:
             model.queue.append((f.sample.flow_fw, f.sample.depth))
             vimu.estimate_motion(frame)
         out += vimu.push_frame(frame)
+        if i in late:
+            model.queue.append((f.sample.flow_fw, f.sample.depth))
+            vimu.estimate_motion(frame)
     return out + vimu.finish(), vimu
 
 
@@ -844,21 +848,23 @@ def _twist(estimate) -> np.ndarray:
 
 
 def test_a_frame_the_network_skipped_is_solved_from_its_registrations_with_its_neighbours_depth(mixed_sequence):
-    # frame 3 as the worker's drop policy leaves it (estimate_without_network): the depth of its tracked points
-    # where its neighbours see them, no blur term: what the frames estimator gives with the frame's own depth
-    estimates, vimu = run(mixed_sequence, skip=(3,))
-    by_index = {e.frame_index: e for e in estimates}
+    # frame 3 as the worker's drop policy leaves it (estimate_without_network): its points' depth from frame 2's
+    # network depth where frame 2 sees them, no blur term; about what the frames estimator gives with the frame's
+    # own depth. Frame 4's inference ends after its push, as the node's often does: frame 2 serves both sides.
     frames = {e.frame_index: e for e in run(mixed_sequence, estimator="frames")[0]}
     fused = {e.frame_index: e for e in run(mixed_sequence)[0]}
-    skipped = by_index[3]
-    assert skipped.mode == MODE_NOT_INFERRED and skipped.inference_s == 0.0
-    assert vimu.stats.modes[MODE_NOT_INFERRED] == 1 and vimu.stats.frames_without_motion == 0
-    np.testing.assert_allclose(_twist(skipped), _twist(frames[3]), atol=3e-3)  # measured 0.0008
-    sample = mixed_sequence.frames[3].sample
-    assert np.abs(skipped.angular_velocity - sample.angular_velocity).max() < 0.07  # measured 0.046 of 1.2 rad/s
-    assert np.abs(skipped.linear_velocity - sample.linear_velocity).max() < 0.06  # measured 0.038 of 0.63 m/s
-    for k in (2, 4):  # the neighbours' own estimates as with every frame inferred
-        np.testing.assert_allclose(_twist(by_index[k]), _twist(fused[k]), atol=1e-3)
+    for late in ((), (4,)):
+        estimates, vimu = run(mixed_sequence, skip=(3,), late=late)
+        by_index = {e.frame_index: e for e in estimates}
+        skipped = by_index[3]
+        assert skipped.mode == MODE_NOT_INFERRED and skipped.inference_s == 0.0
+        assert vimu.stats.modes[MODE_NOT_INFERRED] == 1 and vimu.stats.frames_without_motion == 0
+        np.testing.assert_allclose(_twist(skipped), _twist(frames[3]), atol=0.01)  # measured 0.005
+        np.testing.assert_allclose(skipped.covariance, frames[3].covariance, rtol=0.1)  # two sides, as frames'
+        sample = mixed_sequence.frames[3].sample
+        assert np.abs(skipped.angular_velocity - sample.angular_velocity).max() < 0.07  # measured 0.043 of 1.2 rad/s
+        assert np.abs(skipped.linear_velocity - sample.linear_velocity).max() < 0.05  # measured 0.032 of 0.63 m/s
+        np.testing.assert_allclose(_twist(by_index[2]), _twist(fused[2]), atol=1e-3)  # frame 2's as before
 
 
 def test_a_skipped_frame_with_a_measured_depth_is_solved_with_its_own_depth(mixed_sequence):
@@ -873,11 +879,7 @@ def test_a_skipped_frame_between_two_skipped_ones_has_no_depth_and_no_estimate(m
     estimates, vimu = run(mixed_sequence, skip=(3, 4, 5))
     by_index = {e.frame_index: e for e in estimates}
     assert 4 not in by_index and vimu.stats.frames_without_motion == 1
-    two_sided = {e.frame_index: e for e in run(mixed_sequence, skip=(3,))[0]}[3]
-    for k in (3, 5):  # one registration each, to the neighbour the network ran on: the covariance says so
-        assert by_index[k].mode == MODE_NOT_INFERRED
-        ratio = np.diag(by_index[k].covariance) / np.diag(two_sided.covariance)  # ROS order: v, then w
-        assert np.all(ratio[:3] > 2) and np.all(ratio[3:] > 20), ratio  # frame 3: 13 / 3.6 / 38, 74 / 622 / 372
+    assert by_index[3].mode == by_index[5].mode == MODE_NOT_INFERRED  # from frames 2 and 6
 
 
 def test_the_blur_estimator_leaves_a_skipped_frame_without_an_estimate(mixed_sequence):
