@@ -52,8 +52,8 @@ ESTIMATORS = ("fused", "blur", "frames")
 MODE_TWO_NEIGHBOURS = "two_neighbours"  # registrations to both neighbours (+ the blur for fused)
 MODE_ONE_NEIGHBOUR = "one_neighbour"  # one registration (+ the blur for fused)
 MODE_BLUR = "blur"  # the frame's blur alone, sign from the photometric check
-# a frame the drop policy kept from the network: its registrations alone, with the measured depth or the depth of
-# the neighbour the network ran on (VisualImu._correspondences)
+# a frame the drop policy kept from the network: its registrations alone, with its measured depth or the network's
+# depth of its neighbours (_BorrowedDepth)
 MODE_NOT_INFERRED = "not_inferred"
 MODES = (MODE_TWO_NEIGHBOURS, MODE_ONE_NEIGHBOUR, MODE_BLUR, MODE_NOT_INFERRED)
 # The direction check reported for estimates whose direction of time comes from the registrations.
@@ -707,10 +707,10 @@ class VisualImu:
             sides.append((into_frame.reversed(), previous))
         if following is not None and (into_following := self._registration(frame, following)).ok:
             sides.append((into_following, following))
+        if not sides:
+            return None
         borrowed = None
         if motion is None and frame.depth is None and (borrowed := _BorrowedDepth.of(sides)) is None:
-            return None
-        if not sides:
             return None
         neighbours = len(sides)
         if previous is not None and sides[0][1] is previous and (earlier := self._earlier_side(frame, previous)):
@@ -829,7 +829,6 @@ class VisualImu:
                            motion.exposure_time, per_pixel, seen_at)  # fmt: skip
 
     def _fused_estimate(self, frame: Frame, motion: FrameMotion | None, fit: FusedFit, neighbours: int) -> Estimate:
-        mode = MODE_TWO_NEIGHBOURS if neighbours == 2 else MODE_ONE_NEIGHBOUR
         return Estimate(
             stamp=frame.mid_stamp,
             image_stamp=frame.stamp,
@@ -841,7 +840,11 @@ class VisualImu:
             residual_rms=fit.track_sigma,
             inference_s=0.0 if motion is None else motion.inference_s,
             solve_s=0.0 if motion is None else motion.solve_s,
-            mode=MODE_NOT_INFERRED if motion is None else mode,
+            mode=MODE_NOT_INFERRED
+            if motion is None
+            else MODE_TWO_NEIGHBOURS
+            if neighbours == 2
+            else MODE_ONE_NEIGHBOUR,
         )
 
 
