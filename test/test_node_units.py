@@ -31,6 +31,9 @@ from blur_imu_ros.parameters import (
     settings_from,
 )
 from blur_imu_ros.pipeline import PipelineConfig, VisualImu
+from blur_imu_ros.synth.render import SynthConfig
+from blur_imu_ros.synth.sequence import render_sequence
+from blur_imu_ros.training.validate import OracleModel
 from blur_imu_ros.worker import InferenceWorker, Submission
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -206,6 +209,66 @@ def test_skipped_frames_are_estimated_without_the_network_while_at_most_one_fram
     assert r.sink.of("dropped") == list(range(1, skipped + 1))
     assert r.vimu.to_estimate_without_network == [skipped]
     assert r.worker.stats.skipped_unestimated == skipped - 1
+
+
+class GatedOracle(OracleModel):
+    """OracleModel (a rendered sequence's flow and depth, queued in order) whose runs wait for ``gate`` (an Event,
+    cleared after each run; None: no wait)."""
+
+    def __init__(self, height: int, width: int) -> None:
+        super().__init__(height, width)
+        self.gate: threading.Event | None = threading.Event()
+        self.entered = threading.Event()
+        self.calls = 0
+
+    def run(self, image):
+        self.calls += 1
+        self.entered.set()
+        if self.gate is not None:
+            assert self.gate.wait(10.0)
+            self.gate.clear()
+        return super().run(image)
+
+
+def test_a_frame_skipped_under_load_is_published_with_its_estimate_from_the_registrations() -> None:
+    # fused on a rendered mixed motion: frame 1 arrives while frame 0 is inferred and is superseded by frame 2
+    sequence = render_sequence(800_050, SynthConfig(height=224, width=320), 3, 30.0, "mixed", 0.008)
+    model = GatedOracle(sequence.height, sequence.width)
+    model.queue = [(f.sample.flow_fw, f.sample.depth) for f in (sequence.frames[0], sequence.frames[2])]
+    vimu = VisualImu(config=PipelineConfig(exposure_time=sequence.exposure_time, max_frame_gap=0.3), model=model)
+    sink = Sink()
+    worker = InferenceWorker(vimu, sink)
+    worker.start()
+    try:
+        frames = [vimu.prepare(f.sample.image, f.stamp_ns * 1e-9, sequence.intrinsics) for f in sequence.frames]
+        worker.submit(Submission(frames[0], "cam"))
+        assert model.entered.wait(5)
+        worker.submit(Submission(frames[1], "cam"))
+        worker.submit(Submission(frames[2], "cam"))
+        model.gate.set()
+        assert wait_until(lambda: model.calls == 2, 5)
+        model.gate.set()
+        assert wait_until(lambda: sink.ended and len(sink.received) == 3, 5), sink.events
+    finally:
+        worker.stop()
+    assert sink.of("dropped") == [1] and sink.of("estimate") == [0, 1, 2]
+    skipped = sink.received[1]
+    assert skipped.mode == "not_inferred" and vimu.stats.modes["not_inferred"] == 1
+    # the same as VisualImu gives offline for frame 1 marked as the worker marks it, frame 2 inferred after its push
+    model.gate = None
+    model.queue = [(f.sample.flow_fw, f.sample.depth) for f in (sequence.frames[0], sequence.frames[2])]
+    offline = VisualImu(config=vimu.config, model=model)
+    frames = [offline.prepare(f.sample.image, f.stamp_ns * 1e-9, sequence.intrinsics) for f in sequence.frames]
+    offline.estimate_motion(frames[0])
+    frames[1].estimate_without_network = True
+    estimates = offline.push_frame(frames[0]) + offline.push_frame(frames[1]) + offline.push_frame(frames[2])
+    offline.estimate_motion(frames[2])
+    expected = {e.frame_index: e for e in estimates + offline.finish()}[1]
+    np.testing.assert_allclose(skipped.angular_velocity, expected.angular_velocity, atol=1e-9)
+    np.testing.assert_allclose(skipped.linear_velocity, expected.linear_velocity, atol=1e-9)
+    truth = sequence.frames[1].sample
+    assert np.abs(skipped.angular_velocity - truth.angular_velocity).max() < 0.2  # measured 0.10 of 1.2 rad/s
+    assert np.abs(skipped.linear_velocity - truth.linear_velocity).max() < 0.2  # measured 0.13 of 0.65 m/s
 
 
 def test_three_frame_estimate_leaves_when_the_next_frame_arrives_not_after_its_inference(rig) -> None:
