@@ -56,6 +56,7 @@ MODE_BLUR = "blur"  # the frame's blur alone, sign from the photometric check
 # depth of its neighbours (_BorrowedDepth)
 MODE_NOT_INFERRED = "not_inferred"
 MODES = (MODE_TWO_NEIGHBOURS, MODE_ONE_NEIGHBOUR, MODE_BLUR, MODE_NOT_INFERRED)
+_HOMOGRAPHY_INLIER_PX = 3.0  # px of the network input: _BorrowedDepth's homography
 # The direction check reported for estimates whose direction of time comes from the registrations.
 _REGISTERED = DirectionCheck(sign=1, margin=1.0, error_forward=math.nan, error_backward=math.nan, ambiguous=False)
 
@@ -271,8 +272,8 @@ class _BorrowedDepth:
     depth where it sees the frame's points, one frame interval away (at 120 Hz and 1 m/s along the optical
     axis, 8 mm of a depth the network errs on by tens of per cent). The points tracked into a neighbour without
     it take ``source``'s, mapped by ``homography`` (3,3) from the frame's pixels to the source's (network input
-    px), fitted to their correspondences; the network's depth is smooth, so the parallax it leaves out moves the
-    samples little."""
+    px), fitted to their correspondences (RANSAC, inliers within _HOMOGRAPHY_INLIER_PX); the network's depth is
+    smooth, so the parallax it leaves out moves the samples little."""
 
     source: Frame
     homography: np.ndarray
@@ -283,7 +284,8 @@ class _BorrowedDepth:
         has the network's output; None without one."""
         for reg, other in sides:
             if other.motion is not None:
-                homography, _ = cv2.findHomography(reg.points_a, reg.points_b, 0)  # least squares
+                # RANSAC: a few wrong tracks moved a least-squares fit by px (0.3 ms for 180 tracks, either way)
+                homography, _ = cv2.findHomography(reg.points_a, reg.points_b, cv2.RANSAC, _HOMOGRAPHY_INLIER_PX)
                 if homography is not None:
                     return _BorrowedDepth(other, homography)
         return None
