@@ -4,9 +4,11 @@ The node's image callback prepares every frame (:meth:`VisualImu.prepare`, cheap
 :meth:`InferenceWorker.submit`, which never blocks. ``workers`` threads (one by default) run
 :meth:`VisualImu.estimate_motion` on the newest submitted frame whenever one of them is free; a frame
 superseded while it waited is skipped for inference (counted as dropped) but still goes into the ring
-buffer as a neighbour with no motion. Two threads with one onnxruntime thread each keep both cores of
-a small machine busy where one thread with two onnxruntime threads leaves one idle during the solve
-(numpy, mostly single-threaded): more frames per second, each a little slower.
+buffer as a neighbour with no motion, marked to be estimated from its registrations (``fused`` and
+``frames``: Frame.estimate_without_network) unless the pushing has fallen behind by then
+(:meth:`_pushable`). Two threads with one onnxruntime thread each keep both cores of a small machine busy
+where one thread with two onnxruntime threads leaves one idle during the solve (numpy, mostly
+single-threaded): more frames per second, each a little slower.
 
 One thread at a time pushes frames into the ring buffer (:meth:`VisualImu.push_frame`), strictly in
 arrival order, each once every earlier frame is settled (inferred, failed or skipped). Pushing resolves
