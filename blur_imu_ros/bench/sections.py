@@ -236,7 +236,9 @@ def dds_section(report: Report, s: Settings, args: argparse.Namespace, model_pat
         "thread(s) each) fed image + camera_info by a publisher "
         "process; this process listens to twist_with_covariance. Latency: image stamp (publication time) "
         "to estimate received (three_frame estimates wait for the next frame). Frames without estimate: "
-        "skipped while inference was busy, or lost in transport. CPU: node process, in cores.",
+        "skipped while inference was busy and left without an estimate from the registrations (the `blur` "
+        "estimator never makes one; `fused` where the pushing was behind or no neighbour was inferred), or lost "
+        "in transport. CPU: node process, in cores.",
         f"Estimator {default} (the default), {s.dds_repeats} run(s) per rate:",
         node_table(results),
         f"Estimator blur, measured in the same run, each run right after the {default} run before it:",
