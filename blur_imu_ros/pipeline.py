@@ -37,7 +37,7 @@ from .fused import BlurSamples, Correspondences, FusedConfig, FusedFit, bilinear
 from .intrinsics import Intrinsics
 from .model import ModelMetadata, ModelRunner, default_model_path
 from .preprocess import crop_resize, crop_to_aspect, normalize
-from .registration import EARLIER_FRAME_TRACKER, MEASURED_DEPTH_TRACKER, Registration, register
+from .registration import EARLIER_FRAME_TRACKER, MEASURED_DEPTH_TRACKER, Registration, TrackerConfig, register
 from .rolling_shutter import network_row_offsets
 from .solver import MotionFit, check_sampling, check_usable, flow_from_motion, solve_motion_field
 from .undistort import Distortion, Undistorter, output_scale
@@ -758,22 +758,24 @@ class VisualImu:
         if at == 0:
             return None
         earlier = buffered[at - 1]
-        t0 = time.perf_counter()
-        reg = register(earlier.track_gray, frame.track_gray, EARLIER_FRAME_TRACKER,
-                       self._predicted_homography(earlier, frame), frame.mid_stamp - earlier.mid_stamp)  # fmt: skip
-        self.stats.registration_seconds += time.perf_counter() - t0
+        reg = self._timed_register(earlier, frame, EARLIER_FRAME_TRACKER)
         return (reg.reversed(), earlier) if reg.ok else None
+
+    def _timed_register(self, before: Frame, after: Frame, tracker: TrackerConfig | None) -> Registration:
+        """register() of ``before`` into ``after``, LK started from the predicted rotation over their interval;
+        its time counted in stats.registration_seconds."""
+        t0 = time.perf_counter()
+        reg = register(before.track_gray, after.track_gray, tracker, self._predicted_homography(before, after),
+                       after.mid_stamp - before.mid_stamp)  # fmt: skip
+        self.stats.registration_seconds += time.perf_counter() - t0
+        return reg
 
     def _registration(self, before: Frame, after: Frame) -> Registration:
         """The registration of ``before`` into ``after`` (its next frame), computed once when a frame next to it
         is resolved (frames the drop policy skipped cost nothing until then) and kept on ``after``."""
         if after.registration is None:
-            t0 = time.perf_counter()
             tracker = MEASURED_DEPTH_TRACKER if before.depth is not None else None  # TrackerConfig.coverage_grid
-            after.registration = register(before.track_gray, after.track_gray, tracker,
-                                          self._predicted_homography(before, after),
-                                          after.mid_stamp - before.mid_stamp)  # fmt: skip
-            self.stats.registration_seconds += time.perf_counter() - t0
+            after.registration = self._timed_register(before, after, tracker)
             if after.registration.ok and after.registration.dense:
                 self.stats.dense_registrations += 1
             if not after.registration.ok:
@@ -831,6 +833,9 @@ class VisualImu:
                            motion.exposure_time, per_pixel, seen_at)  # fmt: skip
 
     def _fused_estimate(self, frame: Frame, motion: FrameMotion | None, fit: FusedFit, neighbours: int) -> Estimate:
+        mode = MODE_TWO_NEIGHBOURS if neighbours == 2 else MODE_ONE_NEIGHBOUR
+        if motion is None:
+            mode = MODE_NOT_INFERRED
         return Estimate(
             stamp=frame.mid_stamp,
             image_stamp=frame.stamp,
@@ -842,11 +847,7 @@ class VisualImu:
             residual_rms=fit.track_sigma,
             inference_s=0.0 if motion is None else motion.inference_s,
             solve_s=0.0 if motion is None else motion.solve_s,
-            mode=MODE_NOT_INFERRED
-            if motion is None
-            else MODE_TWO_NEIGHBOURS
-            if neighbours == 2
-            else MODE_ONE_NEIGHBOUR,
+            mode=mode,
         )
 
 
