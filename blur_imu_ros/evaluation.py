@@ -136,6 +136,10 @@ class AxisMetrics:
     rmse_ratio < 1 means better than standing still. sign_accuracy: fraction of compared estimates whose
     component along the ground truth's dominant axis has the ground truth's sign, over estimates whose
     dominant ground-truth component exceeds ``sign_min_magnitude`` (near rest the sign is meaningless).
+    direction_error_deg / magnitude_ratio: medians, over the estimates whose ground truth's norm exceeds
+    ``sign_min_magnitude``, of the angle (deg) between estimate and ground truth (90 for a zero estimate) and of
+    |estimate| / |ground truth|: whether an error is the direction or the scale (e.g. v from a network depth
+    whose scale is off); None without such estimates.
     """
 
     compared: int
@@ -149,6 +153,8 @@ class AxisMetrics:
     sign_accuracy: float | None
     sign_compared: int
     sign_min_magnitude: float
+    direction_error_deg: float | None = None
+    magnitude_ratio: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -163,6 +169,8 @@ class AxisMetrics:
             "sign_accuracy": self.sign_accuracy,
             "sign_compared": self.sign_compared,
             "sign_min_magnitude": self.sign_min_magnitude,
+            "direction_error_deg": self.direction_error_deg,
+            "magnitude_ratio": self.magnitude_ratio,
         }
 
 
@@ -239,6 +247,14 @@ def axis_metrics(estimate: np.ndarray, truth: np.ndarray, sign_min_magnitude: fl
     usable = np.abs(gt_dom) > sign_min_magnitude
     sign_n = int(usable.sum())
     sign_acc = float(np.mean(np.sign(est_dom[usable]) == np.sign(gt_dom[usable]))) if sign_n else None
+    gt_norm, est_norm = np.linalg.norm(gt, axis=1), np.linalg.norm(est, axis=1)
+    moving = gt_norm > sign_min_magnitude
+    direction = magnitude = None
+    if moving.any():
+        dot = np.einsum("ij,ij->i", est[moving], gt[moving])
+        cosine = dot / (gt_norm[moving] * np.maximum(est_norm[moving], 1e-300))
+        direction = float(np.median(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0)))))
+        magnitude = float(np.median(est_norm[moving] / gt_norm[moving]))
     return AxisMetrics(
         compared=int(est.shape[0]),
         rmse=rmse,
@@ -251,6 +267,8 @@ def axis_metrics(estimate: np.ndarray, truth: np.ndarray, sign_min_magnitude: fl
         sign_accuracy=sign_acc,
         sign_compared=sign_n,
         sign_min_magnitude=float(sign_min_magnitude),
+        direction_error_deg=direction,
+        magnitude_ratio=magnitude,
     )
 
 

@@ -76,11 +76,17 @@ def test_the_direction_target_counts_only_fast_turns():
     measured["linear"] = dict(row["linear"], rmse=[0.0, 0.0, 0.0])
     zero["linear"] = dict(row["linear"], rmse=[0.2, 0.2, 0.2], rmse_norm=0.35)
     zero["angular"] = dict(row["angular"], rmse=[1.0, 1.0, 1.0])
-    report.data["accuracy"] = {"three": [dict(row, method="this project's model, estimator fused"), measured, zero]}
+    fused = dict(row, method="this project's model, estimator fused")
+    fused["linear"] = dict(row["linear"], rmse=[0.2, 0.3, 0.5], direction_error_deg=0.0, magnitude_ratio=2.0)
+    report.data["accuracy"] = {"three": [fused, measured, zero]}
     targets_section(report)
     text = report.markdown()
     assert "direction 50.0% of 2 frames over 1 rad/s (>= 99 %: **no**)" in text
     assert "v/zero with the rendered depth 0.000 / 0.000 / 0.000 (<= 0.1: **yes**)" in text
+    # v misses with the network's depth (RMSE 0.2-0.5 of zero's 0.2): the line says it is the scale
+    assert (
+        "v/zero 1.000 / 1.500 / 2.500 (<= 0.5: **no**) (direction 0 deg off, |v| 2.00 x the truth's: medians)" in text
+    )
 
 
 def test_the_targets_take_the_fused_row_by_its_name_wherever_the_table_puts_it():

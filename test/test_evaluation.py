@@ -93,6 +93,20 @@ def test_median_and_p90_of_the_error_norm() -> None:
     assert m.sign_accuracy is None and m.sign_compared == 0
 
 
+def test_direction_and_scale_tell_a_wrong_scale_from_a_wrong_direction() -> None:
+    gt = np.array([[0.3, 0.0, 0.0], [0.0, 0.4, 0.0], [0.0, 0.0, -0.5], [0.01, 0.0, 0.0]])  # the last near rest
+    scaled = 2.0 * gt  # a depth twice too far: right direction, twice the speed
+    m = axis_metrics(scaled, gt, 0.02)
+    assert m.direction_error_deg == pytest.approx(0.0, abs=1e-6) and m.magnitude_ratio == pytest.approx(2.0)
+    turned = np.array([[0.0, 0.3, 0.0], [0.0, 0.4 * np.cos(0.5), 0.4 * np.sin(0.5)], [0.0, 0.0, 0.5], [1.0, 0, 0]])
+    m = axis_metrics(turned, gt, 0.02)  # 90, 28.6 and 180 deg off at the truth's speed
+    assert m.direction_error_deg == pytest.approx(90.0) and m.magnitude_ratio == pytest.approx(1.0)
+    m = axis_metrics(np.zeros((4, 3)), gt, 0.02)  # no estimate: no direction, no speed
+    assert m.direction_error_deg == pytest.approx(90.0) and m.magnitude_ratio == 0.0
+    m = axis_metrics(gt, gt, 1.0)  # nothing moves faster than the threshold
+    assert m.direction_error_deg is None and m.to_dict()["magnitude_ratio"] is None
+
+
 def test_gt_rotation_and_time_offset_bring_ground_truth_onto_the_estimates() -> None:
     gt_t = np.arange(0.0, 2.0, 0.002)
     signal = np.stack([np.sin(3 * gt_t), np.cos(2 * gt_t), 0.3 * gt_t], axis=1)

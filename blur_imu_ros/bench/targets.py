@@ -37,6 +37,15 @@ def _memory_line(m: dict) -> str:
     )
 
 
+def _direction_and_scale(linear: dict) -> str:
+    """Where v misses: whether its direction or its scale is off (median angle to the truth and |v| over the
+    truth's), '' where the run did not record them."""
+    angle, scale = linear.get("direction_error_deg"), linear.get("magnitude_ratio")
+    if angle is None or scale is None:
+        return ""
+    return f" (direction {angle:.0f} deg off, |v| {scale:.2f} x the truth's: medians)"
+
+
 HEAVY_BLUR_PX = 20.0  # median blur from which the fused estimator should be ahead of `frames` and of VO
 
 
@@ -63,7 +72,8 @@ def targets_section(report: Report) -> None:
     >= ROTATING) and <= 1.1 x classical VO; v RMSE <= 0.5 x zero velocity where it translates
     (zero-velocity v RMSE norm >= TRANSLATING) with the network's depth, and <= 0.1 x with the rendered
     depth as a measured depth (the GT depth row); the direction right on >= 99 % of the frames whose
-    dominant angular component exceeds 1 rad/s. Per exposure-sweep preset: fused ahead of `frames` and VO
+    dominant angular component exceeds 1 rad/s. A v that misses also says whether its direction or its scale is
+    off (AxisMetrics.direction_error_deg, magnitude_ratio). Per exposure-sweep preset: fused ahead of `frames` and VO
     wherever the median blur is heavy.
     """
     lines = []
@@ -85,11 +95,14 @@ def targets_section(report: Report) -> None:
                 parts.append(f"ω/VO {_axes(to_vo)} (<= 1.1: **{'yes' if (to_vo <= 1.1).all() else 'no'}**)")
         if fused.get("linear") and zero.get("linear") and zero["linear"]["rmse_norm"] >= TRANSLATING:
             ratio = np.array(fused["linear"]["rmse"]) / np.array(zero["linear"]["rmse"])
-            parts.append(f"v/zero {_axes(ratio)} (<= 0.5: **{'yes' if (ratio <= 0.5).all() else 'no'}**)")
+            ok = (ratio <= 0.5).all()
+            why = "" if ok else _direction_and_scale(fused["linear"])
+            parts.append(f"v/zero {_axes(ratio)} (<= 0.5: **{'yes' if ok else 'no'}**){why}")
             if measured is not None:
                 ratio = np.array(measured["linear"]["rmse"]) / np.array(zero["linear"]["rmse"])
-                ok = "yes" if (ratio <= 0.1).all() else "no"
-                parts.append(f"v/zero with the rendered depth {_axes(ratio)} (<= 0.1: **{ok}**)")
+                met = "yes" if (ratio <= 0.1).all() else "no"
+                why = "" if met == "yes" else _direction_and_scale(measured["linear"])
+                parts.append(f"v/zero with the rendered depth {_axes(ratio)} (<= 0.1: **{met}**){why}")
         fast = fused.get("fast_turns")
         if fast and fast["sign_compared"]:
             share, ok = fast["sign_accuracy"], "yes" if fast["sign_accuracy"] >= 0.99 else "no"
