@@ -184,6 +184,23 @@ class FusedConfig:
         kept under 1 (on the safe side) where a failing translation sequence (900503) is overconfident. With
         the floors of 0.005 since, the development split reads v 0.71 / 0.63 / 0.79, w 0.68 / 0.73 / 0.61
         (PipelineConfig.min_angular_stddev).
+    depth_mode_sigma: standard deviation (log-depth) of the errors that a network's depth map shares over the
+        frame: a scale common to every point and a gradient along each image axis (per unit of normalised image
+        coordinate). network_depth_sigma treats each point's error as its own, which many tracks average away;
+        these do not average, and with translation they trade it against rotation (a camera sliding sideways
+        past a depth map that slants the wrong way reads as a turn). Their effect on the twist, to first order
+        through the tracks' equations with the depths held (the solve's first stage, which picks its basin),
+        is added to the covariance of every solve with translation on the network's depth (0: none).
+        Calibrated on the development split (run_pipeline, one onnxruntime thread; the estimates do not
+        change): 0.3 against none, the mean of the squared error's Mahalanobis norm over 6 (1 = honest, the full
+        6x6 covariance) 1.03 against 1.59, frames outside its 99 % ellipsoid 10.0 against 17.9 %, RMS of error /
+        reported stddev per axis w 0.72 / 0.82 / 0.52 and v 0.79 / 0.78 / 0.64 against 0.76 / 0.89 / 0.61 and
+        0.87 / 0.84 / 0.95 (0.35: w z 0.51, 0.5: 0.47, too wide). Elsewhere, the same norm: dim 40 ms
+        photographic sequences at 20 Hz (full well 300-1200 electrons, seeds 900300-900305; one slides sideways
+        past a depth map that does not correlate with the truth and reads a 0.4-0.7 rad/s turn at 0.06-0.1 rad/s
+        stddev) 4.89 against 8.39, 34 against 43 % outside; violent 20 ms (900100-900105) 4.35 against 5.84;
+        photographic mixed 0.68 against 0.91, six translation sequences at 320x240 (900500-900505) 0.62 against
+        0.73, mixed at 120 fps 0.35 against 0.44; violent and photographic violent 30 ms the same to 0.07.
     """
 
     robust_scale: float = 2.4
@@ -209,6 +226,7 @@ class FusedConfig:
     suspect_track_sigma: float = 3.0
     covariance_scale: float = 17.8
     measured_depth_covariance_scale: float = 2.5
+    depth_mode_sigma: float = 0.3
 
     def for_depth(self, measured: bool) -> FusedConfig:
         """These settings for a solve whose depth is measured (measured_depth_covariance_scale as its
@@ -236,6 +254,7 @@ class FusedConfig:
                 "translation_penalty, min_test_sigma must be > 0",
             ),
             (self.free_depth_iterations >= 1, "free_depth_iterations must be >= 1"),
+            (self.depth_mode_sigma >= 0, "depth_mode_sigma must be >= 0 (0: none)"),
             (
                 self.outlier_sigmas >= 0 and 0 <= self.outlier_share < 1,
                 "outlier_sigmas must be >= 0 (0: no tracks dropped) and outlier_share in [0, 1)",
@@ -455,16 +474,20 @@ class _InterFrame:
             np.add(rotated[:, run], pose[:, 3:], out=moved[:, run])
         return moved, rotated if rays else None
 
-    def linearise(self, xi: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    def linearise(
+        self, xi: np.ndarray, delta: np.ndarray, depth_jacobian: bool | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Residual targets - prediction (2,N) px (NaN behind the camera), d prediction / d [xi, xi'] (12,2,N)
-        and d prediction / d delta (2,N), None while the depths are held (free_depth False).
+        and d prediction / d delta (2,N), None while the depths are held (free_depth False; depth_jacobian
+        True or False: whatever free_depth says).
 
         d / d xi is the motion field at the predicted point times dt (a small extra motion at the
         neighbour's pose): exact to first order in the rotation over dt, enough for the steps to converge to
         the exact residual's solution. d / d delta is exact: the point moves along its ray, which only the
         translation turns into a displacement.
         """
-        moved, ray = self._transform(xi, self.points * np.exp(delta), self.free_depth)  # ray: d moved / d delta
+        with_depth = self.free_depth if depth_jacobian is None else depth_jacobian
+        moved, ray = self._transform(xi, self.points * np.exp(delta), with_depth)  # ray: d moved / d delta
         projected, inv_z = self._normalised(moved)
         field = motion_field_design(projected[0], projected[1], inv_z, self.k.fx, self.k.fy)
         jac = (field[None] * self.times[:, None, None, :]).reshape(12, 2, -1)
@@ -672,6 +695,35 @@ def _translation_share(term: _InterFrame, xi: np.ndarray) -> float:
     return _median(np.sqrt(trans2 / np.maximum(rot2, 1e-18)))
 
 
+def _depth_mode_covariance(
+    term: _InterFrame, xi: np.ndarray, delta: np.ndarray, prior: np.ndarray, sigma: float, cfg: FusedConfig
+) -> np.ndarray:
+    """(6,6) spread of the twist from the errors a network's depth map shares over the frame
+    (FusedConfig.depth_mode_sigma): for each of a log-depth scale and gradients along x and y, the Gauss-Newton
+    step of the tracks' equations with the depths held (prior precisions ``prior`` (12,)) when the points'
+    log-depths move by that mode, their residuals weighed as at xi (tracks' sigma ``sigma``, px). Zero where no
+    depth is the network's."""
+    network = term.depth_precision > 0
+    if not network.any():
+        return np.zeros((6, 6))
+    r, jac, along = term.linearise(xi, delta, depth_jacobian=True)
+    assert along is not None  # depth_jacobian=True
+    finite = np.isfinite(r).all(axis=0) & network
+    r, jac, along = np.where(finite, r, 0.0), np.where(finite, jac, 0.0), np.where(finite, along, 0.0)
+    w = finite / (1.0 + (r * r).sum(axis=0) / (cfg.robust_scale * sigma) ** 2) / sigma**2
+    cross = (jac * (w * along)).sum(axis=1)  # (12,N): J^T W d prediction / d log-depth, per point
+    flat = jac.reshape(12, -1)
+    normal = np.diag(prior) + (jac * w).reshape(12, -1) @ flat.T
+    x, y = term.points[0] / term.points[2], term.points[1] / term.points[2]
+    modes = np.stack([np.ones_like(x), x, y])  # (3,N): scale, gradient along x, along y
+    solved, steps = cv2.solve(normal, cross @ modes.T)
+    if not solved:
+        raise ValueError("the inter-frame correspondences do not determine the motion (degenerate)")
+    spread = steps[:6] * cfg.depth_mode_sigma
+    mode_covariance: np.ndarray = spread @ spread.T
+    return mode_covariance
+
+
 def _covariance(normal: np.ndarray, prior: np.ndarray, spread: np.ndarray) -> np.ndarray:
     """(6,6) covariance of the twist from a normal matrix solved with ``prior``, the rate's prior replaced by
     ``spread`` (a constant-twist solve still reports what a twist changing over the window leaves open)."""
@@ -846,6 +898,8 @@ def solve_fused(
     if disagreeing:  # FusedConfig.suspect_track_sigma
         inflation *= (track_sigma / cfg.suspect_track_sigma) ** 2
     covariance = _covariance(*final, spread) * cfg.covariance_scale * inflation
+    if translation and cfg.depth_mode_sigma:  # FusedConfig.depth_mode_sigma: the network depth's shared errors
+        covariance = covariance + _depth_mode_covariance(term, xi, delta, prior, track_sigma, cfg)
     return FusedFit(
         linear=xi[0:3].copy(),
         angular=xi[3:6].copy(),

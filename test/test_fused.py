@@ -243,6 +243,32 @@ def test_wrong_depths_solved_for_do_not_turn_translation_into_rotation():
     np.testing.assert_allclose(solved.linear, v, atol=0.05)  # 0.018 off
 
 
+def _slanted(c: Correspondences, gradient: float, depth_sigma: float) -> Correspondences:
+    """The same tracks with their depths off by exp(gradient * x), x the normalised image column: a depth map
+    that slants the wrong way across the frame, an error that every point shares."""
+    return dataclasses.replace(c, depth=c.depth * np.exp(gradient * (c.points[:, 0] - K.cx) / K.fx),
+                               depth_sigma=depth_sigma)  # fmt: skip
+
+
+def test_the_covariance_spans_what_a_slanted_network_depth_does_to_the_twist():
+    v, w = np.array([0.4, 0.2, 0.0]), np.array([0.0, 1.5, 0.5])
+    exact = [correspondences(v, w, -0.033, seed=21, noise=0.2), correspondences(v, w, 0.033, seed=22, noise=0.2)]
+    network = [_slanted(c, 0.7, 1.0) for c in exact]
+    fits = {s: solve_fused(network, K, config=FusedConfig(depth_mode_sigma=s)) for s in (0.0, 0.3)}
+    np.testing.assert_array_equal(fits[0.3].linear, fits[0.0].linear)  # the estimate is the same ...
+    z = {s: np.abs(f.linear - v) / np.sqrt(np.diag(f.covariance)[:3]) for s, f in fits.items()}
+    # ... its v z 0.18 m/s off: 3.6 of its stddevs without the depth's shared errors, 1.8 with them
+    assert np.abs(fits[0.3].linear - v)[2] > 0.1
+    assert z[0.3].max() < 2.0 < 3.0 < z[0.0].max()
+    measured = [_slanted(c, 0.7, 0.0) for c in exact]  # a measured depth: no network errors to add
+    np.testing.assert_array_equal(*(solve_fused(measured, K, config=FusedConfig(depth_mode_sigma=s)).covariance
+                                    for s in (0.0, 0.3)))  # fmt: skip
+    turning = [_slanted(correspondences(np.zeros(3), w, dt, seed=23, noise=0.2), 0.7, 1.0) for dt in (-0.033, 0.033)]
+    rotation_only = [solve_fused(turning, K, config=FusedConfig(depth_mode_sigma=s)) for s in (0.0, 0.3)]
+    assert not rotation_only[0].translation_observed  # a depth moves no pixel without translation
+    np.testing.assert_array_equal(rotation_only[0].covariance, rotation_only[1].covariance)
+
+
 def test_depths_stay_as_given_where_the_rotation_moves_the_tracks_far_more_than_the_translation():
     # 6 rad/s and 0.3 m/s: the translation's share of the displacement is below free_depth_share
     v, w = np.array([0.3, 0.0, 0.15]), np.array([2.0, -5.0, 1.0])
@@ -860,7 +886,9 @@ def test_a_frame_the_network_skipped_is_solved_from_its_registrations_with_its_n
         assert skipped.mode == MODE_NOT_INFERRED and skipped.inference_s == 0.0
         assert vimu.stats.modes[MODE_NOT_INFERRED] == 1 and vimu.stats.frames_without_motion == 0
         np.testing.assert_allclose(_twist(skipped), _twist(frames[3]), atol=0.01)  # measured 0.005
-        np.testing.assert_allclose(skipped.covariance, frames[3].covariance, rtol=0.1)  # two sides, as frames'
+        # two sides, as frames': variances within 1.6 % (off-diagonal terms within 14 %, with frame 4 late: the
+        # network depth's shared errors, FusedConfig.depth_mode_sigma, follow the depth the frame borrows)
+        np.testing.assert_allclose(np.diag(skipped.covariance), np.diag(frames[3].covariance), rtol=0.1)
         sample = mixed_sequence.frames[3].sample
         assert np.abs(skipped.angular_velocity - sample.angular_velocity).max() < 0.07  # measured 0.043 of 1.2 rad/s
         assert np.abs(skipped.linear_velocity - sample.linear_velocity).max() < 0.05  # measured 0.032 of 0.63 m/s
