@@ -201,6 +201,7 @@ class FusedConfig:
         stddev) 4.89 against 8.39, 34 against 43 % outside; violent 20 ms (900100-900105) 4.35 against 5.84;
         photographic mixed 0.68 against 0.91, six translation sequences at 320x240 (900500-900505) 0.62 against
         0.73, mixed at 120 fps 0.35 against 0.44; violent and photographic violent 30 ms the same to 0.07.
+        0.22 ms per solve with translation (median; 59 of the 126 solves of six development sequences).
     """
 
     robust_scale: float = 2.4
