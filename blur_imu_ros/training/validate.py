@@ -272,6 +272,14 @@ def _covariance_scale(config: PipelineConfig, measured_depth: bool) -> float:
     return config.fused.for_depth(measured_depth).covariance_scale
 
 
+def _unscaled_part(estimator: str, measured_depth: bool) -> str:
+    """What the printed calibration leaves out: with the network's depth the registration-based solves add the
+    depth's shared errors (FusedConfig.depth_mode_sigma), which covariance_scale does not scale."""
+    if estimator == "blur" or measured_depth:
+        return ""
+    return " (as if it scaled the whole covariance: the part from FusedConfig.depth_mode_sigma does not scale)"
+
+
 def _covariance_scale_name(estimator: str, measured_depth: bool) -> str:
     """The setting _covariance_scale reads, as the printed table names it."""
     if estimator == "blur":
@@ -444,7 +452,8 @@ def markdown_table(result: dict) -> str:
         + ", v x/y/z "
         + _axes(result["model_velocity"]["linear_normalised_error_rms"], 2)
         + f"; {_covariance_scale_name(result['config']['estimator'], result.get('measured_depth', False))} "
-        f"that calibrates it: {result['model_velocity']['calibrated_covariance_scale']:.3g}",
+        f"that calibrates it: {result['model_velocity']['calibrated_covariance_scale']:.3g}"
+        + _unscaled_part(result["config"]["estimator"], result.get("measured_depth", False)),
         "",
         f"By exposure time (median |w_est| / |w_true| over frames with |w_true| > {MAGNITUDE_MIN_ANGULAR:g} rad/s; "
         "1 = the right size):",
