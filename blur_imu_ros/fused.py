@@ -479,8 +479,8 @@ class _InterFrame:
         self, xi: np.ndarray, delta: np.ndarray, depth_jacobian: bool | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Residual targets - prediction (2,N) px (NaN behind the camera), d prediction / d [xi, xi'] (12,2,N)
-        and d prediction / d delta (2,N), None while the depths are held (free_depth False; depth_jacobian
-        True or False: whatever free_depth says).
+        and d prediction / d delta (2,N), None while the depths are held (free_depth False) unless
+        depth_jacobian says otherwise (True: always, False: never; None: as free_depth).
 
         d / d xi is the motion field at the predicted point times dt (a small extra motion at the
         neighbour's pose): exact to first order in the rotation over dt, enough for the steps to converge to
@@ -713,8 +713,7 @@ def _depth_mode_covariance(
     r, jac, along = np.where(finite, r, 0.0), np.where(finite, jac, 0.0), np.where(finite, along, 0.0)
     w = finite / (1.0 + (r * r).sum(axis=0) / (cfg.robust_scale * sigma) ** 2) / sigma**2
     cross = (jac * (w * along)).sum(axis=1)  # (12,N): J^T W d prediction / d log-depth, per point
-    flat = jac.reshape(12, -1)
-    normal = np.diag(prior) + (jac * w).reshape(12, -1) @ flat.T
+    normal = np.diag(prior) + (jac * w).reshape(12, -1) @ jac.reshape(12, -1).T  # the depths held
     x, y = term.points[0] / term.points[2], term.points[1] / term.points[2]
     modes = np.stack([np.ones_like(x), x, y])  # (3,N): scale, gradient along x, along y
     solved, steps = cv2.solve(normal, cross @ modes.T)
