@@ -199,7 +199,8 @@ class FusedConfig:
         photographic sequences at 20 Hz (full well 300-1200 electrons, seeds 900300-900305) 4.89 against 8.39,
         34 against 43 % outside, though not on its 900302: it slides sideways past a depth map that does not
         correlate with the truth and reads a 0.3-0.7 rad/s turn at a w y stddev of 0.06-0.11 rad/s against
-        0.06-0.10 without (a minimum of its own, which a first-order spread does not reach); violent 20 ms (900100-900105) 4.35 against 5.84;
+        0.06-0.10 without (a minimum of its own, which a first-order spread does not reach); violent 20 ms
+        (900100-900105) 4.35 against 5.84;
         photographic mixed 0.68 against 0.91, six translation sequences at 320x240 (900500-900505) 0.62 against
         0.73, mixed at 120 fps 0.35 against 0.44; violent and photographic violent 30 ms the same to 0.07.
         0.22 ms per solve with translation (median; 59 of the 126 solves of six development sequences).
