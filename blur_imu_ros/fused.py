@@ -596,6 +596,13 @@ def _kabsch_rotation(term: _InterFrame) -> np.ndarray:
     return num / den
 
 
+def _irls_weights(r: np.ndarray, finite: np.ndarray, sigma: float, weight: float, cfg: FusedConfig) -> np.ndarray:
+    """Per-residual weights (N,) of residuals r (2,N) px with noise sigma px: the Cauchy loss's at
+    cfg.robust_scale sigmas times the family's information factor weight, over sigma^2; 0 where not finite."""
+    w: np.ndarray = finite * weight / (1.0 + (r * r).sum(axis=0) / (cfg.robust_scale * sigma) ** 2) / sigma**2
+    return w
+
+
 def _gauss_newton(
     families: list[tuple[_InterFrame | _Blur, float, float]],
     xi: np.ndarray,
@@ -632,7 +639,7 @@ def _gauss_newton(
             if not finite.all():  # zero weight there, so that the points keep their places in delta
                 r, jac = np.where(finite, r, 0.0), np.where(finite, jac, 0.0)
                 along = None if along is None else np.where(finite, along, 0.0)
-            w = finite * weight / (1.0 + (r * r).sum(axis=0) / (cfg.robust_scale * sigmas[k]) ** 2) / sigmas[k] ** 2
+            w = _irls_weights(r, finite, sigmas[k], weight, cfg)
             jw = (jac * w).reshape(12, -1)
             normal = normal + jw @ jac.reshape(12, -1).T
             rhs = rhs + jw @ r.reshape(-1)
@@ -713,7 +720,7 @@ def _depth_mode_covariance(
     assert along is not None  # depth_jacobian=True
     finite = np.isfinite(r).all(axis=0) & network
     r, jac, along = np.where(finite, r, 0.0), np.where(finite, jac, 0.0), np.where(finite, along, 0.0)
-    w = finite / (1.0 + (r * r).sum(axis=0) / (cfg.robust_scale * sigma) ** 2) / sigma**2
+    w = _irls_weights(r, finite, sigma, 1.0, cfg)
     cross = (jac * (w * along)).sum(axis=1)  # (12,N): J^T W d prediction / d log-depth, per point
     normal = np.diag(prior) + (jac * w).reshape(12, -1) @ jac.reshape(12, -1).T  # the depths held
     x, y = term.points[0] / term.points[2], term.points[1] / term.points[2]
